@@ -1,0 +1,687 @@
+//! Environment layouts: the arena, its obstacles, the start pose and the training target, read
+//! from data files (`configs/envs/*.toml`).
+//!
+//! A layout names exactly [`THREAT_OBSTACLES`] threatening obstacles (stones first, then blocks),
+//! which are s1 of the observation in file order; planks are terrain, not obstacles.
+
+use std::path::{Path, PathBuf};
+
+use lalb_proto::{Goal, THREAT_OBSTACLES};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+
+/// The layouts built into the binary, by name.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("train", include_str!("../../../configs/envs/train.toml")),
+    ("planks", include_str!("../../../configs/envs/planks.toml")),
+];
+
+/// Points on the hull of a generated stone (the reference scene's 24-point hulls).
+pub const STONE_HULL_POINTS: usize = 24;
+
+/// Why a layout cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum LayoutError {
+    #[error("unknown environment {name:?}: built in are {known}, or give a path to a .toml file")]
+    Unknown { name: String, known: String },
+    #[error("cannot read environment file {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("environment {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("environment {origin}: {field} = {value}: {reason}")]
+    Field {
+        origin: String,
+        field: String,
+        value: String,
+        reason: String,
+    },
+    #[error(
+        "environment {origin}: {stones} stones and {blocks} blocks make {} threatening obstacles; \
+         the observation has room for exactly {THREAT_OBSTACLES}",
+        stones + blocks
+    )]
+    ObstacleCount {
+        origin: String,
+        stones: usize,
+        blocks: usize,
+    },
+    #[error("environment {origin}: {what} at ({x}, {y}) is {reason}")]
+    Placement {
+        origin: String,
+        what: String,
+        x: f32,
+        y: f32,
+        reason: String,
+    },
+    #[error("environment {origin} extends {base:?}, which extends again: one level only")]
+    NestedExtends { origin: String, base: String },
+}
+
+/// The arena: foot tips must stay inside this x–y rectangle (R1).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arena {
+    /// [min, max] along x, metres.
+    pub x: [f32; 2],
+    /// [min, max] along y, metres.
+    pub y: [f32; 2],
+}
+
+impl Arena {
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        x >= self.x[0] && x <= self.x[1] && y >= self.y[0] && y <= self.y[1]
+    }
+
+    /// Distance from (x, y) to the nearest arena edge (negative outside).
+    pub fn margin(&self, x: f32, y: f32) -> f32 {
+        (x - self.x[0])
+            .min(self.x[1] - x)
+            .min(y - self.y[0])
+            .min(self.y[1] - y)
+    }
+}
+
+/// Where and how each episode starts.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Start {
+    /// Body centre (x, y), metres.
+    pub xy: [f32; 2],
+    /// Heading of the robot about the vertical, degrees.
+    #[serde(default)]
+    pub yaw_deg: f32,
+}
+
+/// An irregular stone: the convex hull of 24 points on a jittered ellipsoid.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stone {
+    /// Centre (x, y), metres.
+    pub centre: [f32; 2],
+    /// Ellipsoid semi-axes (a, b, c), metres; c is vertical.
+    pub semi_axes: [f32; 3],
+    #[serde(default)]
+    pub yaw_deg: f32,
+    /// How far the stone is sunk into the ground, metres (so it sits, not balances).
+    #[serde(default = "default_sink")]
+    pub sink_m: f32,
+    /// Radial jitter of the hull points, as a fraction of the semi-axes.
+    #[serde(default = "default_irregularity")]
+    pub irregularity: f32,
+    /// Seed of this stone's shape (the jitter): the shape is data, fixed by the file.
+    pub shape_seed: u64,
+}
+
+fn default_sink() -> f32 {
+    0.02
+}
+fn default_irregularity() -> f32 {
+    0.25
+}
+
+/// A box resting on the ground: the large blocks and the planks.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Slab {
+    /// Centre (x, y), metres.
+    pub centre: [f32; 2],
+    /// Size along its own x, y and z, metres.
+    pub size: [f32; 3],
+    #[serde(default)]
+    pub yaw_deg: f32,
+}
+
+/// A validated environment layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvLayout {
+    pub name: String,
+    pub arena: Arena,
+    pub start: Start,
+    /// The fixed training target (x, y).
+    pub target: Goal,
+    pub stones: Vec<Stone>,
+    pub blocks: Vec<Slab>,
+    pub planks: Vec<Slab>,
+    /// Targets (and the start) must keep this x–y clearance from every threatening obstacle, m.
+    pub obstacle_clearance_m: f32,
+    /// Targets must keep this clearance from the arena edges, metres.
+    pub edge_margin_m: f32,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLayout {
+    name: Option<String>,
+    extends: Option<String>,
+    arena: Option<Arena>,
+    start: Option<Start>,
+    target: Option<Goal>,
+    stones: Option<Vec<Stone>>,
+    blocks: Option<Vec<Slab>>,
+    #[serde(default)]
+    planks: Vec<Slab>,
+    obstacle_clearance_m: Option<f32>,
+    edge_margin_m: Option<f32>,
+}
+
+impl EnvLayout {
+    /// A built-in layout by name, or a layout file by path (anything ending in `.toml`).
+    pub fn load(name_or_path: &str) -> Result<Self, LayoutError> {
+        if name_or_path.ends_with(".toml") {
+            return Self::from_file(Path::new(name_or_path));
+        }
+        let text = builtin_text(name_or_path)?;
+        Self::parse(text, name_or_path, None)
+    }
+
+    /// A layout file; `extends = "NAME"` refers to a built-in layout or to `NAME.toml` beside it.
+    pub fn from_file(path: &Path) -> Result<Self, LayoutError> {
+        let text = std::fs::read_to_string(path).map_err(|source| LayoutError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string(), path.parent())
+    }
+
+    /// Parses and validates a layout; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str, dir: Option<&Path>) -> Result<Self, LayoutError> {
+        let raw = parse_raw(text, origin)?;
+        let base = match &raw.extends {
+            None => None,
+            Some(base) => {
+                let beside = dir
+                    .map(|d| d.join(format!("{base}.toml")))
+                    .filter(|p| p.exists());
+                let (base_text, base_origin) = match beside {
+                    Some(p) => (
+                        std::fs::read_to_string(&p).map_err(|source| LayoutError::Io {
+                            path: p.clone(),
+                            source,
+                        })?,
+                        p.display().to_string(),
+                    ),
+                    None => (builtin_text(base)?.to_owned(), base.clone()),
+                };
+                let base_raw = parse_raw(&base_text, &base_origin)?;
+                if base_raw.extends.is_some() {
+                    return Err(LayoutError::NestedExtends {
+                        origin: origin.into(),
+                        base: base.clone(),
+                    });
+                }
+                Some(base_raw)
+            }
+        };
+        let missing = |field: &str| LayoutError::Parse {
+            origin: origin.into(),
+            message: format!("missing field `{field}`"),
+        };
+        macro_rules! field {
+            ($f:ident) => {
+                raw.$f
+                    .or_else(|| base.as_ref().and_then(|b| b.$f.clone()))
+                    .ok_or_else(|| missing(stringify!($f)))
+            };
+        }
+        let mut planks = base.as_ref().map(|b| b.planks.clone()).unwrap_or_default();
+        planks.extend(raw.planks.iter().copied());
+        let layout = EnvLayout {
+            name: raw.name.clone().unwrap_or_else(|| origin.to_owned()),
+            arena: field!(arena)?,
+            start: field!(start)?,
+            target: field!(target)?,
+            stones: field!(stones)?,
+            blocks: field!(blocks)?,
+            planks,
+            obstacle_clearance_m: field!(obstacle_clearance_m).unwrap_or(0.35),
+            edge_margin_m: field!(edge_margin_m).unwrap_or(0.4),
+        };
+        layout.validate(origin)?;
+        Ok(layout)
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), LayoutError> {
+        let bad = |field: String, value: String, reason: &str| LayoutError::Field {
+            origin: origin.into(),
+            field,
+            value,
+            reason: reason.into(),
+        };
+        let finite = |field: String, values: &[f32]| -> Result<(), LayoutError> {
+            match values.iter().find(|v| !v.is_finite()) {
+                Some(v) => Err(bad(field, v.to_string(), "must be finite")),
+                None => Ok(()),
+            }
+        };
+        let positive = |field: String, values: &[f32]| -> Result<(), LayoutError> {
+            finite(field.clone(), values)?;
+            match values.iter().find(|v| **v <= 0.0) {
+                Some(v) => Err(bad(field, v.to_string(), "must be positive")),
+                None => Ok(()),
+            }
+        };
+        finite("arena.x".into(), &self.arena.x)?;
+        finite("arena.y".into(), &self.arena.y)?;
+        for (axis, [lo, hi]) in [("x", self.arena.x), ("y", self.arena.y)] {
+            if hi - lo < 1.0 {
+                return Err(bad(
+                    format!("arena.{axis}"),
+                    format!("[{lo}, {hi}]"),
+                    "must span at least 1 m",
+                ));
+            }
+        }
+        finite("start.xy".into(), &self.start.xy)?;
+        finite("start.yaw_deg".into(), &[self.start.yaw_deg])?;
+        finite("target".into(), &self.target)?;
+        positive("obstacle_clearance_m".into(), &[self.obstacle_clearance_m])?;
+        positive("edge_margin_m".into(), &[self.edge_margin_m])?;
+        for (i, s) in self.stones.iter().enumerate() {
+            finite(format!("stones[{i}].centre"), &s.centre)?;
+            positive(format!("stones[{i}].semi_axes"), &s.semi_axes)?;
+            finite(format!("stones[{i}].yaw_deg"), &[s.yaw_deg])?;
+            finite(format!("stones[{i}].sink_m"), &[s.sink_m])?;
+            if s.sink_m < 0.0 || s.sink_m >= s.semi_axes[2] {
+                return Err(bad(
+                    format!("stones[{i}].sink_m"),
+                    s.sink_m.to_string(),
+                    "must be in [0, semi_axes[2])",
+                ));
+            }
+            if !(0.0..0.9).contains(&s.irregularity) {
+                return Err(bad(
+                    format!("stones[{i}].irregularity"),
+                    s.irregularity.to_string(),
+                    "must be in [0, 0.9)",
+                ));
+            }
+        }
+        for (kind, slabs) in [("blocks", &self.blocks), ("planks", &self.planks)] {
+            for (i, b) in slabs.iter().enumerate() {
+                finite(format!("{kind}[{i}].centre"), &b.centre)?;
+                positive(format!("{kind}[{i}].size"), &b.size)?;
+                finite(format!("{kind}[{i}].yaw_deg"), &[b.yaw_deg])?;
+            }
+        }
+        if self.stones.len() + self.blocks.len() != THREAT_OBSTACLES {
+            return Err(LayoutError::ObstacleCount {
+                origin: origin.into(),
+                stones: self.stones.len(),
+                blocks: self.blocks.len(),
+            });
+        }
+        let place = |what: &str, [x, y]: [f32; 2], clearance: f32| -> Result<(), LayoutError> {
+            let err = |reason: String| LayoutError::Placement {
+                origin: origin.into(),
+                what: what.into(),
+                x,
+                y,
+                reason,
+            };
+            if self.arena.margin(x, y) < self.edge_margin_m {
+                return Err(err(format!(
+                    "within {} m of the arena edge or outside it",
+                    self.edge_margin_m
+                )));
+            }
+            for (i, fp) in self.footprints().iter().enumerate() {
+                let d = fp.distance(x, y);
+                if d < clearance {
+                    let inside = if d <= 0.0 { "inside" } else { "too near" };
+                    return Err(err(format!(
+                        "{inside} threatening obstacle {i} ({d:.3} m away, clearance {clearance} m)"
+                    )));
+                }
+            }
+            Ok(())
+        };
+        place("start", self.start.xy, self.obstacle_clearance_m)?;
+        place("target", self.target, self.obstacle_clearance_m)?;
+        Ok(())
+    }
+
+    /// The x–y footprints of the threatening obstacles, in observation order.
+    pub fn footprints(&self) -> Vec<Footprint> {
+        let stones = self
+            .stones
+            .iter()
+            .map(|s| Footprint::hull(s.hull_points().iter().map(|p| [p[0], p[1]]).collect()));
+        let blocks = self
+            .blocks
+            .iter()
+            .map(|b| Footprint::hull(b.corners().to_vec()));
+        stones.chain(blocks).collect()
+    }
+
+    /// The centroids of the threatening obstacles (3-D, for R3), in observation order.
+    pub fn obstacle_centroids(&self) -> Vec<[f32; 3]> {
+        let stones = self
+            .stones
+            .iter()
+            .map(|s| [s.centre[0], s.centre[1], s.semi_axes[2] - s.sink_m]);
+        let blocks = self
+            .blocks
+            .iter()
+            .map(|b| [b.centre[0], b.centre[1], b.size[2] / 2.0]);
+        stones.chain(blocks).collect()
+    }
+
+    /// Whether a point (x, y) is a usable target: inside the arena by the edge margin and at least
+    /// the clearance away from every threatening obstacle.
+    pub fn target_ok(&self, x: f32, y: f32) -> bool {
+        self.arena.margin(x, y) >= self.edge_margin_m
+            && self
+                .footprints()
+                .iter()
+                .all(|f| f.distance(x, y) >= self.obstacle_clearance_m)
+    }
+}
+
+fn parse_raw(text: &str, origin: &str) -> Result<RawLayout, LayoutError> {
+    toml::from_str(text).map_err(|e| LayoutError::Parse {
+        origin: origin.into(),
+        message: e.to_string(),
+    })
+}
+
+fn builtin_text(name: &str) -> Result<&'static str, LayoutError> {
+    BUILTIN
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| LayoutError::Unknown {
+            name: name.into(),
+            known: BUILTIN
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+impl Stone {
+    /// The hull points in world coordinates (z up, ground at 0): a Fibonacci sphere scaled to
+    /// the semi-axes, each point's radius jittered by the shape seed.
+    pub fn hull_points(&self) -> Vec<[f32; 3]> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.shape_seed);
+        let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+        let (sin_yaw, cos_yaw) = self.yaw_deg.to_radians().sin_cos();
+        let zc = self.semi_axes[2] - self.sink_m;
+        (0..STONE_HULL_POINTS)
+            .map(|k| {
+                let z = 1.0 - 2.0 * (k as f32 + 0.5) / STONE_HULL_POINTS as f32;
+                let r = (1.0 - z * z).sqrt();
+                let phi = golden * k as f32;
+                let jitter = 1.0 + self.irregularity * (2.0 * rng.random::<f32>() - 1.0);
+                let (lx, ly, lz) = (
+                    r * phi.cos() * self.semi_axes[0] * jitter,
+                    r * phi.sin() * self.semi_axes[1] * jitter,
+                    z * self.semi_axes[2] * jitter,
+                );
+                [
+                    self.centre[0] + cos_yaw * lx - sin_yaw * ly,
+                    self.centre[1] + sin_yaw * lx + cos_yaw * ly,
+                    (zc + lz).max(0.0),
+                ]
+            })
+            .collect()
+    }
+}
+
+impl Slab {
+    /// The four x–y corners, counter-clockwise.
+    pub fn corners(&self) -> [[f32; 2]; 4] {
+        let (s, c) = self.yaw_deg.to_radians().sin_cos();
+        let (hx, hy) = (self.size[0] / 2.0, self.size[1] / 2.0);
+        [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)].map(|(x, y)| {
+            [
+                self.centre[0] + c * x - s * y,
+                self.centre[1] + s * x + c * y,
+            ]
+        })
+    }
+}
+
+/// A convex polygon in the x–y plane, counter-clockwise.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Footprint {
+    pub vertices: Vec<[f32; 2]>,
+}
+
+impl Footprint {
+    /// The convex hull of some points (Andrew's monotone chain).
+    pub fn hull(mut points: Vec<[f32; 2]>) -> Self {
+        points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        points.dedup();
+        if points.len() < 3 {
+            return Self { vertices: points };
+        }
+        let cross = |o: [f32; 2], a: [f32; 2], b: [f32; 2]| {
+            (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+        };
+        let mut hull: Vec<[f32; 2]> = Vec::with_capacity(points.len() * 2);
+        for pass in 0..2 {
+            let start = hull.len();
+            let iter: Box<dyn Iterator<Item = &[f32; 2]>> = if pass == 0 {
+                Box::new(points.iter())
+            } else {
+                Box::new(points.iter().rev())
+            };
+            for &p in iter {
+                while hull.len() >= start + 2
+                    && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+                {
+                    hull.pop();
+                }
+                hull.push(p);
+            }
+            hull.pop();
+        }
+        Self { vertices: hull }
+    }
+
+    /// Distance from (x, y) to the polygon: 0 inside, else to the nearest edge.
+    pub fn distance(&self, x: f32, y: f32) -> f32 {
+        let n = self.vertices.len();
+        let mut inside = n >= 3;
+        let mut best = f32::INFINITY;
+        for i in 0..n {
+            let a = self.vertices[i];
+            let b = self.vertices[(i + 1) % n];
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let (px, py) = (x - a[0], y - a[1]);
+            if ex * py - ey * px < 0.0 {
+                inside = false;
+            }
+            let len2 = ex * ex + ey * ey;
+            let t = if len2 > 0.0 {
+                ((px * ex + py * ey) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (dx, dy) = (px - t * ex, py - t * ey);
+            best = best.min((dx * dx + dy * dy).sqrt());
+        }
+        if inside { 0.0 } else { best }
+    }
+}
+
+/// Draws random usable targets for a layout (see [`EnvLayout::target_ok`]).
+pub struct TargetSampler {
+    layout: EnvLayout,
+    footprints: Vec<Footprint>,
+}
+
+/// Rejection sampling gave up: the layout leaves (almost) no room for targets.
+#[derive(Debug, thiserror::Error)]
+#[error("environment {env}: no obstacle-free target found in {tries} tries")]
+pub struct NoRoomForTargets {
+    pub env: String,
+    pub tries: usize,
+}
+
+impl TargetSampler {
+    pub fn new(layout: &EnvLayout) -> Self {
+        Self {
+            footprints: layout.footprints(),
+            layout: layout.clone(),
+        }
+    }
+
+    /// One target, uniform over the usable area.
+    pub fn sample(&self, rng: &mut impl Rng) -> Result<Goal, NoRoomForTargets> {
+        let l = &self.layout;
+        let m = l.edge_margin_m;
+        const TRIES: usize = 100_000;
+        for _ in 0..TRIES {
+            let x = rng.random_range(l.arena.x[0] + m..=l.arena.x[1] - m);
+            let y = rng.random_range(l.arena.y[0] + m..=l.arena.y[1] - m);
+            if self
+                .footprints
+                .iter()
+                .all(|f| f.distance(x, y) >= l.obstacle_clearance_m)
+            {
+                return Ok([x, y]);
+            }
+        }
+        Err(NoRoomForTargets {
+            env: l.name.clone(),
+            tries: TRIES,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_layouts_load() {
+        let train = EnvLayout::load("train").unwrap();
+        assert_eq!(train.target, [-1.02, 3.5]);
+        assert_eq!(
+            (train.stones.len(), train.blocks.len(), train.planks.len()),
+            (5, 2, 0)
+        );
+        for b in &train.blocks {
+            assert_eq!(b.size, [2.9, 0.4, 0.6]);
+        }
+        let planks = EnvLayout::load("planks").unwrap();
+        assert_eq!(planks.planks.len(), 9);
+        assert!(
+            planks
+                .planks
+                .iter()
+                .all(|p| (p.size[2] - 0.05).abs() < 1e-6)
+        );
+        assert_eq!(
+            (planks.stones.clone(), planks.blocks.clone()),
+            (train.stones, train.blocks)
+        );
+    }
+
+    #[test]
+    fn unknown_name_lists_the_known_ones() {
+        let e = EnvLayout::load("moon").unwrap_err().to_string();
+        assert!(
+            e.contains("\"moon\"") && e.contains("train") && e.contains("planks"),
+            "{e}"
+        );
+    }
+
+    fn train_text() -> String {
+        BUILTIN[0].1.to_owned()
+    }
+
+    #[test]
+    fn malformed_files_name_the_offence() {
+        let no_target = train_text().replace("target = [-1.02, 3.5]", "");
+        let e = EnvLayout::parse(&no_target, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing field `target`"), "{e}");
+
+        let negative =
+            train_text().replacen("size = [2.9, 0.4, 0.6]", "size = [2.9, -0.4, 0.6]", 1);
+        let e = EnvLayout::parse(&negative, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("blocks[0].size = -0.4: must be positive"), "{e}");
+
+        let typo = train_text().replacen("[arena]", "[arena]\nwidth = 3", 1);
+        let e = EnvLayout::parse(&typo, "t", None).unwrap_err().to_string();
+        assert!(e.contains("unknown field `width`"), "{e}");
+    }
+
+    #[test]
+    fn start_or_target_inside_an_obstacle_is_refused() {
+        let l = EnvLayout::load("train").unwrap();
+        let b = l.blocks[0].centre;
+        let text = train_text().replace(
+            "target = [-1.02, 3.5]",
+            &format!("target = [{}, {}]", b[0], b[1]),
+        );
+        let e = EnvLayout::parse(&text, "t", None).unwrap_err().to_string();
+        assert!(
+            e.contains("target at") && e.contains("inside threatening obstacle 5"),
+            "{e}"
+        );
+
+        let s = l.stones[2].centre;
+        let start = format!("xy = [{}, {}]", l.start.xy[0], l.start.xy[1]);
+        let text = train_text().replace(&start, &format!("xy = [{}, {}]", s[0] + 0.2, s[1]));
+        let e = EnvLayout::parse(&text, "t", None).unwrap_err().to_string();
+        assert!(
+            e.contains("start at") && e.contains("threatening obstacle 2"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn too_many_obstacles_is_refused() {
+        let extra = "\n[[blocks]]\ncentre = [2.0, -1.0]\nsize = [0.5, 0.5, 0.5]\n";
+        let e = EnvLayout::parse(&(train_text() + extra), "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("5 stones and 3 blocks"), "{e}");
+    }
+
+    #[test]
+    fn footprint_distance() {
+        let square = Footprint::hull(vec![
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [1.0, 1.0],
+            [0.0, 1.0],
+            [0.5, 0.5],
+        ]);
+        assert_eq!(square.vertices.len(), 4);
+        assert_eq!(square.distance(0.5, 0.5), 0.0);
+        assert!((square.distance(2.0, 0.5) - 1.0).abs() < 1e-6);
+        assert!((square.distance(2.0, 2.0) - 2f32.sqrt()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn sampled_targets_are_never_inside_or_near_an_obstacle() {
+        for env in ["train", "planks"] {
+            let layout = EnvLayout::load(env).unwrap();
+            let sampler = TargetSampler::new(&layout);
+            let footprints = layout.footprints();
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            for _ in 0..5000 {
+                let [x, y] = sampler.sample(&mut rng).unwrap();
+                assert!(layout.arena.margin(x, y) >= layout.edge_margin_m);
+                for f in &footprints {
+                    assert!(
+                        f.distance(x, y) >= layout.obstacle_clearance_m,
+                        "({x}, {y}) near {f:?}"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,240 @@
+//! The versioned wire codec.
+//!
+//! Every message is `[format version: u16 LE][message kind: u8][bincode 2 payload]`. Decoding
+//! checks the size limit before anything else, then the version and the kind, then decodes, then
+//! refuses trailing bytes, then validates the message (lengths, finiteness, ranges). Every failure
+//! is a typed [`DecodeError`]; nothing panics on hostile input.
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
+use crate::layout::{ACTION_DIM, OBS_DIM};
+
+/// The wire format version this build speaks. Bump it on any change to a message's layout.
+pub const FORMAT_VERSION: u16 = 1;
+/// Bytes before the payload: the format version and the message kind.
+pub const HEADER_LEN: usize = 3;
+
+/// What a message is; the byte after the format version.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum MessageKind {
+    Episode = 1,
+}
+
+impl MessageKind {
+    fn from_byte(b: u8) -> Option<Self> {
+        match b {
+            1 => Some(Self::Episode),
+            _ => None,
+        }
+    }
+}
+
+/// A message that can cross the wire.
+pub trait Message: Serialize + DeserializeOwned {
+    const KIND: MessageKind;
+    /// Largest encoded size accepted, header included.
+    const MAX_BYTES: usize;
+    type Invalid: std::error::Error + Into<DecodeError>;
+    /// Checks the decoded message for what the type system cannot.
+    fn validate(&self) -> Result<(), Self::Invalid>;
+}
+
+impl Message for Episode {
+    const KIND: MessageKind = MessageKind::Episode;
+    // The longest valid episode, with room for names and per-step flags.
+    const MAX_BYTES: usize =
+        HEADER_LEN + 4096 + MAX_EPISODE_STEPS * (4 * (OBS_DIM + ACTION_DIM + 1) + 4) + 4 * OBS_DIM;
+    type Invalid = EpisodeError;
+    fn validate(&self) -> Result<(), EpisodeError> {
+        Episode::validate(self)
+    }
+}
+
+/// Why bytes were not accepted as a message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("message truncated: {len} bytes")]
+    Truncated { len: usize },
+    #[error("message is {len} bytes, over the limit of {limit}")]
+    Oversize { len: usize, limit: usize },
+    #[error("message format version {found}, this build speaks {expected}")]
+    Version { found: u16, expected: u16 },
+    #[error("message kind {found}, expected {expected:?}")]
+    Kind { found: u8, expected: MessageKind },
+    #[error("message payload malformed: {0}")]
+    Malformed(String),
+    #[error("message has {extra} bytes after its payload")]
+    TrailingBytes { extra: usize },
+    #[error("invalid episode: {0}")]
+    Episode(#[from] EpisodeError),
+}
+
+fn bincode_config() -> impl bincode::config::Config {
+    // The limit bounds what a length prefix can make the decoder allocate.
+    bincode::config::standard().with_limit::<{ 64 << 20 }>()
+}
+
+/// Encodes a message with its header. Encoding a value that fails its own validation is allowed
+/// (tests build bad messages this way); the receiver refuses it.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    let mut out = Vec::with_capacity(1024);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.push(M::KIND as u8);
+    bincode::serde::encode_into_std_write(message, &mut out, bincode_config())
+        .expect("encoding into a Vec cannot fail");
+    out
+}
+
+/// Decodes and validates a message.
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    if bytes.len() > M::MAX_BYTES {
+        return Err(DecodeError::Oversize {
+            len: bytes.len(),
+            limit: M::MAX_BYTES,
+        });
+    }
+    if bytes.len() < HEADER_LEN {
+        return Err(DecodeError::Truncated { len: bytes.len() });
+    }
+    let version = u16::from_le_bytes([bytes[0], bytes[1]]);
+    if version != FORMAT_VERSION {
+        return Err(DecodeError::Version {
+            found: version,
+            expected: FORMAT_VERSION,
+        });
+    }
+    if MessageKind::from_byte(bytes[2]) != Some(M::KIND) {
+        return Err(DecodeError::Kind {
+            found: bytes[2],
+            expected: M::KIND,
+        });
+    }
+    let payload = &bytes[HEADER_LEN..];
+    let (message, used): (M, usize) = bincode::serde::decode_from_slice(payload, bincode_config())
+        .map_err(|e| match e {
+            bincode::error::DecodeError::UnexpectedEnd { .. } => {
+                DecodeError::Truncated { len: bytes.len() }
+            }
+            other => DecodeError::Malformed(other.to_string()),
+        })?;
+    if used != payload.len() {
+        return Err(DecodeError::TrailingBytes {
+            extra: payload.len() - used,
+        });
+    }
+    message.validate().map_err(Into::into)?;
+    Ok(message)
+}
+
+/// The format version of an encoded message, if it has a header; lets a receiver count
+/// messages of another version apart from garbage.
+pub fn peek_version(bytes: &[u8]) -> Option<u16> {
+    (bytes.len() >= 2).then(|| u16::from_le_bytes([bytes[0], bytes[1]]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::tests::sample_episode;
+
+    #[test]
+    fn round_trip_is_exact() {
+        let e = sample_episode(500);
+        let bytes = encode(&e);
+        assert_eq!(decode::<Episode>(&bytes).unwrap(), e);
+        assert_eq!(peek_version(&bytes), Some(FORMAT_VERSION));
+    }
+
+    #[test]
+    fn every_prefix_is_refused_as_truncated() {
+        let bytes = encode(&sample_episode(3));
+        for len in 0..bytes.len() {
+            match decode::<Episode>(&bytes[..len]) {
+                Err(DecodeError::Truncated { .. }) => {}
+                other => panic!("prefix of {len} bytes gave {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn wrong_version_and_kind_are_named() {
+        let mut bytes = encode(&sample_episode(3));
+        bytes[0] = 9;
+        assert_eq!(
+            decode::<Episode>(&bytes),
+            Err(DecodeError::Version {
+                found: 9,
+                expected: FORMAT_VERSION
+            })
+        );
+        let mut bytes = encode(&sample_episode(3));
+        bytes[2] = 77;
+        assert!(matches!(
+            decode::<Episode>(&bytes),
+            Err(DecodeError::Kind { found: 77, .. })
+        ));
+    }
+
+    #[test]
+    fn wrong_lengths_are_refused() {
+        let mut e = sample_episode(3);
+        e.actions.truncate(20);
+        let err = decode::<Episode>(&encode(&e)).unwrap_err();
+        assert_eq!(
+            err,
+            DecodeError::Episode(EpisodeError::Length {
+                field: "actions",
+                expected: 36,
+                found: 20
+            })
+        );
+        assert!(err.to_string().contains("actions"), "{err}");
+    }
+
+    #[test]
+    fn nan_is_refused_with_its_place() {
+        let mut e = sample_episode(3);
+        e.obs[60] = f32::NAN;
+        match decode::<Episode>(&encode(&e)) {
+            Err(DecodeError::Episode(EpisodeError::NonFinite {
+                field: "obs",
+                index: 60,
+                ..
+            })) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn oversize_is_refused_before_decoding() {
+        let bytes = vec![0u8; Episode::MAX_BYTES + 1];
+        assert!(matches!(
+            decode::<Episode>(&bytes),
+            Err(DecodeError::Oversize { .. })
+        ));
+        // A valid message over the step limit is refused too, by validation.
+        let e = sample_episode(MAX_EPISODE_STEPS + 1);
+        let bytes = encode(&e);
+        assert!(bytes.len() <= Episode::MAX_BYTES);
+        assert!(matches!(
+            decode::<Episode>(&bytes),
+            Err(DecodeError::Episode(EpisodeError::TooLong { .. }))
+        ));
+    }
+
+    #[test]
+    fn trailing_bytes_and_garbage_are_refused() {
+        let mut bytes = encode(&sample_episode(2));
+        bytes.push(0);
+        assert_eq!(
+            decode::<Episode>(&bytes),
+            Err(DecodeError::TrailingBytes { extra: 1 })
+        );
+        let mut garbage = encode(&sample_episode(2))[..HEADER_LEN].to_vec();
+        garbage.extend([0xff; 64]);
+        assert!(decode::<Episode>(&garbage).is_err());
+    }
+}

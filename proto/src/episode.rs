@@ -1,0 +1,266 @@
+//! The episode message: one finished rollout, published once by its actor.
+
+use serde::{Deserialize, Serialize};
+
+use crate::layout::{ACTION_DIM, GOAL_DIM, OBS_DIM, Obs};
+use crate::reward::StepFlags;
+
+/// Longest episode a message may carry, in env steps (the paper's episodes have 500).
+pub const MAX_EPISODE_STEPS: usize = 10_000;
+/// Longest run id, environment id or other name carried in a message, in bytes.
+pub const MAX_NAME_LEN: usize = 128;
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Outcome {
+    /// The body centre came within the success radius of the goal (terminal).
+    Reached,
+    /// A foot tip left the arena (terminal).
+    OutOfBounds,
+    /// The step limit ended the episode; not a terminal state.
+    Truncated,
+}
+
+/// One finished episode of T env steps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    pub run_id: String,
+    pub actor_id: u32,
+    pub episode_id: u64,
+    /// Version of the policy that chose the actions (0: random actions of the warm-up).
+    pub policy_version: u64,
+    /// Name of the environment layout, e.g. `train`.
+    pub env_id: String,
+    /// The goal the episode was run for.
+    pub goal: [f32; GOAL_DIM],
+    /// The T + 1 observations, `OBS_DIM` floats each, made for `goal`.
+    pub obs: Vec<f32>,
+    /// The T actions, `ACTION_DIM` floats each, in [-1, 1].
+    pub actions: Vec<f32>,
+    /// Per step: R1 + R2 + R3 + R6, the goal-independent part of the reward.
+    pub goal_free_rewards: Vec<f32>,
+    /// Per step: the events the reward and terminal flag depend on.
+    pub flags: Vec<StepFlags>,
+    pub outcome: Outcome,
+}
+
+/// Why an episode is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EpisodeError {
+    #[error("episode has no steps")]
+    Empty,
+    #[error("episode has {steps} steps, more than the limit of {limit}")]
+    TooLong { steps: usize, limit: usize },
+    #[error("episode field {field} has {found} values, expected {expected}")]
+    Length {
+        field: &'static str,
+        expected: usize,
+        found: usize,
+    },
+    #[error("episode field {field} has a non-finite value {value} at index {index}")]
+    NonFinite {
+        field: &'static str,
+        index: usize,
+        value: f32,
+    },
+    #[error("episode action {index} is {value}, outside [-1, 1]")]
+    ActionRange { index: usize, value: f32 },
+    #[error("episode {field} is {len} bytes long, more than {MAX_NAME_LEN}")]
+    NameTooLong { field: &'static str, len: usize },
+    #[error("episode step {step} has {legs} legs on the ground; the robot has 12")]
+    LegCount { step: usize, legs: u8 },
+    #[error("episode step {step} is out of bounds but is not the last step {last}")]
+    EarlyTerminal { step: usize, last: usize },
+    #[error(
+        "episode outcome {outcome:?} contradicts its last step (out of bounds: {out_of_bounds})"
+    )]
+    Outcome {
+        outcome: Outcome,
+        out_of_bounds: bool,
+    },
+}
+
+impl Episode {
+    /// Env steps in the episode (T).
+    pub fn steps(&self) -> usize {
+        self.goal_free_rewards.len()
+    }
+
+    /// Observation `t` of the T + 1 (panics if `t > T`; call on a validated episode).
+    pub fn obs(&self, t: usize) -> &Obs {
+        self.obs[t * OBS_DIM..(t + 1) * OBS_DIM]
+            .try_into()
+            .expect("slice of OBS_DIM floats")
+    }
+
+    /// Action `t` of the T.
+    pub fn action(&self, t: usize) -> &[f32; ACTION_DIM] {
+        self.actions[t * ACTION_DIM..(t + 1) * ACTION_DIM]
+            .try_into()
+            .expect("slice of ACTION_DIM floats")
+    }
+
+    /// Checks lengths, finiteness, ranges and that the flags agree with the outcome.
+    pub fn validate(&self) -> Result<(), EpisodeError> {
+        let t = self.steps();
+        if t == 0 {
+            return Err(EpisodeError::Empty);
+        }
+        if t > MAX_EPISODE_STEPS {
+            return Err(EpisodeError::TooLong {
+                steps: t,
+                limit: MAX_EPISODE_STEPS,
+            });
+        }
+        for (field, len) in [("run_id", self.run_id.len()), ("env_id", self.env_id.len())] {
+            if len > MAX_NAME_LEN {
+                return Err(EpisodeError::NameTooLong { field, len });
+            }
+        }
+        let lengths = [
+            ("obs", (t + 1) * OBS_DIM, self.obs.len()),
+            ("actions", t * ACTION_DIM, self.actions.len()),
+            ("flags", t, self.flags.len()),
+        ];
+        for (field, expected, found) in lengths {
+            if expected != found {
+                return Err(EpisodeError::Length {
+                    field,
+                    expected,
+                    found,
+                });
+            }
+        }
+        let floats: [(&'static str, &[f32]); 4] = [
+            ("goal", &self.goal),
+            ("obs", &self.obs),
+            ("actions", &self.actions),
+            ("goal_free_rewards", &self.goal_free_rewards),
+        ];
+        for (field, values) in floats {
+            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(EpisodeError::NonFinite {
+                    field,
+                    index,
+                    value,
+                });
+            }
+        }
+        if let Some((index, &value)) = self.actions.iter().enumerate().find(|(_, a)| a.abs() > 1.0)
+        {
+            return Err(EpisodeError::ActionRange { index, value });
+        }
+        let last = t - 1;
+        for (step, f) in self.flags.iter().enumerate() {
+            if f.legs_on_ground as usize > crate::layout::LEGS {
+                return Err(EpisodeError::LegCount {
+                    step,
+                    legs: f.legs_on_ground,
+                });
+            }
+            if f.out_of_bounds && step != last {
+                return Err(EpisodeError::EarlyTerminal { step, last });
+            }
+        }
+        let out_of_bounds = self.flags[last].out_of_bounds;
+        if out_of_bounds != (self.outcome == Outcome::OutOfBounds) {
+            return Err(EpisodeError::Outcome {
+                outcome: self.outcome,
+                out_of_bounds,
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A valid episode of `t` steps with recognisable values.
+    pub(crate) fn sample_episode(t: usize) -> Episode {
+        Episode {
+            run_id: "run-1".into(),
+            actor_id: 3,
+            episode_id: 42,
+            policy_version: 7,
+            env_id: "train".into(),
+            goal: [-1.02, 3.5],
+            obs: (0..(t + 1) * OBS_DIM).map(|i| i as f32 * 1e-3).collect(),
+            actions: (0..t * ACTION_DIM)
+                .map(|i| ((i % 21) as f32 - 10.0) / 10.0)
+                .collect(),
+            goal_free_rewards: (0..t).map(|i| -(i as f32)).collect(),
+            flags: (0..t)
+                .map(|i| StepFlags {
+                    out_of_bounds: false,
+                    collision: i % 5 == 0,
+                    legs_on_ground: 3,
+                })
+                .collect(),
+            outcome: Outcome::Truncated,
+        }
+    }
+
+    #[test]
+    fn a_sample_episode_is_valid() {
+        sample_episode(5).validate().unwrap();
+    }
+
+    #[test]
+    fn each_defect_gets_its_own_error() {
+        let mut e = sample_episode(4);
+        e.obs.pop();
+        assert!(matches!(
+            e.validate(),
+            Err(EpisodeError::Length { field: "obs", .. })
+        ));
+
+        let mut e = sample_episode(4);
+        e.actions[7] = f32::INFINITY;
+        assert!(matches!(
+            e.validate(),
+            Err(EpisodeError::NonFinite {
+                field: "actions",
+                index: 7,
+                ..
+            })
+        ));
+
+        let mut e = sample_episode(4);
+        e.actions[2] = 1.5;
+        assert_eq!(
+            e.validate(),
+            Err(EpisodeError::ActionRange {
+                index: 2,
+                value: 1.5
+            })
+        );
+
+        let mut e = sample_episode(4);
+        e.flags[1].out_of_bounds = true;
+        assert_eq!(
+            e.validate(),
+            Err(EpisodeError::EarlyTerminal { step: 1, last: 3 })
+        );
+
+        let mut e = sample_episode(4);
+        e.outcome = Outcome::OutOfBounds;
+        assert!(matches!(e.validate(), Err(EpisodeError::Outcome { .. })));
+
+        let mut e = sample_episode(4);
+        e.flags[0].legs_on_ground = 13;
+        assert!(matches!(
+            e.validate(),
+            Err(EpisodeError::LegCount { step: 0, legs: 13 })
+        ));
+
+        let e = Episode {
+            goal_free_rewards: vec![],
+            flags: vec![],
+            actions: vec![],
+            ..sample_episode(1)
+        };
+        assert_eq!(e.validate(), Err(EpisodeError::Empty));
+    }
+}

@@ -1,0 +1,17 @@
+//! The contract between lalb processes: the observation and action layouts, the reward and the
+//! goal relabelling it implies, the messages that cross the wire and their versioned codec.
+//!
+//! Every process links this crate, so an actor, the replay server and the learner agree on what
+//! a transition means by construction.
+
+pub mod codec;
+pub mod episode;
+pub mod layout;
+pub mod reward;
+
+pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode};
+pub use episode::{Episode, EpisodeError, Outcome};
+pub use layout::{
+    ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
+};
+pub use reward::{GoalFreeTerms, GoalTerms, Relabelled, RewardParams, StepFlags, relabel};

@@ -1,0 +1,104 @@
+//! `lalb bench`: throughput measured by the system itself, on this machine.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use lalb_actor::controller::{Controller, ControllerKind};
+use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
+use serde::Serialize;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// What to measure.
+    target: BenchTarget,
+    /// Environment for `sim`: a built-in layout or a layout file.
+    #[arg(long, default_value = "train")]
+    env: String,
+    /// Env steps to time for `sim` (after a warm-up of a tenth as many).
+    #[arg(long, default_value_t = 20_000)]
+    steps: u32,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BenchTarget {
+    /// RL env steps per second on one core, random leg commands every env step.
+    Sim,
+}
+
+#[derive(Serialize)]
+struct SimBench {
+    env: String,
+    env_steps: u32,
+    env_steps_per_s: f64,
+    physics_steps_per_s: f64,
+    env_step_s: f32,
+    physics_dt_s: f32,
+    substeps: u32,
+    solver_iterations: usize,
+    episodes: u32,
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    match args.target {
+        BenchTarget::Sim => bench_sim(&args),
+    }
+}
+
+/// Random actions in episodes of the configured length: the warm-up's workload, including resets.
+fn bench_sim(args: &BenchArgs) -> Result<()> {
+    let layout = EnvLayout::load(&args.env)?;
+    let cfg = SimConfig::default();
+    let mut sim = Sim::new(cfg.clone(), layout.clone())?;
+    let mut controller = Controller::new(ControllerKind::Random, 1);
+    let mut episodes = 0;
+    let mut run = |steps: u32, sim: &mut Sim| -> Result<f64> {
+        let t0 = Instant::now();
+        let mut done = 0;
+        while done < steps {
+            sim.reset(layout.target, episodes as u64)?;
+            episodes += 1;
+            loop {
+                let a = controller.act(sim);
+                let s = sim.step(&a)?;
+                done += 1;
+                if s.terminal || s.truncated || done >= steps {
+                    break;
+                }
+            }
+        }
+        Ok(t0.elapsed().as_secs_f64())
+    };
+    run(args.steps / 10 + 1, &mut sim)?;
+    let seconds = run(args.steps, &mut sim)?;
+    let rate = args.steps as f64 / seconds;
+    let b = SimBench {
+        env: layout.name,
+        env_steps: args.steps,
+        env_steps_per_s: rate,
+        physics_steps_per_s: rate * cfg.physics.substeps as f64,
+        env_step_s: cfg.env_step_s(),
+        physics_dt_s: cfg.physics.dt_s,
+        substeps: cfg.physics.substeps,
+        solver_iterations: cfg.physics.solver_iterations,
+        episodes,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&b)?);
+    } else {
+        println!(
+            "sim ({}): {:.0} env steps/s on one core ({:.0} physics steps/s; env step {:.4} s = {} × {:.5} s, {} solver iterations)",
+            b.env,
+            b.env_steps_per_s,
+            b.physics_steps_per_s,
+            b.env_step_s,
+            b.substeps,
+            b.physics_dt_s,
+            b.solver_iterations
+        );
+    }
+    Ok(())
+}
