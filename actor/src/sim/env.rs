@@ -632,8 +632,10 @@ mod tests {
         );
 
         let s = l.stones[2].centre;
-        let start = format!("xy = [{}, {}]", l.start.xy[0], l.start.xy[1]);
-        let text = train_text().replace(&start, &format!("xy = [{}, {}]", s[0] + 0.2, s[1]));
+        let text = train_text().replace(
+            "xy = [0.0, 0.0]",
+            &format!("xy = [{}, {}]", s[0] + 0.2, s[1]),
+        );
         let e = EnvLayout::parse(&text, "t", None).unwrap_err().to_string();
         assert!(
             e.contains("start at") && e.contains("threatening obstacle 2"),

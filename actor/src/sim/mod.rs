@@ -2,7 +2,7 @@
 //! observation (eqs. 12–19), reward terms R1..R6 (section 4) and terminal flags.
 //!
 //! One env step holds an action for `physics.substeps` physics steps of `physics.dt_s` each
-//! (default 4 × 1/96 s = 1/24 s, the reference robot's control interval).
+//! (default 3 × 1/72 s = 1/24 s, the reference robot's control interval).
 
 pub mod env;
 pub mod robot;
@@ -22,15 +22,32 @@ pub use env::{EnvLayout, LayoutError, TargetSampler};
 pub use robot::{Part, RobotConfig, RobotHandles};
 
 /// How the physics is stepped.
+///
+/// Chosen for speed without failing the stability checks (rest steady to 1 cm, joints within
+/// 5 mm of their travel under random commands), measured with `lalb bench sim` and the sweep in
+/// ARCHITECTURE.md: impulse joints (multibody joints were 8x slower in the prototype), 1/72 s
+/// physics steps, 5 solver iterations of 2 PGS sweeps each, joints warm-started. With 4 iterations
+/// of 1 sweep (rapier's default) the 40:1 mass ratio of body to leg segment left the joint limits
+/// 1–1.5 cm soft and the resting body bobbing by 1 cm.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PhysicsConfig {
-    /// Physics time step, s.
+    /// Physics time step, s (default 1/72).
     pub dt_s: f32,
-    /// Physics steps per env step; the control interval is `dt_s × substeps`.
+    /// Physics steps per env step; the control interval is `dt_s × substeps` (default 3, so an
+    /// env step is 1/24 s, the reference robot's control interval).
     pub substeps: u32,
     /// Constraint-solver iterations per physics step (rapier's `num_solver_iterations`).
     pub solver_iterations: usize,
+    /// Inner PGS sweeps per solver iteration (rapier's `num_internal_pgs_iterations`): a second
+    /// sweep is cheaper than a second iteration and stiffens the leg chains as much.
+    pub pgs_iterations: usize,
+    /// Position-correction iterations per solver iteration (rapier's
+    /// `num_internal_stabilization_iterations`).
+    pub stabilization_iterations: usize,
+    /// Warm-start the joint constraints with the previous step's impulses (rapier's
+    /// `warmstart_joints`): better convergence of the stiff leg chains at no cost.
+    pub warmstart_joints: bool,
     /// Gravity, m/s², pointing down −z.
     pub gravity_m_per_s2: f32,
 }
@@ -38,9 +55,12 @@ pub struct PhysicsConfig {
 impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
-            dt_s: 1.0 / 96.0,
-            substeps: 4,
-            solver_iterations: 4,
+            dt_s: 1.0 / 72.0,
+            substeps: 3,
+            solver_iterations: 5,
+            pgs_iterations: 2,
+            stabilization_iterations: 1,
+            warmstart_joints: true,
             gravity_m_per_s2: 9.81,
         }
     }
@@ -125,6 +145,13 @@ impl SimConfig {
         if p.solver_iterations == 0 {
             return Err(bad(
                 "physics.solver_iterations",
+                "0".into(),
+                "must be at least 1",
+            ));
+        }
+        if p.pgs_iterations == 0 {
+            return Err(bad(
+                "physics.pgs_iterations",
                 "0".into(),
                 "must be at least 1",
             ));
@@ -316,6 +343,9 @@ impl Sim {
         let mut params = IntegrationParameters::default();
         params.dt = cfg.physics.dt_s;
         params.num_solver_iterations = cfg.physics.solver_iterations;
+        params.num_internal_pgs_iterations = cfg.physics.pgs_iterations;
+        params.warmstart_joints = cfg.physics.warmstart_joints;
+        params.num_internal_stabilization_iterations = cfg.physics.stabilization_iterations;
         let gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_per_s2);
         Ok(Self {
             obstacle_centroids: layout.obstacle_centroids(),

@@ -37,7 +37,10 @@ pub struct RobotConfig {
     /// driven at full force most of the way; stiffer gains made the light segments chatter in
     /// the MuJoCo reference (ROBOT.md: kp 1000 cured it there).
     pub stiffness_n_per_m: f32,
-    /// Position-servo damping, N·s/m (ROBOT.md: kv 20 in the MuJoCo reference).
+    /// Position-servo damping, N·s/m. 100 (not the MuJoCo reference's 20): a free stroke then
+    /// moves at most about stiffness × travel / damping = 1 m/s, a plausible speed for a
+    /// belt-driven telescopic leg, and the light segments cannot chatter — with 20 they reached
+    /// 4–5 m/s, overran their limits by 1.5 cm and the resting body bobbed.
     pub damping_n_s_per_m: f32,
     /// Sliding friction coefficient of every surface (paper, Table 2: sliding friction;
     /// ROBOT.md: 1.0).
@@ -62,7 +65,7 @@ impl Default for RobotConfig {
             travel_m: 0.10,
             max_force_n: 30.0,
             stiffness_n_per_m: 1000.0,
-            damping_n_s_per_m: 20.0,
+            damping_n_s_per_m: 100.0,
             friction: 1.0,
             start_extension_m: 0.05,
             start_drop_m: 0.005,
