@@ -18,6 +18,9 @@ pub struct BenchArgs {
     /// Env steps to time for `sim` (after a warm-up of a tenth as many).
     #[arg(long, default_value_t = 20_000)]
     steps: u32,
+    /// Simulator config for `sim` (TOML, the layout of configs/sim.toml).
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -50,8 +53,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
 /// Random actions in episodes of the configured length: the warm-up's workload, including resets.
 fn bench_sim(args: &BenchArgs) -> Result<()> {
+    if args.steps == 0 {
+        anyhow::bail!("--steps 0: nothing to time");
+    }
     let layout = EnvLayout::load(&args.env)?;
-    let cfg = SimConfig::default();
+    let cfg: SimConfig = crate::sim_cmd::load_sim_config(args.config.as_deref())?;
     let mut sim = Sim::new(cfg.clone(), layout.clone())?;
     let mut controller = Controller::new(ControllerKind::Random, 1);
     let mut episodes = 0;

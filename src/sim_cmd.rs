@@ -30,9 +30,24 @@ pub struct SimArgs {
     /// Write a top view of the arena and the robot's path to this .svg or .png file.
     #[arg(long)]
     render: Option<PathBuf>,
+    /// Simulator config (TOML, the layout of configs/sim.toml); default: the built-in defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Print one JSON object instead of the text summary.
     #[arg(long)]
     json: bool,
+}
+
+/// The simulator config from a file, or the defaults.
+pub fn load_sim_config(path: Option<&std::path::Path>) -> Result<SimConfig> {
+    match path {
+        None => Ok(SimConfig::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading config {}", p.display()))?;
+            Ok(SimConfig::from_toml(&text, &p.display().to_string())?)
+        }
+    }
 }
 
 pub fn parse_goal(s: &str) -> Result<Goal, String> {

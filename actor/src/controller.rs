@@ -30,14 +30,14 @@ impl std::str::FromStr for ControllerKind {
 /// A controller: chooses the next action from the simulator's state.
 pub enum Controller {
     /// A new uniform draw in [-1, 1] for every leg at every env step.
-    Random(ChaCha8Rng),
+    Random(Box<ChaCha8Rng>),
     Gait(Gait),
 }
 
 impl Controller {
     pub fn new(kind: ControllerKind, seed: u64) -> Self {
         match kind {
-            ControllerKind::Random => Self::Random(ChaCha8Rng::seed_from_u64(seed)),
+            ControllerKind::Random => Self::Random(Box::new(ChaCha8Rng::seed_from_u64(seed))),
             ControllerKind::Gait => Self::Gait(Gait::default()),
         }
     }
@@ -73,12 +73,50 @@ impl Default for Gait {
 }
 
 impl Gait {
-    /// The action that rolls the robot toward `goal`.
+    /// The action that rolls the robot toward `goal`, steering around the threatening obstacles
+    /// (see [`Gait::heading`]).
     pub fn act(&self, sim: &Sim, goal: Goal) -> Action {
         let p = sim.body_position();
-        let (dx, dy) = (goal[0] - p[0], goal[1] - p[1]);
-        let n = (dx * dx + dy * dy).sqrt().max(1e-6);
-        self.act_towards(sim, [dx / n, dy / n])
+        self.act_towards(sim, self.heading(sim, [p[0], p[1]], goal))
+    }
+
+    /// The direction to roll from `p`: an artificial potential field, the idea behind the
+    /// paper's R3 and R4 — a unit pull toward the goal plus, from each obstacle footprint nearer
+    /// than `AVOID_M`, a push away from it that grows as `AVOID_M / d - 1`, with a sideways part
+    /// so the robot slides along a wall instead of stopping in front of it.
+    pub fn heading(&self, sim: &Sim, p: [f32; 2], goal: Goal) -> [f32; 2] {
+        const AVOID_M: f32 = 0.6;
+        let unit = |v: [f32; 2]| {
+            let n = (v[0] * v[0] + v[1] * v[1]).sqrt().max(1e-6);
+            [v[0] / n, v[1] / n]
+        };
+        let pull = unit([goal[0] - p[0], goal[1] - p[1]]);
+        let mut h = pull;
+        for f in sim.layout().footprints() {
+            let d = f.distance(p[0], p[1]).max(0.02);
+            if d >= AVOID_M {
+                continue;
+            }
+            // The outward normal of the footprint, by central differences of the distance.
+            let e = 1e-3;
+            let n = unit([
+                f.distance(p[0] + e, p[1]) - f.distance(p[0] - e, p[1]),
+                f.distance(p[0], p[1] + e) - f.distance(p[0], p[1] - e),
+            ]);
+            let w = AVOID_M / d - 1.0;
+            // Slide along the wall on the side the goal lies.
+            let side = if n[0] * pull[1] - n[1] * pull[0] > 0.0 {
+                1.0
+            } else {
+                -1.0
+            };
+            let tangent = [-n[1] * side, n[0] * side];
+            h = [
+                h[0] + w * (n[0] + tangent[0]),
+                h[1] + w * (n[1] + tangent[1]),
+            ];
+        }
+        unit(h)
     }
 
     /// The action that rolls the robot along the unit x–y direction `heading`.

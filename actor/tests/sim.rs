@@ -369,3 +369,22 @@ fn a_bad_config_is_refused_with_the_field() {
         .to_string();
     assert!(e.contains("physics.substeps"), "{e}");
 }
+
+#[test]
+fn the_gait_reaches_the_training_target_around_the_block() {
+    // The proof that the paper's task is physically possible: from the start, around block 0,
+    // to (-1.02, 3.5), for several start headings.
+    for env in ["train"] {
+        let mut sim = sim(env);
+        for seed in 0..4 {
+            let goal = sim.layout().target;
+            sim.reset(goal, seed).unwrap();
+            let s = gait_until(&mut sim, goal, 500, |s| s.reached);
+            assert!(
+                s.reached,
+                "{env}, seed {seed}: ended at {:?}",
+                sim.body_position()
+            );
+        }
+    }
+}

@@ -176,9 +176,45 @@ impl SimConfig {
         Ok(())
     }
 
+    /// Reads a config file (TOML, the layout of `configs/sim.toml`; absent fields keep their
+    /// defaults) and validates it.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, SimError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| SimError::Config {
+            field: origin.into(),
+            value: "(file)".into(),
+            reason: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// Simulated seconds per env step.
     pub fn env_step_s(&self) -> f32 {
         self.physics.dt_s * self.physics.substeps as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_documented_config_file_is_the_default() {
+        let text = include_str!("../../../configs/sim.toml");
+        let cfg = SimConfig::from_toml(text, "configs/sim.toml").unwrap();
+        assert_eq!(cfg, SimConfig::default());
+    }
+
+    #[test]
+    fn a_config_file_with_an_unknown_or_bad_field_is_refused() {
+        let e = SimConfig::from_toml("[robot]\nleg_count = 12\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field `leg_count`"), "{e}");
+        let e = SimConfig::from_toml("[physics]\ndt_s = 0.5\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("physics.dt_s = 0.5"), "{e}");
     }
 }
 
@@ -340,12 +376,14 @@ impl Sim {
                 fixed(&mut template, pose, collider)
             })
             .collect();
-        let mut params = IntegrationParameters::default();
-        params.dt = cfg.physics.dt_s;
-        params.num_solver_iterations = cfg.physics.solver_iterations;
-        params.num_internal_pgs_iterations = cfg.physics.pgs_iterations;
-        params.warmstart_joints = cfg.physics.warmstart_joints;
-        params.num_internal_stabilization_iterations = cfg.physics.stabilization_iterations;
+        let params = IntegrationParameters {
+            dt: cfg.physics.dt_s,
+            num_solver_iterations: cfg.physics.solver_iterations,
+            num_internal_pgs_iterations: cfg.physics.pgs_iterations,
+            num_internal_stabilization_iterations: cfg.physics.stabilization_iterations,
+            warmstart_joints: cfg.physics.warmstart_joints,
+            ..IntegrationParameters::default()
+        };
         let gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_per_s2);
         Ok(Self {
             obstacle_centroids: layout.obstacle_centroids(),

@@ -1,0 +1,144 @@
+//! The real `lalb` binary, as a user runs it.
+
+use std::process::{Command, Output};
+
+fn lalb(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .output()
+        .expect("run lalb")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn sim_json_reports_the_episode() {
+    let o = lalb(&[
+        "sim",
+        "--env",
+        "train",
+        "--controller",
+        "gait",
+        "--goal",
+        "0.6,-0.6",
+        "--steps",
+        "300",
+        "--seed",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for field in [
+        "distance_m",
+        "final_xy",
+        "reached",
+        "return",
+        "env_steps_per_s",
+        "non_finite",
+    ] {
+        assert!(v.get(field).is_some(), "missing {field} in {v}");
+    }
+    assert_eq!(v["reached"], true, "{v}");
+    assert_eq!(v["non_finite"], 0);
+    let final_xy: Vec<f64> = serde_json::from_value(v["final_xy"].clone()).unwrap();
+    assert!(((final_xy[0] - 0.6).powi(2) + (final_xy[1] + 0.6).powi(2)).sqrt() <= 0.15);
+    assert!(v["distance_m"].as_f64().unwrap() > 0.5);
+}
+
+#[test]
+fn sim_renders_a_top_view_in_both_formats() {
+    let dir = std::env::temp_dir().join(format!("lalb-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let svg = dir.join("path.svg");
+    let png = dir.join("path.png");
+    for out in [&svg, &png] {
+        let o = lalb(&[
+            "sim",
+            "--env",
+            "planks",
+            "--controller",
+            "random",
+            "--steps",
+            "50",
+            "--render",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("top view written"));
+    }
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.starts_with("<svg") && text.contains("<polyline"),
+        "{text}"
+    );
+    // 9 planks + 7 obstacle footprints + the arena.
+    assert_eq!(text.matches("<polygon").count(), 17);
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_input_gets_a_clear_error_naming_the_value() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["sim", "--env", "moon"], "unknown environment \"moon\""),
+        (
+            &["sim", "--goal", "1,abc"],
+            "\"abc\" is not a finite number",
+        ),
+        (
+            &["sim", "--goal", "9,9"],
+            "goal (9, 9) is outside the arena",
+        ),
+        (
+            &["sim", "--controller", "dance"],
+            "unknown controller \"dance\"",
+        ),
+        (
+            &["sim", "--env", "/nonexistent/layout.toml"],
+            "cannot read environment file /nonexistent/layout.toml",
+        ),
+        (
+            &["sim", "--render", "/tmp/x.bmp", "--steps", "2"],
+            "must end in .svg or .png",
+        ),
+        (&["bench", "sim", "--steps", "0"], "--steps 0"),
+    ];
+    for (args, expected) in cases {
+        let o = lalb(args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr(&o).contains(expected), "{args:?}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn a_malformed_layout_file_is_refused_with_the_field() {
+    let dir = std::env::temp_dir().join(format!("lalb-layout-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bad.toml");
+    std::fs::write(
+        &file,
+        "extends = \"train\"\n[[planks]]\ncentre = [0.0, -0.8]\nsize = [1.0, 0.2, -0.05]\n",
+    )
+    .unwrap();
+    let o = lalb(&["sim", "--env", file.to_str().unwrap(), "--steps", "2"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("planks[0].size = -0.05: must be positive"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bench_sim_reports_env_steps_per_second() {
+    let o = lalb(&["bench", "sim", "--steps", "300", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["env_step_s"].as_f64().unwrap() as f32, 1.0 / 24.0);
+}
