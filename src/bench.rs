@@ -43,6 +43,29 @@ struct SimBench {
     substeps: u32,
     solver_iterations: usize,
     episodes: u32,
+    /// Worst distance of any joint beyond its travel during the timed steps, m.
+    max_joint_overrun_m: f32,
+    /// Fastest joint during the timed steps, m/s.
+    max_joint_speed_m_per_s: f32,
+    /// Range of the body height over 9 s of the all-zero action, after 1 s to settle, m.
+    rest_height_range_m: f32,
+}
+
+/// How much the resting body moves: the all-zero action for 10 s, the last 9 s measured.
+fn rest_height_range(sim: &mut Sim, goal: lalb_proto::Goal) -> Result<f32> {
+    sim.reset(goal, 0)?;
+    let steps = (10.0 / sim.config().env_step_s()).round() as usize;
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for i in 0..steps {
+        if sim.step(&[0.0; lalb_proto::ACTION_DIM])?.truncated {
+            sim.reset(goal, 0)?;
+        }
+        if i >= steps / 10 {
+            let z = sim.body_position()[2];
+            (lo, hi) = (lo.min(z), hi.max(z));
+        }
+    }
+    Ok(hi - lo)
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -61,6 +84,7 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
     let mut sim = Sim::new(cfg.clone(), layout.clone())?;
     let mut controller = Controller::new(ControllerKind::Random, 1);
     let mut episodes = 0;
+    let (mut overrun, mut speed) = (0.0f32, 0.0f32);
     let mut run = |steps: u32, sim: &mut Sim| -> Result<f64> {
         let t0 = Instant::now();
         let mut done = 0;
@@ -71,6 +95,8 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
                 let a = controller.act(sim);
                 let s = sim.step(&a)?;
                 done += 1;
+                overrun = overrun.max(s.info.max_joint_overrun_m);
+                speed = speed.max(s.info.max_joint_speed_m_per_s);
                 if s.terminal || s.truncated || done >= steps {
                     break;
                 }
@@ -81,6 +107,7 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
     run(args.steps / 10 + 1, &mut sim)?;
     let seconds = run(args.steps, &mut sim)?;
     let rate = args.steps as f64 / seconds;
+    let rest_height_range_m = rest_height_range(&mut sim, layout.target)?;
     let b = SimBench {
         env: layout.name,
         env_steps: args.steps,
@@ -91,6 +118,9 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
         substeps: cfg.physics.substeps,
         solver_iterations: cfg.physics.solver_iterations,
         episodes,
+        max_joint_overrun_m: overrun,
+        max_joint_speed_m_per_s: speed,
+        rest_height_range_m,
     };
     if args.json {
         println!("{}", serde_json::to_string(&b)?);
@@ -104,6 +134,12 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
             b.substeps,
             b.physics_dt_s,
             b.solver_iterations
+        );
+        println!(
+            "stability: joints at most {:.1} mm beyond their travel, fastest joint {:.2} m/s, resting body height range {:.1} mm",
+            b.max_joint_overrun_m * 1e3,
+            b.max_joint_speed_m_per_s,
+            b.rest_height_range_m * 1e3
         );
     }
     Ok(())
