@@ -113,7 +113,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     }
     let cfg = SimConfig {
         max_env_steps: args.steps,
-        ..SimConfig::default()
+        ..load_sim_config(args.config.as_deref())?
     };
     let env_step_s = cfg.env_step_s();
     let mut sim = Sim::new(cfg, layout.clone())?;

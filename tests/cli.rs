@@ -106,6 +106,14 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             "must end in .svg or .png",
         ),
         (&["bench", "sim", "--steps", "0"], "--steps 0"),
+        (
+            &["sim", "--config", "/nonexistent/sim.toml"],
+            "reading config /nonexistent/sim.toml",
+        ),
+        (
+            &["bench", "sim", "--config", "/nonexistent/sim.toml"],
+            "reading config /nonexistent/sim.toml",
+        ),
     ];
     for (args, expected) in cases {
         let o = lalb(args);
@@ -131,6 +139,34 @@ fn a_malformed_layout_file_is_refused_with_the_field() {
         "{}",
         stderr(&o)
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_config_file_is_applied_and_a_bad_value_named() {
+    let dir = std::env::temp_dir().join(format!("lalb-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let slow = dir.join("slow.toml");
+    std::fs::write(&slow, "[physics]\ndt_s = 0.020833334\nsubsteps = 4\n").unwrap();
+    let o = lalb(&[
+        "sim",
+        "--config",
+        slow.to_str().unwrap(),
+        "--steps",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        (v["env_step_s"].as_f64().unwrap() - 4.0 / 48.0).abs() < 1e-6,
+        "{v}"
+    );
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[robot]\ntravel_m = 0\n").unwrap();
+    let o = lalb(&["sim", "--config", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("robot.travel_m = 0"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
