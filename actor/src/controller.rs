@@ -92,7 +92,7 @@ impl Gait {
         };
         let pull = unit([goal[0] - p[0], goal[1] - p[1]]);
         let mut h = pull;
-        for f in sim.layout().footprints() {
+        for f in sim.footprints() {
             let d = f.distance(p[0], p[1]).max(0.02);
             if d >= AVOID_M {
                 continue;

@@ -263,6 +263,9 @@ pub struct StepInfo {
     pub finite: bool,
 }
 
+/// Extensions (m) and speeds (m/s) of the 24 joints: motor joints 0..12, then belt joints.
+type JointStates = ([f32; 2 * LEGS], [f32; 2 * LEGS]);
+
 /// The rapier state of one world; cloned from a template at every reset, so an episode does not
 /// depend on the episodes before it.
 #[derive(Clone)]
@@ -299,6 +302,7 @@ pub struct Sim {
     cfg: SimConfig,
     layout: EnvLayout,
     obstacle_centroids: Vec<[f32; 3]>,
+    footprints: Vec<env::Footprint>,
     params: IntegrationParameters,
     gravity: Vector,
     pipeline: PhysicsPipeline,
@@ -387,6 +391,7 @@ impl Sim {
         let gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_per_s2);
         Ok(Self {
             obstacle_centroids: layout.obstacle_centroids(),
+            footprints: layout.footprints(),
             world: template.clone(),
             template,
             params,
@@ -414,6 +419,10 @@ impl Sim {
     }
     pub fn goal(&self) -> Goal {
         self.goal
+    }
+    /// The x–y footprints of the threatening obstacles, in observation order (computed once).
+    pub fn footprints(&self) -> &[env::Footprint] {
+        &self.footprints
     }
     /// The latest observation.
     pub fn obs(&self) -> &Obs {
@@ -492,7 +501,7 @@ impl Sim {
         self.goal = goal;
         self.env_steps = 0;
         self.ended = None;
-        let raw = self.raw_obs();
+        let (raw, _) = self.raw_obs();
         let made = relabel(
             &self.cfg.reward,
             &raw,
@@ -563,7 +572,7 @@ impl Sim {
             collision |= self.touching_obstacle();
         }
         self.env_steps += 1;
-        let raw = self.raw_obs();
+        let (raw, joints) = self.raw_obs();
         let flags = StepFlags {
             out_of_bounds: self.tip_out_of_bounds(),
             collision,
@@ -594,7 +603,7 @@ impl Sim {
         } else if truncated {
             self.ended = Some("step limit");
         }
-        let info = self.info(&made.next_obs, made.reward);
+        let info = self.info(&made.next_obs, made.reward, &joints);
         Ok(StepResult {
             obs: made.next_obs,
             reward: made.reward,
@@ -674,7 +683,8 @@ impl Sim {
         })
     }
 
-    fn raw_obs(&self) -> Obs {
+    /// The observation before a goal is put in, and the 24 joints' extensions and speeds it read.
+    fn raw_obs(&self) -> (Obs, JointStates) {
         let mut obs = [0.0; OBS_DIM];
         let body = self.body();
         let p = body.translation();
@@ -689,7 +699,7 @@ impl Sim {
         let (yaw, pitch, roll) = body.rotation().to_euler(EulerRot::ZYX);
         obs[S6].copy_from_slice(&[yaw, pitch, roll]);
         obs[S7].copy_from_slice(&body.linvel().to_array());
-        obs
+        (obs, (ext, vel))
     }
 
     fn other_part(&self, pair: &ContactPair, me: ColliderHandle) -> Option<Part> {
@@ -734,8 +744,7 @@ impl Sim {
             .any(|t| !self.layout.arena.contains(t[0], t[1]))
     }
 
-    fn info(&self, obs: &Obs, reward: f32) -> StepInfo {
-        let (ext, vel) = self.joint_states();
+    fn info(&self, obs: &Obs, reward: f32, (ext, vel): &JointStates) -> StepInfo {
         let travel = self.cfg.robot.travel_m;
         let overrun = ext
             .iter()
@@ -745,7 +754,7 @@ impl Sim {
         let clearance = self.body_position()[2] - self.cfg.robot.body_radius_m;
         let finite = reward.is_finite()
             && obs.iter().all(|v| v.is_finite())
-            && ext.iter().chain(&vel).all(|v| v.is_finite());
+            && ext.iter().chain(vel).all(|v| v.is_finite());
         StepInfo {
             max_joint_overrun_m: overrun,
             max_joint_speed_m_per_s: speed,
