@@ -52,14 +52,18 @@ struct SimBench {
 }
 
 /// How much the resting body moves: the all-zero action for 10 s, the last 9 s measured.
-fn rest_height_range(sim: &mut Sim, goal: lalb_proto::Goal) -> Result<f32> {
-    sim.reset(goal, 0)?;
-    let steps = (10.0 / sim.config().env_step_s()).round() as usize;
+/// One episode long enough for all of it, whatever the config's step limit.
+fn rest_height_range(cfg: &SimConfig, layout: &EnvLayout) -> Result<f32> {
+    let steps = (10.0 / cfg.env_step_s()).round() as u32;
+    let long = SimConfig {
+        max_env_steps: cfg.max_env_steps.max(steps),
+        ..cfg.clone()
+    };
+    let mut sim = Sim::new(long, layout.clone())?;
+    sim.reset(layout.target, 0)?;
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
     for i in 0..steps {
-        if sim.step(&[0.0; lalb_proto::ACTION_DIM])?.truncated {
-            sim.reset(goal, 0)?;
-        }
+        sim.step(&[0.0; lalb_proto::ACTION_DIM])?;
         if i >= steps / 10 {
             let z = sim.body_position()[2];
             (lo, hi) = (lo.min(z), hi.max(z));
@@ -107,7 +111,7 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
     run(args.steps / 10 + 1, &mut sim)?;
     let seconds = run(args.steps, &mut sim)?;
     let rate = args.steps as f64 / seconds;
-    let rest_height_range_m = rest_height_range(&mut sim, layout.target)?;
+    let rest_height_range_m = rest_height_range(&cfg, &layout)?;
     let b = SimBench {
         env: layout.name,
         env_steps: args.steps,

@@ -369,16 +369,6 @@ impl EnvLayout {
             .map(|b| [b.centre[0], b.centre[1], b.size[2] / 2.0]);
         stones.chain(blocks).collect()
     }
-
-    /// Whether a point (x, y) is a usable target: inside the arena by the edge margin and at least
-    /// the clearance away from every threatening obstacle.
-    pub fn target_ok(&self, x: f32, y: f32) -> bool {
-        self.arena.margin(x, y) >= self.edge_margin_m
-            && self
-                .footprints()
-                .iter()
-                .all(|f| f.distance(x, y) >= self.obstacle_clearance_m)
-    }
 }
 
 fn parse_raw(text: &str, origin: &str) -> Result<RawLayout, LayoutError> {
@@ -510,7 +500,7 @@ impl Footprint {
     }
 }
 
-/// Draws random usable targets for a layout (see [`EnvLayout::target_ok`]).
+/// Draws random usable targets for a layout (see [`TargetSampler::usable`]).
 pub struct TargetSampler {
     layout: EnvLayout,
     footprints: Vec<Footprint>,
@@ -532,6 +522,17 @@ impl TargetSampler {
         }
     }
 
+    /// Whether (x, y) is a usable target: inside the arena by the edge margin and at least the
+    /// clearance away from every threatening obstacle.
+    pub fn usable(&self, x: f32, y: f32) -> bool {
+        let l = &self.layout;
+        l.arena.margin(x, y) >= l.edge_margin_m
+            && self
+                .footprints
+                .iter()
+                .all(|f| f.distance(x, y) >= l.obstacle_clearance_m)
+    }
+
     /// One target, uniform over the usable area.
     pub fn sample(&self, rng: &mut impl Rng) -> Result<Goal, NoRoomForTargets> {
         let l = &self.layout;
@@ -540,11 +541,7 @@ impl TargetSampler {
         for _ in 0..TRIES {
             let x = rng.random_range(l.arena.x[0] + m..=l.arena.x[1] - m);
             let y = rng.random_range(l.arena.y[0] + m..=l.arena.y[1] - m);
-            if self
-                .footprints
-                .iter()
-                .all(|f| f.distance(x, y) >= l.obstacle_clearance_m)
-            {
+            if self.usable(x, y) {
                 return Ok([x, y]);
             }
         }

@@ -264,7 +264,7 @@ pub struct StepInfo {
 }
 
 /// Extensions (m) and speeds (m/s) of the 24 joints: motor joints 0..12, then belt joints.
-type JointStates = ([f32; 2 * LEGS], [f32; 2 * LEGS]);
+pub type JointStates = ([f32; 2 * LEGS], [f32; 2 * LEGS]);
 
 /// The rapier state of one world; cloned from a template at every reset, so an episode does not
 /// depend on the episodes before it.
@@ -649,7 +649,7 @@ impl Sim {
     }
 
     /// Extensions and speeds of the 24 joints: motor joints 0..12 then belt joints 12..24.
-    pub fn joint_states(&self) -> ([f32; 2 * LEGS], [f32; 2 * LEGS]) {
+    pub fn joint_states(&self) -> JointStates {
         let robot = self.robot();
         let b = &self.world.bodies;
         let centre = self.cfg.robot.segment_offset_m + self.cfg.robot.segment_length_m / 2.0;
