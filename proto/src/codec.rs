@@ -8,6 +8,7 @@
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::batch::{Batch, BatchError, MAX_BATCH_TRANSITIONS};
 use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
 use crate::layout::{ACTION_DIM, OBS_DIM};
 
@@ -21,12 +22,14 @@ pub const HEADER_LEN: usize = 3;
 #[repr(u8)]
 pub enum MessageKind {
     Episode = 1,
+    Batch = 2,
 }
 
 impl MessageKind {
     fn from_byte(b: u8) -> Option<Self> {
         match b {
             1 => Some(Self::Episode),
+            2 => Some(Self::Batch),
             _ => None,
         }
     }
@@ -53,6 +56,17 @@ impl Message for Episode {
     }
 }
 
+impl Message for Batch {
+    const KIND: MessageKind = MessageKind::Batch;
+    // Length prefixes are at most 10 bytes each under bincode's varint encoding.
+    const MAX_BYTES: usize =
+        HEADER_LEN + 5 * 10 + MAX_BATCH_TRANSITIONS * 4 * (2 * OBS_DIM + ACTION_DIM + 2);
+    type Invalid = BatchError;
+    fn validate(&self) -> Result<(), BatchError> {
+        Batch::validate(self)
+    }
+}
+
 /// Why bytes were not accepted as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
@@ -70,6 +84,8 @@ pub enum DecodeError {
     TrailingBytes { extra: usize },
     #[error("invalid episode: {0}")]
     Episode(#[from] EpisodeError),
+    #[error("invalid batch: {0}")]
+    Batch(#[from] BatchError),
 }
 
 fn bincode_config() -> impl bincode::config::Config {
@@ -236,5 +252,36 @@ mod tests {
         let mut garbage = encode(&sample_episode(2))[..HEADER_LEN].to_vec();
         garbage.extend([0xff; 64]);
         assert!(decode::<Episode>(&garbage).is_err());
+    }
+
+    #[test]
+    fn a_batch_round_trips_and_an_episode_is_not_a_batch() {
+        let b = Batch {
+            obs: vec![0.5; 2 * OBS_DIM],
+            actions: vec![-0.5; 2 * ACTION_DIM],
+            rewards: vec![1.0, -20.0],
+            next_obs: vec![0.25; 2 * OBS_DIM],
+            masks: vec![1.0, 0.0],
+        };
+        let bytes = encode(&b);
+        assert_eq!(decode::<Batch>(&bytes).unwrap(), b);
+        let full = Batch {
+            obs: vec![0.0; MAX_BATCH_TRANSITIONS * OBS_DIM],
+            actions: vec![0.0; MAX_BATCH_TRANSITIONS * ACTION_DIM],
+            rewards: vec![0.0; MAX_BATCH_TRANSITIONS],
+            next_obs: vec![0.0; MAX_BATCH_TRANSITIONS * OBS_DIM],
+            masks: vec![0.0; MAX_BATCH_TRANSITIONS],
+        };
+        assert!(encode(&full).len() <= Batch::MAX_BYTES);
+        assert!(matches!(
+            decode::<Batch>(&encode(&sample_episode(2))),
+            Err(DecodeError::Kind { found: 1, .. })
+        ));
+        let mut bad = b.clone();
+        bad.masks[0] = 2.0;
+        assert!(matches!(
+            decode::<Batch>(&encode(&bad)),
+            Err(DecodeError::Batch(BatchError::Mask { index: 0, .. }))
+        ));
     }
 }

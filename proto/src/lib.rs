@@ -4,14 +4,18 @@
 //! Every process links this crate, so an actor, the replay server and the learner agree on what
 //! a transition means by construction.
 
+pub mod batch;
 pub mod codec;
 pub mod episode;
 pub mod layout;
 pub mod reward;
 
+pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode};
 pub use episode::{Episode, EpisodeError, Outcome};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
 };
-pub use reward::{GoalFreeTerms, GoalTerms, Relabelled, RewardParams, StepFlags, relabel};
+pub use reward::{
+    GoalFreeTerms, GoalReward, GoalTerms, Relabelled, RewardParams, StepFlags, goal_reward, relabel,
+};

@@ -198,15 +198,48 @@ pub fn relabel(
     flags: StepFlags,
     goal: Goal,
 ) -> Relabelled {
+    let GoalReward {
+        reward,
+        mask,
+        terms,
+    } = goal_reward(params, obs, next_obs, goal_free_reward, flags, goal);
     let mut obs = *obs;
     let mut next_obs = *next_obs;
     set_goal(&mut obs, goal);
     set_goal(&mut next_obs, goal);
-    let terms = goal_terms(params, &obs, &next_obs);
-    let terminal = terms.reached || flags.out_of_bounds;
     Relabelled {
         obs,
         next_obs,
+        reward,
+        mask,
+        terms,
+    }
+}
+
+/// The reward and mask part of [`Relabelled`], for a caller that stores observations once and
+/// the goal beside them (the replay buffer).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GoalReward {
+    pub reward: f32,
+    pub mask: f32,
+    pub terms: GoalTerms,
+}
+
+/// The reward and mask [`relabel`] gives the transition `(obs, next_obs)` for `goal`, without
+/// copying the observations. `relabel` computes its reward here, so the two agree bit for bit.
+pub fn goal_reward(
+    params: &RewardParams,
+    obs: &Obs,
+    next_obs: &Obs,
+    goal_free_reward: f32,
+    flags: StepFlags,
+    goal: Goal,
+) -> GoalReward {
+    let before = goal_distance_from(obs, goal);
+    let after = goal_distance_from(next_obs, goal);
+    let terms = goal_terms_of(params, before, after);
+    let terminal = terms.reached || flags.out_of_bounds;
+    GoalReward {
         reward: goal_free_reward + (terms.r4 + terms.r5),
         mask: if terminal { 0.0 } else { 1.0 },
         terms,
@@ -215,8 +248,10 @@ pub fn relabel(
 
 /// R4 and R5 of a step whose observations already carry the goal in s2.
 pub fn goal_terms(params: &RewardParams, obs: &Obs, next_obs: &Obs) -> GoalTerms {
-    let before = goal_distance(obs);
-    let after = goal_distance(next_obs);
+    goal_terms_of(params, goal_distance(obs), goal_distance(next_obs))
+}
+
+fn goal_terms_of(params: &RewardParams, before: f32, after: f32) -> GoalTerms {
     let reached = after <= params.success_radius_m;
     GoalTerms {
         r4: params.goal_gain_per_m * before - params.goal_gain_per_m * after,
@@ -228,8 +263,19 @@ pub fn goal_terms(params: &RewardParams, obs: &Obs, next_obs: &Obs) -> GoalTerms
 /// The x–y distance from the body centre to the goal, read from s2.
 #[inline]
 pub fn goal_distance(obs: &Obs) -> f32 {
-    let dx = obs[S2.start];
-    let dy = obs[S2.start + 1];
+    planar_norm(obs[S2.start], obs[S2.start + 1])
+}
+
+/// The x–y distance from the body centre of `obs` to `goal`: what [`goal_distance`] reads after
+/// [`set_goal`], computed with the same f32 operations.
+#[inline]
+fn goal_distance_from(obs: &Obs, goal: Goal) -> f32 {
+    let [x, y, _] = body_position(obs);
+    planar_norm(goal[0] - x, goal[1] - y)
+}
+
+#[inline]
+fn planar_norm(dx: f32, dy: f32) -> f32 {
     (dx * dx + dy * dy).sqrt()
 }
 

@@ -1,6 +1,7 @@
 //! Properties of `relabel`, the one place that knows how a goal enters a transition.
 
 use lalb_proto::layout::{S2, S5, goal_of};
+use lalb_proto::reward::{goal_reward, goal_terms};
 use lalb_proto::{OBS_DIM, Obs, RewardParams, StepFlags, relabel};
 use proptest::prelude::*;
 
@@ -56,5 +57,21 @@ proptest! {
         }
         prop_assert_eq!(r.mask == 0.0, r.terms.reached || flags.out_of_bounds);
         prop_assert!((r.reward - (gf + r.terms.r4 + r.terms.r5)).abs() <= 1e-3 * (1.0 + gf.abs()));
+    }
+
+    /// The replay buffer stores one copy of the observations and asks `goal_reward` for the
+    /// reward; it must be the reward read from s2 after relabelling, bit for bit.
+    #[test]
+    fn goal_reward_is_the_reward_read_from_s2(
+        raw in obs_strategy(), raw_next in obs_strategy(), gf in -600.0f32..100.0,
+        flags in flags_strategy(), gx in -4.0f32..4.0, gy in -4.0f32..4.0,
+    ) {
+        let p = RewardParams::default();
+        let r = relabel(&p, &raw, &raw_next, gf, flags, [gx, gy]);
+        let direct = goal_reward(&p, &raw, &raw_next, gf, flags, [gx, gy]);
+        let from_s2 = goal_terms(&p, &r.obs, &r.next_obs);
+        prop_assert_eq!(direct.terms, from_s2);
+        prop_assert_eq!(direct.reward.to_bits(), (gf + (from_s2.r4 + from_s2.r5)).to_bits());
+        prop_assert_eq!(direct.mask.to_bits(), r.mask.to_bits());
     }
 }

@@ -1,5 +1,24 @@
-//! The lalb replay server: the transition store, HER look-ahead and look-back relabelling,
-//! sampling, rate limiting and snapshots.
+//! The lalb replay server's core: the transition store, HER look-ahead and look-back
+//! relabelling, uniform sampling, the samples-per-insert rate limiter and snapshots.
 //!
-//! Not built yet (issue 4). Relabelling will go through `lalb_proto::relabel`, the one function
-//! that knows how a goal enters a transition.
+//! Synchronous code with no network I/O, so the distributed service, a single-process
+//! Algorithm-1 loop, benchmarks and tests all drive the same [`ReplayBuffer`]. Every relabelled
+//! reward and mask comes from `lalb_proto`'s relabelling (`goal_reward` at ingestion, `relabel`
+//! for the observations of a minibatch).
+
+pub mod buffer;
+pub mod config;
+mod index;
+pub mod limiter;
+pub mod snapshot;
+pub mod store;
+pub mod synthetic;
+
+pub use buffer::{
+    IngestError, IngestReport, ReplayBuffer, ReplayCounters, SampleError, SetupError,
+    StoredTransition,
+};
+pub use config::{LookBackMode, RateLimiterConfig, ReplayConfig};
+pub use limiter::{RateLimiter, Wait};
+pub use snapshot::{SNAPSHOT_VERSION, Snapshot, SnapshotError, SnapshotInfo};
+pub use store::{ROW_BYTES, SLOT_BYTES, TransitionKind};

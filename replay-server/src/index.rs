@@ -1,0 +1,340 @@
+//! The spatial hash behind `indexed` look-back: every stored transition, by the body position
+//! of its first observation, in cubic cells of side tau.
+//!
+//! A query gathers the cells the ball of radius tau can touch (at most 3 × 3 × 3) and picks up
+//! to k of the transitions inside the ball uniformly without replacement: by scanning when the
+//! cells hold few entries, by rejection sampling over the cells' entries when they hold many
+//! (falling back to a scan if rejection runs out of draws). Either way the choice is uniform
+//! over the neighbours within tau and its cost does not depend on k_h or on the buffer size.
+//!
+//! The ring calls `remove` for every slot it overwrites, so no entry outlives its transition.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use rand::Rng;
+
+/// Cell coordinates are clamped to ±2^20 cells on each axis (±52 km at tau = 5 cm); clamping
+/// only merges far-away cells, distances are always checked exactly.
+const CELL_LIMIT: i64 = (1 << 20) - 1;
+/// Entries scanned outright below this count per wanted goal.
+const SCAN_PER_GOAL: usize = 32;
+/// Rejection draws allowed per wanted goal before falling back to a scan.
+const DRAWS_PER_GOAL: usize = 24;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Entry {
+    slot: u32,
+    pos: [f32; 3],
+}
+
+/// Multiply–rotate hash for the packed 64-bit cell keys (SipHash is several times slower and
+/// the keys are not attacker-chosen in a way that matters: a collision only costs time).
+#[derive(Default)]
+pub(crate) struct CellHasher(u64);
+
+impl Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+type Cells = HashMap<u64, Vec<Entry>, BuildHasherDefault<CellHasher>>;
+
+#[derive(Clone, Debug)]
+pub(crate) struct SpatialIndex {
+    tau: f32,
+    inv_cell: f32,
+    cells: Cells,
+    /// Per slot: its index inside its cell's entry list.
+    cell_pos: Vec<u32>,
+    entries: usize,
+    /// Scratch for a query: the cells touched and their entry counts.
+    touched: Vec<(u64, usize)>,
+}
+
+impl SpatialIndex {
+    pub fn new(tau: f32) -> Self {
+        Self {
+            tau,
+            inv_cell: 1.0 / tau,
+            cells: Cells::default(),
+            cell_pos: Vec::new(),
+            entries: 0,
+            touched: Vec::with_capacity(27),
+        }
+    }
+
+    #[inline]
+    fn coord(&self, v: f32) -> i64 {
+        ((v * self.inv_cell).floor() as i64).clamp(-CELL_LIMIT, CELL_LIMIT)
+    }
+
+    #[inline]
+    fn key(cx: i64, cy: i64, cz: i64) -> u64 {
+        let m = (1u64 << 21) - 1;
+        ((cx as u64) & m) | (((cy as u64) & m) << 21) | (((cz as u64) & m) << 42)
+    }
+
+    #[inline]
+    fn key_of(&self, p: [f32; 3]) -> u64 {
+        Self::key(self.coord(p[0]), self.coord(p[1]), self.coord(p[2]))
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries
+    }
+
+    pub fn insert(&mut self, slot: usize, pos: [f32; 3]) {
+        let cell = self.cells.entry(self.key_of(pos)).or_default();
+        if slot >= self.cell_pos.len() {
+            self.cell_pos.resize(slot + 1, u32::MAX);
+        }
+        self.cell_pos[slot] = cell.len() as u32;
+        cell.push(Entry {
+            slot: slot as u32,
+            pos,
+        });
+        self.entries += 1;
+    }
+
+    /// Removes `slot`, stored at `pos` (the position it was inserted with).
+    pub fn remove(&mut self, slot: usize, pos: [f32; 3]) {
+        let key = self.key_of(pos);
+        let cell = self
+            .cells
+            .get_mut(&key)
+            .expect("a stored slot's cell exists");
+        let at = self.cell_pos[slot] as usize;
+        debug_assert_eq!(cell[at].slot as usize, slot);
+        cell.swap_remove(at);
+        if let Some(moved) = cell.get(at) {
+            self.cell_pos[moved.slot as usize] = at as u32;
+        }
+        if cell.is_empty() {
+            self.cells.remove(&key);
+        }
+        self.cell_pos[slot] = u32::MAX;
+        self.entries -= 1;
+    }
+
+    /// Appends to `out` up to `k` distinct slots within tau of `p` (3-D), chosen uniformly
+    /// among all of them; returns the entries examined (the query's cost).
+    pub fn query(&mut self, p: [f32; 3], k: usize, rng: &mut impl Rng, out: &mut Vec<u32>) -> usize {
+        let start = out.len();
+        if k == 0 {
+            return 0;
+        }
+        let tau = self.tau;
+        let tau2 = tau * tau;
+        let lo = [p[0] - tau, p[1] - tau, p[2] - tau].map(|v| self.coord(v));
+        let hi = [p[0] + tau, p[1] + tau, p[2] + tau].map(|v| self.coord(v));
+        self.touched.clear();
+        let mut total = 0;
+        for cx in lo[0]..=hi[0] {
+            for cy in lo[1]..=hi[1] {
+                for cz in lo[2]..=hi[2] {
+                    let key = Self::key(cx, cy, cz);
+                    if let Some(cell) = self.cells.get(&key) {
+                        total += cell.len();
+                        self.touched.push((key, cell.len()));
+                    }
+                }
+            }
+        }
+        let within = |e: &Entry| {
+            let (dx, dy, dz) = (e.pos[0] - p[0], e.pos[1] - p[1], e.pos[2] - p[2]);
+            dx * dx + dy * dy + dz * dz <= tau2
+        };
+        if total > SCAN_PER_GOAL * k {
+            // Rejection sampling: a uniform entry of the touched cells, kept if within tau and
+            // not already chosen. Uniform over the neighbours whenever it completes.
+            for _ in 0..DRAWS_PER_GOAL * k {
+                let mut r = rng.random_range(0..total);
+                let &(key, _) = self
+                    .touched
+                    .iter()
+                    .find(|&&(_, n)| {
+                        if r < n {
+                            true
+                        } else {
+                            r -= n;
+                            false
+                        }
+                    })
+                    .expect("r < total");
+                let e = self.cells[&key][r];
+                if within(&e) && !out[start..].contains(&e.slot) {
+                    out.push(e.slot);
+                    if out.len() - start == k {
+                        return DRAWS_PER_GOAL * k;
+                    }
+                }
+            }
+            out.truncate(start);
+        }
+        // Scan every touched entry, then keep a uniform subset of k.
+        for &(key, _) in &self.touched {
+            out.extend(
+                self.cells[&key]
+                    .iter()
+                    .filter(|e| within(e))
+                    .map(|e| e.slot),
+            );
+        }
+        let found = out.len() - start;
+        if found > k {
+            for i in 0..k {
+                let j = rng.random_range(i..found);
+                out.swap(start + i, start + j);
+            }
+            out.truncate(start + k);
+        }
+        total
+    }
+
+    /// Checks that `slot` is indexed at `pos` exactly once.
+    pub fn contains(&self, slot: usize, pos: [f32; 3]) -> bool {
+        let Some(&at) = self.cell_pos.get(slot) else {
+            return false;
+        };
+        self.cells
+            .get(&self.key_of(pos))
+            .and_then(|cell| cell.get(at as usize))
+            .is_some_and(|e| e.slot as usize == slot && e.pos == pos)
+    }
+
+    /// Every indexed slot, with its position.
+    pub fn all(&self) -> impl Iterator<Item = (usize, [f32; 3])> + '_ {
+        self.cells
+            .values()
+            .flatten()
+            .map(|e| (e.slot as usize, e.pos))
+    }
+
+    pub fn bytes(&self) -> usize {
+        let per_cell = std::mem::size_of::<(u64, Vec<Entry>)>() + 1;
+        self.cells.capacity() * per_cell
+            + self
+                .cells
+                .values()
+                .map(|c| c.capacity() * std::mem::size_of::<Entry>())
+                .sum::<usize>()
+            + self.cell_pos.capacity() * 4
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn brute(points: &[[f32; 3]], p: [f32; 3], tau: f32) -> Vec<u32> {
+        points
+            .iter()
+            .enumerate()
+            .filter(|(_, q)| {
+                let d2: f32 = (0..3).map(|i| (q[i] - p[i]) * (q[i] - p[i])).sum();
+                d2 <= tau * tau
+            })
+            .map(|(i, _)| i as u32)
+            .collect()
+    }
+
+    #[test]
+    fn finds_exactly_the_neighbours_in_sparse_and_dense_regions() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let tau = 0.05;
+        let mut index = SpatialIndex::new(tau);
+        // A dense cloud near the origin and a sparse one around it.
+        let points: Vec<[f32; 3]> = (0..20_000)
+            .map(|i| {
+                let spread = if i % 2 == 0 { 0.08 } else { 2.0 };
+                [
+                    rng.random_range(-spread..spread),
+                    rng.random_range(-spread..spread),
+                    rng.random_range(0.1..0.1 + spread / 4.0),
+                ]
+            })
+            .collect();
+        for (slot, &p) in points.iter().enumerate() {
+            index.insert(slot, p);
+        }
+        for _ in 0..200 {
+            let p = points[rng.random_range(0..points.len())];
+            let all = brute(&points, p, tau);
+            let mut out = Vec::new();
+            index.query(p, 10, &mut rng, &mut out);
+            assert_eq!(out.len(), all.len().min(10), "at {p:?}");
+            for s in &out {
+                assert!(all.contains(s), "{s} is not within tau of {p:?}");
+            }
+            let mut dedup = out.clone();
+            dedup.sort();
+            dedup.dedup();
+            assert_eq!(dedup.len(), out.len(), "a slot chosen twice");
+        }
+    }
+
+    #[test]
+    fn removal_keeps_back_pointers_right() {
+        let mut index = SpatialIndex::new(0.05);
+        let p = |i: usize| [0.01 * (i % 7) as f32, 0.0, 0.1];
+        for slot in 0..50 {
+            index.insert(slot, p(slot));
+        }
+        for slot in (0..50).step_by(3) {
+            index.remove(slot, p(slot));
+        }
+        for slot in 0..50 {
+            assert_eq!(index.contains(slot, p(slot)), slot % 3 != 0, "slot {slot}");
+        }
+        assert_eq!(index.len(), index.all().count());
+    }
+
+    #[test]
+    fn the_choice_is_uniform_over_the_neighbours() {
+        // 200 neighbours among 1,800 entries just beyond tau in the touched cells: rejection
+        // sampling accepts about one draw in ten.
+        let mut index = SpatialIndex::new(0.05);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let n = 200;
+        for slot in 0..n {
+            index.insert(slot, [0.0002 * slot as f32, 0.0, 0.0]);
+        }
+        for slot in n..2000 {
+            index.insert(slot, [0.06 + 0.00002 * slot as f32, 0.0, 0.0]);
+        }
+        let mut counts = vec![0u32; n];
+        let mut out = Vec::new();
+        let rounds = 4000;
+        let mut by_rejection = 0;
+        for _ in 0..rounds {
+            out.clear();
+            let cost = index.query([0.0, 0.0, 0.0], 5, &mut rng, &mut out);
+            by_rejection += usize::from(cost < 2000);
+            assert_eq!(out.len(), 5);
+            for &s in &out {
+                counts[s as usize] += 1;
+            }
+        }
+        assert!(by_rejection > rounds * 9 / 10, "rejection ran {by_rejection} times");
+        // Each neighbour is chosen with probability 5/200: expected 100 per neighbour.
+        let expected = rounds as f64 * 5.0 / n as f64;
+        let chi2: f64 = counts
+            .iter()
+            .map(|&c| (c as f64 - expected).powi(2) / expected)
+            .sum();
+        // 199 degrees of freedom: the 0.999 quantile is 266.
+        assert!(chi2 < 266.0, "chi-square {chi2:.1}");
+    }
+}

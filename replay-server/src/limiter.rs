@@ -1,0 +1,195 @@
+//! The samples-per-insert rate limiter, in the manner of Reverb's `SampleToInsertRatio`.
+//!
+//! Sampling may start once the warm-up episodes and `min_env_steps` env steps are stored; from
+//! then on the learner may take `samples_per_env_step` sampled transitions per env step stored
+//! since that moment, plus `sample_lead`. Asked for more, the limiter says how long to wait
+//! (in env steps still to be stored) instead of letting a small buffer be over-sampled.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::RateLimiterConfig;
+
+/// Why a sample has to wait.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum Wait {
+    #[error("warm-up: {episodes} of {needed} episodes stored")]
+    WarmUp { episodes: u64, needed: u64 },
+    #[error("buffer holds {env_steps} env steps, sampling starts at {needed}")]
+    BelowMinSize { env_steps: u64, needed: u64 },
+    #[error(
+        "{sampled} transitions sampled of {allowed} allowed so far; {env_steps_needed} more env steps needed"
+    )]
+    AheadOfRatio {
+        sampled: u64,
+        allowed: u64,
+        env_steps_needed: u64,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RateLimiter {
+    config: RateLimiterConfig,
+    warmup_episodes: u64,
+    episodes: u64,
+    env_steps: u64,
+    /// Env steps stored when sampling became possible; `None` before.
+    start: Option<u64>,
+    /// Transitions sampled since sampling became possible.
+    sampled: u64,
+}
+
+impl RateLimiter {
+    pub fn new(config: RateLimiterConfig, warmup_episodes: u64) -> Self {
+        let mut limiter = Self {
+            config,
+            warmup_episodes,
+            episodes: 0,
+            env_steps: 0,
+            start: None,
+            sampled: 0,
+        };
+        limiter.open_if_ready();
+        limiter
+    }
+
+    fn open_if_ready(&mut self) {
+        if self.start.is_none()
+            && self.episodes >= self.warmup_episodes
+            && self.env_steps >= self.config.min_env_steps
+        {
+            self.start = Some(self.env_steps);
+        }
+    }
+
+    /// Records a stored episode of `env_steps` steps.
+    pub fn inserted(&mut self, env_steps: u64) {
+        self.episodes += 1;
+        self.env_steps += env_steps;
+        self.open_if_ready();
+    }
+
+    /// Samples allowed in total so far.
+    pub fn allowed(&self) -> u64 {
+        match self.start {
+            None => 0,
+            Some(start) => {
+                let earned = (self.env_steps - start) as f64 * self.config.samples_per_env_step;
+                (earned + self.config.sample_lead).floor() as u64
+            }
+        }
+    }
+
+    /// Whether `n` transitions may be sampled now.
+    pub fn check(&self, n: usize) -> Result<(), Wait> {
+        if self.episodes < self.warmup_episodes {
+            return Err(Wait::WarmUp {
+                episodes: self.episodes,
+                needed: self.warmup_episodes,
+            });
+        }
+        if self.start.is_none() {
+            return Err(Wait::BelowMinSize {
+                env_steps: self.env_steps,
+                needed: self.config.min_env_steps,
+            });
+        }
+        let allowed = self.allowed();
+        let wanted = self.sampled + n as u64;
+        if wanted > allowed {
+            let short = (wanted - allowed) as f64;
+            return Err(Wait::AheadOfRatio {
+                sampled: self.sampled,
+                allowed,
+                env_steps_needed: (short / self.config.samples_per_env_step).ceil() as u64,
+            });
+        }
+        Ok(())
+    }
+
+    /// Records `n` sampled transitions (after a successful `check`, or for a caller that
+    /// samples without the limiter).
+    pub fn sampled(&mut self, n: usize) {
+        if self.start.is_some() {
+            self.sampled += n as u64;
+        }
+    }
+
+    /// The same counts under other settings (a restored snapshot under a new config).
+    pub(crate) fn with_config(self, config: RateLimiterConfig, warmup_episodes: u64) -> Self {
+        let mut limiter = Self {
+            config,
+            warmup_episodes,
+            ..self
+        };
+        limiter.open_if_ready();
+        limiter
+    }
+
+    pub fn total_sampled(&self) -> u64 {
+        self.sampled
+    }
+
+    pub fn config(&self) -> &RateLimiterConfig {
+        &self.config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limiter() -> RateLimiter {
+        RateLimiter::new(
+            RateLimiterConfig {
+                samples_per_env_step: 256.0,
+                min_env_steps: 257,
+                sample_lead: 512.0,
+            },
+            2,
+        )
+    }
+
+    #[test]
+    fn waits_for_the_warm_up_and_the_minimum_size() {
+        let mut l = limiter();
+        assert!(matches!(l.check(1), Err(Wait::WarmUp { episodes: 0, .. })));
+        l.inserted(100);
+        l.inserted(100);
+        assert_eq!(
+            l.check(256),
+            Err(Wait::BelowMinSize {
+                env_steps: 200,
+                needed: 257
+            })
+        );
+        l.inserted(100);
+        // Sampling opens at 300 env steps; only the lead is available.
+        l.check(512).unwrap();
+        assert!(l.check(513).is_err());
+    }
+
+    #[test]
+    fn holds_the_ratio_and_says_how_many_env_steps_are_missing() {
+        let mut l = limiter();
+        for _ in 0..3 {
+            l.inserted(100);
+        }
+        l.check(512).unwrap();
+        l.sampled(512);
+        assert_eq!(
+            l.check(256),
+            Err(Wait::AheadOfRatio {
+                sampled: 512,
+                allowed: 512,
+                env_steps_needed: 1
+            })
+        );
+        l.inserted(10);
+        for _ in 0..10 {
+            l.check(256).unwrap();
+            l.sampled(256);
+        }
+        assert!(l.check(1).is_err());
+        assert_eq!(l.total_sampled(), 512 + 2560);
+    }
+}

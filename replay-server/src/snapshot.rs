@@ -1,0 +1,495 @@
+//! Snapshots: the buffer and its counters on disk, written atomically and checked on restore.
+//!
+//! [`ReplayBuffer::snapshot`] freezes the buffer by cloning the `Arc`s of its chunks (a few
+//! microseconds); [`Snapshot::write`] then encodes and writes it on any thread while the buffer
+//! goes on ingesting and sampling. A chunk the buffer writes while a snapshot holds it is copied
+//! once (copy on write), so the stall is a pointer copy, not the write.
+//!
+//! File layout, little-endian:
+//! `b"LALBRPLY"`, format version (u32), header length (u64), header (bincode), the slot chunks
+//! and the row chunks as raw arrays, then the payload length (u64) and the CRC-32 of everything
+//! before it (u32). A file is written to `<path>.tmp-<pid>`, synced, and renamed over `path`;
+//! a failed write leaves the previous snapshot in place.
+
+use std::collections::VecDeque;
+use std::fs::{self, File};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};
+use serde::{Deserialize, Serialize};
+
+use crate::buffer::{ReplayBuffer, ReplayCounters, RngState};
+use crate::config::ReplayConfig;
+use crate::limiter::RateLimiter;
+use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
+
+const MAGIC: &[u8; 8] = b"LALBRPLY";
+/// Bump on any change to the file layout.
+pub const SNAPSHOT_VERSION: u32 = 1;
+const TRAILER_LEN: usize = 12;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Header {
+    config: ReplayConfig,
+    reward: RewardParams,
+    counters: ReplayCounters,
+    limiter: RateLimiter,
+    ingest_rng: RngState,
+    sample_rng: RngState,
+    capacity: u64,
+    len: u64,
+    next: u64,
+    slot_chunks: u64,
+    rows_first: u64,
+    rows_end: u64,
+    row_chunks: u64,
+}
+
+/// A frozen copy of a buffer, cheap to take, written with [`Snapshot::write`].
+#[derive(Clone)]
+pub struct Snapshot {
+    header: Header,
+    slot_chunks: Vec<Arc<SlotChunk>>,
+    row_chunks: VecDeque<Arc<RowChunk>>,
+}
+
+/// What a written snapshot holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SnapshotInfo {
+    pub bytes: u64,
+    pub transitions: u64,
+    pub crc32: u32,
+}
+
+/// Why a snapshot could not be written or restored. A refused file is never modified.
+#[derive(Debug, thiserror::Error)]
+pub enum SnapshotError {
+    #[error("snapshot {path}: {source}")]
+    Io { path: PathBuf, source: io::Error },
+    #[error("{path} is not a replay snapshot (no LALBRPLY magic)")]
+    NotASnapshot { path: PathBuf },
+    #[error("snapshot {path} has format version {found}, this build reads {SNAPSHOT_VERSION}")]
+    Version { path: PathBuf, found: u32 },
+    #[error("snapshot {path} is truncated: {len} bytes, {reason}")]
+    Truncated {
+        path: PathBuf,
+        len: u64,
+        reason: &'static str,
+    },
+    #[error("snapshot {path} is corrupt: checksum {found:#010x}, expected {expected:#010x}")]
+    Checksum {
+        path: PathBuf,
+        expected: u32,
+        found: u32,
+    },
+    #[error("snapshot {path} is malformed: {reason}")]
+    Malformed { path: PathBuf, reason: String },
+    #[error("snapshot {path} was made with {field} = {snapshot}, the config has {config}")]
+    Mismatch {
+        path: PathBuf,
+        field: &'static str,
+        snapshot: String,
+        config: String,
+    },
+}
+
+impl ReplayBuffer {
+    /// Freezes the buffer's current state for writing; O(chunks), no data copied.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            header: Header {
+                config: self.config,
+                reward: self.reward,
+                counters: self.counters,
+                limiter: self.limiter,
+                ingest_rng: RngState::of(&self.ingest_rng),
+                sample_rng: RngState::of(&self.sample_rng),
+                capacity: self.slots.capacity as u64,
+                len: self.slots.len as u64,
+                next: self.slots.next as u64,
+                slot_chunks: self.slots.chunks.len() as u64,
+                rows_first: self.rows.first,
+                rows_end: self.rows.end,
+                row_chunks: self.rows.chunks.len() as u64,
+            },
+            slot_chunks: self.slots.chunks.clone(),
+            row_chunks: self.rows.chunks.clone(),
+        }
+    }
+
+    /// Restores a buffer from a snapshot file. The snapshot must have been made with this
+    /// capacity and these reward parameters (its stored rewards depend on them); the other
+    /// settings are taken from `config` and apply to episodes stored from now on.
+    pub fn restore(
+        path: &Path,
+        config: ReplayConfig,
+        reward: RewardParams,
+    ) -> Result<Self, SnapshotError> {
+        // Checks the settings first, so a bad config is named before the file is read.
+        let probe = ReplayBuffer::new(config, reward).map_err(|e| SnapshotError::Malformed {
+            path: path.into(),
+            reason: format!("the config to restore into is invalid: {e}"),
+        })?;
+        drop(probe);
+        let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
+            path: path.into(),
+            source,
+        })?;
+        let payload = check_envelope(path, &bytes)?;
+        let malformed = |reason: String| SnapshotError::Malformed {
+            path: path.into(),
+            reason,
+        };
+        let mut r = Reader { bytes: payload };
+        let header_len = r.u64().map_err(&malformed)? as usize;
+        let (header, used): (Header, usize) = bincode::serde::decode_from_slice(
+            r.take(header_len).map_err(&malformed)?,
+            bincode::config::standard(),
+        )
+        .map_err(|e| malformed(format!("header: {e}")))?;
+        if used != header_len {
+            return Err(malformed("header has trailing bytes".into()));
+        }
+        if header.capacity != config.capacity as u64 {
+            return Err(SnapshotError::Mismatch {
+                path: path.into(),
+                field: "replay.capacity",
+                snapshot: header.capacity.to_string(),
+                config: config.capacity.to_string(),
+            });
+        }
+        if header.reward != reward {
+            return Err(SnapshotError::Mismatch {
+                path: path.into(),
+                field: "reward",
+                snapshot: format!("{:?}", header.reward),
+                config: format!("{reward:?}"),
+            });
+        }
+        let slots = read_slots(&mut r, &header).map_err(&malformed)?;
+        let rows = read_rows(&mut r, &header).map_err(&malformed)?;
+        if !r.bytes.is_empty() {
+            return Err(malformed(format!("{} bytes after the data", r.bytes.len())));
+        }
+        let limiter = header
+            .limiter
+            .with_config(config.rate_limiter, config.warmup_episodes);
+        let mut buffer = ReplayBuffer::assemble(
+            config,
+            reward,
+            rows,
+            slots,
+            limiter,
+            header.counters,
+            header.ingest_rng.rng(),
+            header.sample_rng.rng(),
+        );
+        // Every reference is checked before the index reads positions through them.
+        buffer.verify().map_err(malformed)?;
+        buffer.build_index();
+        Ok(buffer)
+    }
+}
+
+impl Snapshot {
+    /// Transitions in the snapshot.
+    pub fn transitions(&self) -> u64 {
+        self.header.len
+    }
+
+    /// Writes the snapshot to `path` atomically: a temporary file beside it, synced, then
+    /// renamed over `path`. On error the temporary file is removed and `path` is untouched.
+    pub fn write(&self, path: &Path) -> Result<SnapshotInfo, SnapshotError> {
+        let io_err = |source| SnapshotError::Io {
+            path: path.into(),
+            source,
+        };
+        let tmp = temp_path(path);
+        let result = self.write_file(&tmp).and_then(|info| {
+            fs::rename(&tmp, path)?;
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                File::open(dir)?.sync_all()?;
+            }
+            Ok(info)
+        });
+        if result.is_err() {
+            let _ = fs::remove_file(&tmp);
+        }
+        result.map_err(io_err)
+    }
+
+    fn write_file(&self, tmp: &Path) -> io::Result<SnapshotInfo> {
+        let file = File::create(tmp)?;
+        let mut w = BufWriter::with_capacity(1 << 20, Crc32Writer::new(file));
+        w.write_all(MAGIC)?;
+        w.write_all(&SNAPSHOT_VERSION.to_le_bytes())?;
+        let header = bincode::serde::encode_to_vec(&self.header, bincode::config::standard())
+            .map_err(io::Error::other)?;
+        w.write_all(&(header.len() as u64).to_le_bytes())?;
+        w.write_all(&header)?;
+        for c in &self.slot_chunks {
+            write_u32s(&mut w, &c.row)?;
+            let goals: Vec<f32> = c.goal.iter().flatten().copied().collect();
+            write_f32s(&mut w, &goals)?;
+            write_f32s(&mut w, &c.reward)?;
+            w.write_all(&c.meta)?;
+        }
+        for c in &self.row_chunks {
+            w.write_all(&(c.len() as u64).to_le_bytes())?;
+            write_f32s(&mut w, &c.obs)?;
+            write_f32s(&mut w, &c.actions)?;
+            write_f32s(&mut w, &c.goal_free_rewards)?;
+            let flags: Vec<u8> = c
+                .flags
+                .iter()
+                .flat_map(|f| [u8::from(f.out_of_bounds) | (u8::from(f.collision) << 1), f.legs_on_ground])
+                .collect();
+            w.write_all(&flags)?;
+        }
+        let mut crc_writer = w.into_inner().map_err(|e| e.into_error())?;
+        let payload_len = crc_writer.bytes;
+        crc_writer.write_all(&payload_len.to_le_bytes())?;
+        let crc = crc_writer.hasher.clone().finalize();
+        let mut file = crc_writer.inner;
+        file.write_all(&crc.to_le_bytes())?;
+        file.sync_all()?;
+        Ok(SnapshotInfo {
+            bytes: payload_len + TRAILER_LEN as u64,
+            transitions: self.header.len,
+            crc32: crc,
+        })
+    }
+}
+
+fn temp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".tmp-{}", std::process::id()));
+    path.with_file_name(name)
+}
+
+/// Checks magic, version, length and checksum; returns the payload after the magic and version.
+fn check_envelope<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], SnapshotError> {
+    let len = bytes.len() as u64;
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(SnapshotError::NotASnapshot { path: path.into() });
+    }
+    if bytes.len() < MAGIC.len() + 4 + TRAILER_LEN {
+        return Err(SnapshotError::Truncated {
+            path: path.into(),
+            len,
+            reason: "shorter than the header and trailer",
+        });
+    }
+    let found = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if found != SNAPSHOT_VERSION {
+        return Err(SnapshotError::Version {
+            path: path.into(),
+            found,
+        });
+    }
+    let body_end = bytes.len() - TRAILER_LEN;
+    let recorded = u64::from_le_bytes(bytes[body_end..body_end + 8].try_into().expect("8 bytes"));
+    if recorded != body_end as u64 {
+        return Err(SnapshotError::Truncated {
+            path: path.into(),
+            len,
+            reason: "the recorded length does not match the file",
+        });
+    }
+    let expected = u32::from_le_bytes(bytes[body_end + 8..].try_into().expect("4 bytes"));
+    let found = crc32fast::hash(&bytes[..body_end + 8]);
+    if found != expected {
+        return Err(SnapshotError::Checksum {
+            path: path.into(),
+            expected,
+            found,
+        });
+    }
+    Ok(&bytes[12..body_end])
+}
+
+fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
+    let capacity = h.capacity as usize;
+    let len = h.len as usize;
+    let next = h.next as usize;
+    let full_chunks = capacity.div_ceil(SLOT_CHUNK);
+    if len > capacity || next >= capacity || (len < capacity && next != len) {
+        return Err(format!(
+            "ring state len {len}, next {next} impossible for capacity {capacity}"
+        ));
+    }
+    let expected_chunks = len.div_ceil(SLOT_CHUNK);
+    if h.slot_chunks as usize != expected_chunks || expected_chunks > full_chunks {
+        return Err(format!(
+            "{} slot chunks for {len} transitions",
+            h.slot_chunks
+        ));
+    }
+    let mut chunks = Vec::with_capacity(expected_chunks);
+    for c in 0..expected_chunks {
+        let n = SLOT_CHUNK.min(len - c * SLOT_CHUNK);
+        let cap = SLOT_CHUNK.min(capacity - c * SLOT_CHUNK);
+        let mut chunk = SlotChunk {
+            row: Vec::with_capacity(cap),
+            goal: Vec::with_capacity(cap),
+            reward: Vec::with_capacity(cap),
+            meta: Vec::with_capacity(cap),
+        };
+        chunk.row.extend(r.u32s(n)?);
+        let goals: Vec<f32> = r.f32s(n * GOAL_DIM)?.collect();
+        chunk
+            .goal
+            .extend(goals.chunks_exact(GOAL_DIM).map(|g| [g[0], g[1]]));
+        chunk.reward.extend(r.f32s(n)?);
+        let meta = r.take(n)?;
+        if let Some(bad) = meta.iter().position(|&m| meta_kind(m).is_none()) {
+            return Err(format!("transition {} has invalid kind bits", c * SLOT_CHUNK + bad));
+        }
+        chunk.meta.extend_from_slice(meta);
+        chunks.push(Arc::new(chunk));
+    }
+    Ok(Slots {
+        capacity,
+        chunks,
+        len,
+        next,
+    })
+}
+
+fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
+    if h.rows_first % ROW_CHUNK as u64 != 0 || h.rows_end < h.rows_first {
+        return Err(format!("row range [{}, {}) is invalid", h.rows_first, h.rows_end));
+    }
+    let live = h.rows_end - h.rows_first;
+    if h.row_chunks != live.div_ceil(ROW_CHUNK as u64) {
+        return Err(format!("{} row chunks for {live} rows", h.row_chunks));
+    }
+    let mut chunks = VecDeque::with_capacity(h.row_chunks as usize);
+    for c in 0..h.row_chunks {
+        let n = r.u64()? as usize;
+        let expected = (live - c * ROW_CHUNK as u64).min(ROW_CHUNK as u64) as usize;
+        if n != expected {
+            return Err(format!("row chunk {c} has {n} rows, expected {expected}"));
+        }
+        let mut chunk = RowChunk {
+            obs: Vec::with_capacity(ROW_CHUNK * OBS_DIM),
+            actions: Vec::with_capacity(ROW_CHUNK * ACTION_DIM),
+            goal_free_rewards: Vec::with_capacity(ROW_CHUNK),
+            flags: Vec::with_capacity(ROW_CHUNK),
+        };
+        chunk.obs.extend(r.f32s(n * OBS_DIM)?);
+        chunk.actions.extend(r.f32s(n * ACTION_DIM)?);
+        chunk.goal_free_rewards.extend(r.f32s(n)?);
+        for f in r.take(2 * n)?.chunks_exact(2) {
+            if f[0] > 3 || f[1] as usize > lalb_proto::LEGS {
+                return Err(format!("row chunk {c} has invalid flags {f:?}"));
+            }
+            chunk.flags.push(StepFlags {
+                out_of_bounds: f[0] & 1 != 0,
+                collision: f[0] & 2 != 0,
+                legs_on_ground: f[1],
+            });
+        }
+        let finite = chunk
+            .obs
+            .iter()
+            .chain(&chunk.actions)
+            .chain(&chunk.goal_free_rewards)
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(format!("row chunk {c} holds a non-finite value"));
+        }
+        chunks.push_back(Arc::new(chunk));
+    }
+    Ok(Rows {
+        chunks,
+        first: h.rows_first,
+        end: h.rows_end,
+    })
+}
+
+/// Counts the bytes written through it and their CRC-32.
+struct Crc32Writer<W> {
+    inner: W,
+    hasher: crc32fast::Hasher,
+    bytes: u64,
+}
+
+impl<W> Crc32Writer<W> {
+    fn new(inner: W) -> Self {
+        Self {
+            inner,
+            hasher: crc32fast::Hasher::new(),
+            bytes: 0,
+        }
+    }
+}
+
+impl<W: Write> Write for Crc32Writer<W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn write_f32s(w: &mut impl Write, values: &[f32]) -> io::Result<()> {
+    let mut buf = [0u8; 4096];
+    for block in values.chunks(buf.len() / 4) {
+        for (b, v) in buf.chunks_exact_mut(4).zip(block) {
+            b.copy_from_slice(&v.to_le_bytes());
+        }
+        w.write_all(&buf[..block.len() * 4])?;
+    }
+    Ok(())
+}
+
+fn write_u32s(w: &mut impl Write, values: &[u32]) -> io::Result<()> {
+    let mut buf = [0u8; 4096];
+    for block in values.chunks(buf.len() / 4) {
+        for (b, v) in buf.chunks_exact_mut(4).zip(block) {
+            b.copy_from_slice(&v.to_le_bytes());
+        }
+        w.write_all(&buf[..block.len() * 4])?;
+    }
+    Ok(())
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+        if self.bytes.len() < n {
+            return Err(format!("{n} bytes wanted, {} left", self.bytes.len()));
+        }
+        let (head, rest) = self.bytes.split_at(n);
+        self.bytes = rest;
+        Ok(head)
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+    }
+
+    fn f32s(&mut self, n: usize) -> Result<impl Iterator<Item = f32> + 'a, String> {
+        Ok(self
+            .take(n * 4)?
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))))
+    }
+
+    fn u32s(&mut self, n: usize) -> Result<impl Iterator<Item = u32> + 'a, String> {
+        Ok(self
+            .take(n * 4)?
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))))
+    }
+}

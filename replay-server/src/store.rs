@@ -1,0 +1,392 @@
+//! Storage: each episode's observations once, and a ring of transitions that refer to them.
+//!
+//! A *row* is one observation of an episode with the action taken from it, its goal-free reward
+//! and its flags; an episode of T steps appends T + 1 rows. A *transition* is a row reference
+//! (its next observation is the next row), a goal, the reward and mask for that goal, and its
+//! kind. Relabelling therefore costs 17 bytes per transition instead of two copies of a
+//! 49-float observation.
+//!
+//! Both stores are chunked behind `Arc`s so a snapshot freezes them by cloning pointers; a chunk
+//! is copied only when it is written while a snapshot still holds it (copy on write).
+//!
+//! Row references in the transition ring never decrease from the oldest transition to the
+//! newest (episodes are stored in order, and an episode's transitions in step order), so rows
+//! older than the oldest transition's are freed from the front.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use lalb_proto::layout::body_position;
+use lalb_proto::{ACTION_DIM, GOAL_DIM, Goal, OBS_DIM, Obs, StepFlags};
+use serde::{Deserialize, Serialize};
+
+/// Rows per row chunk (about 1 MB).
+pub(crate) const ROW_CHUNK: usize = 4096;
+/// Transition slots per slot chunk (about 1.1 MB).
+pub(crate) const SLOT_CHUNK: usize = 1 << 16;
+
+/// Bytes one row takes: observation, action, goal-free reward, flags.
+pub const ROW_BYTES: usize =
+    4 * (OBS_DIM + ACTION_DIM + 1) + std::mem::size_of::<StepFlags>();
+/// Bytes one transition slot takes: row reference, goal, reward, mask and kind.
+pub const SLOT_BYTES: usize = 4 + 4 * GOAL_DIM + 4 + 1;
+
+/// What made a stored transition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum TransitionKind {
+    /// The transition as the actor ran it, with the episode's goal.
+    Original,
+    /// Relabelled with a body position the episode reached later (HER "future").
+    LookAhead,
+    /// Relabelled with the goal of a stored transition whose body position was similar.
+    LookBack,
+}
+
+impl TransitionKind {
+    pub const ALL: [Self; 3] = [Self::Original, Self::LookAhead, Self::LookBack];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Original => "original",
+            Self::LookAhead => "look_ahead",
+            Self::LookBack => "look_back",
+        }
+    }
+
+    fn bits(self) -> u8 {
+        match self {
+            Self::Original => 0,
+            Self::LookAhead => 1,
+            Self::LookBack => 2,
+        }
+    }
+
+    fn from_bits(b: u8) -> Option<Self> {
+        match b {
+            0 => Some(Self::Original),
+            1 => Some(Self::LookAhead),
+            2 => Some(Self::LookBack),
+            _ => None,
+        }
+    }
+}
+
+/// Packs a mask (0 or 1) and a kind into one byte: bit 0 the mask, bits 1–2 the kind.
+#[inline]
+pub(crate) fn pack_meta(mask: f32, kind: TransitionKind) -> u8 {
+    u8::from(mask != 0.0) | (kind.bits() << 1)
+}
+
+#[inline]
+pub(crate) fn meta_mask(meta: u8) -> f32 {
+    f32::from(meta & 1)
+}
+
+#[inline]
+pub(crate) fn meta_kind(meta: u8) -> Option<TransitionKind> {
+    if meta >> 3 != 0 {
+        return None;
+    }
+    TransitionKind::from_bits(meta >> 1)
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub(crate) struct RowChunk {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub goal_free_rewards: Vec<f32>,
+    pub flags: Vec<StepFlags>,
+}
+
+impl RowChunk {
+    fn new() -> Self {
+        Self {
+            obs: Vec::with_capacity(ROW_CHUNK * OBS_DIM),
+            actions: Vec::with_capacity(ROW_CHUNK * ACTION_DIM),
+            goal_free_rewards: Vec::with_capacity(ROW_CHUNK),
+            flags: Vec::with_capacity(ROW_CHUNK),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.goal_free_rewards.len()
+    }
+
+    fn bytes(&self) -> usize {
+        4 * (self.obs.capacity() + self.actions.capacity() + self.goal_free_rewards.capacity())
+            + self.flags.capacity() * std::mem::size_of::<StepFlags>()
+    }
+}
+
+/// The rows of the episodes still referred to, oldest first.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Rows {
+    /// Chunk `i` holds rows `first + i * ROW_CHUNK ..`; `first` is a multiple of `ROW_CHUNK`.
+    pub chunks: VecDeque<Arc<RowChunk>>,
+    pub first: u64,
+    /// Sequence number of the next row appended.
+    pub end: u64,
+}
+
+impl Rows {
+    #[inline]
+    fn locate(&self, seq: u64) -> (usize, usize) {
+        debug_assert!(seq >= self.first && seq < self.end, "row {seq} is not live");
+        let rel = (seq - self.first) as usize;
+        (rel / ROW_CHUNK, rel % ROW_CHUNK)
+    }
+
+    #[inline]
+    pub fn obs(&self, seq: u64) -> &Obs {
+        let (c, i) = self.locate(seq);
+        self.chunks[c].obs[i * OBS_DIM..(i + 1) * OBS_DIM]
+            .try_into()
+            .expect("OBS_DIM floats")
+    }
+
+    #[inline]
+    pub fn action(&self, seq: u64) -> &[f32] {
+        let (c, i) = self.locate(seq);
+        &self.chunks[c].actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]
+    }
+
+    #[inline]
+    pub fn goal_free_reward(&self, seq: u64) -> f32 {
+        let (c, i) = self.locate(seq);
+        self.chunks[c].goal_free_rewards[i]
+    }
+
+    #[inline]
+    pub fn flags(&self, seq: u64) -> StepFlags {
+        let (c, i) = self.locate(seq);
+        self.chunks[c].flags[i]
+    }
+
+    #[inline]
+    pub fn position(&self, seq: u64) -> [f32; 3] {
+        body_position(self.obs(seq))
+    }
+
+    /// Appends one row; returns its sequence number.
+    pub fn push(&mut self, obs: &[f32], action: &[f32], goal_free_reward: f32, flags: StepFlags) -> u64 {
+        if self.chunks.back().is_none_or(|c| c.len() == ROW_CHUNK) {
+            self.chunks.push_back(Arc::new(RowChunk::new()));
+        }
+        let chunk = Arc::make_mut(self.chunks.back_mut().expect("a chunk was just ensured"));
+        chunk.obs.extend_from_slice(obs);
+        chunk.actions.extend_from_slice(action);
+        chunk.goal_free_rewards.push(goal_free_reward);
+        chunk.flags.push(flags);
+        self.end += 1;
+        self.end - 1
+    }
+
+    /// Frees every chunk whose rows are all older than `oldest_live`.
+    pub fn free_before(&mut self, oldest_live: u64) {
+        while self.chunks.len() > 1 && self.first + ROW_CHUNK as u64 <= oldest_live {
+            self.chunks.pop_front();
+            self.first += ROW_CHUNK as u64;
+        }
+    }
+
+    pub fn live(&self) -> u64 {
+        self.end - self.first
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.chunks.iter().map(|c| c.bytes()).sum::<usize>()
+            + self.chunks.capacity() * std::mem::size_of::<Arc<RowChunk>>()
+    }
+
+    /// The 32-bit reference a transition stores for row `seq`.
+    #[inline]
+    pub fn reference(seq: u64) -> u32 {
+        seq as u32
+    }
+
+    /// The row a 32-bit reference denotes: the live row with those low bits. Live rows span
+    /// fewer than 2^32 sequence numbers (capacity ≤ 2^31), so the answer is unique.
+    #[inline]
+    pub fn resolve(&self, reference: u32) -> u64 {
+        self.first + u64::from(reference.wrapping_sub(self.first as u32))
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub(crate) struct SlotChunk {
+    pub row: Vec<u32>,
+    pub goal: Vec<Goal>,
+    pub reward: Vec<f32>,
+    pub meta: Vec<u8>,
+}
+
+impl SlotChunk {
+    fn new(len: usize) -> Self {
+        Self {
+            row: Vec::with_capacity(len),
+            goal: Vec::with_capacity(len),
+            reward: Vec::with_capacity(len),
+            meta: Vec::with_capacity(len),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.row.len()
+    }
+
+    fn bytes(&self) -> usize {
+        self.row.capacity() * 4
+            + self.goal.capacity() * 4 * GOAL_DIM
+            + self.reward.capacity() * 4
+            + self.meta.capacity()
+    }
+}
+
+/// One transition as stored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Slot {
+    pub row: u32,
+    pub goal: Goal,
+    pub reward: f32,
+    pub meta: u8,
+}
+
+/// The fixed-capacity ring of transitions.
+#[derive(Clone, Debug)]
+pub(crate) struct Slots {
+    pub capacity: usize,
+    pub chunks: Vec<Arc<SlotChunk>>,
+    /// Transitions stored (≤ capacity).
+    pub len: usize,
+    /// The slot the next transition goes to; when full, also the oldest transition.
+    pub next: usize,
+}
+
+impl Slots {
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            capacity,
+            chunks: Vec::new(),
+            len: 0,
+            next: 0,
+        }
+    }
+
+    #[inline]
+    pub fn get(&self, slot: usize) -> Slot {
+        let c = &self.chunks[slot / SLOT_CHUNK];
+        let i = slot % SLOT_CHUNK;
+        Slot {
+            row: c.row[i],
+            goal: c.goal[i],
+            reward: c.reward[i],
+            meta: c.meta[i],
+        }
+    }
+
+    #[inline]
+    pub fn row(&self, slot: usize) -> u32 {
+        self.chunks[slot / SLOT_CHUNK].row[slot % SLOT_CHUNK]
+    }
+
+    #[inline]
+    pub fn goal(&self, slot: usize) -> Goal {
+        self.chunks[slot / SLOT_CHUNK].goal[slot % SLOT_CHUNK]
+    }
+
+    /// The slot `push` writes next, and the transition it overwrites if the ring is full.
+    pub fn overwritten_by_next_push(&self) -> Option<usize> {
+        (self.len == self.capacity).then_some(self.next)
+    }
+
+    /// Stores a transition at `next`, overwriting the oldest when full; returns the slot.
+    pub fn push(&mut self, s: Slot) -> usize {
+        let slot = self.next;
+        let (c, i) = (slot / SLOT_CHUNK, slot % SLOT_CHUNK);
+        if c == self.chunks.len() {
+            let len = SLOT_CHUNK.min(self.capacity - c * SLOT_CHUNK);
+            self.chunks.push(Arc::new(SlotChunk::new(len)));
+        }
+        let chunk = Arc::make_mut(&mut self.chunks[c]);
+        if i == chunk.len() {
+            chunk.row.push(s.row);
+            chunk.goal.push(s.goal);
+            chunk.reward.push(s.reward);
+            chunk.meta.push(s.meta);
+        } else {
+            chunk.row[i] = s.row;
+            chunk.goal[i] = s.goal;
+            chunk.reward[i] = s.reward;
+            chunk.meta[i] = s.meta;
+        }
+        self.len = (self.len + 1).min(self.capacity);
+        self.next = (slot + 1) % self.capacity;
+        slot
+    }
+
+    /// The oldest transition's slot, if any.
+    pub fn oldest(&self) -> Option<usize> {
+        match self.len {
+            0 => None,
+            n if n == self.capacity => Some(self.next),
+            _ => Some(0),
+        }
+    }
+
+    /// Live slots from the oldest to the newest.
+    pub fn in_age_order(&self) -> impl Iterator<Item = usize> + '_ {
+        let start = self.oldest().unwrap_or(0);
+        (0..self.len).map(move |i| (start + i) % self.capacity)
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.chunks.iter().map(|c| c.bytes()).sum::<usize>()
+            + self.chunks.capacity() * std::mem::size_of::<Arc<SlotChunk>>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn meta_round_trips() {
+        for kind in TransitionKind::ALL {
+            for mask in [0.0, 1.0] {
+                let m = pack_meta(mask, kind);
+                assert_eq!((meta_mask(m), meta_kind(m)), (mask, Some(kind)));
+            }
+        }
+        assert_eq!(meta_kind(3 << 1), None);
+        assert_eq!(meta_kind(0x10), None);
+    }
+
+    #[test]
+    fn references_resolve_across_the_32_bit_wrap() {
+        let rows = Rows {
+            chunks: VecDeque::new(),
+            first: (1u64 << 32) - ROW_CHUNK as u64,
+            end: (1u64 << 32) + 10,
+        };
+        for seq in [rows.first, rows.first + 5, 1 << 32, (1 << 32) + 9] {
+            assert_eq!(rows.resolve(Rows::reference(seq)), seq);
+        }
+    }
+
+    #[test]
+    fn ring_overwrites_the_oldest() {
+        let mut s = Slots::new(3);
+        let slot = |row| Slot {
+            row,
+            goal: [0.0; 2],
+            reward: 0.0,
+            meta: 0,
+        };
+        for r in 0..5 {
+            s.push(slot(r));
+        }
+        assert_eq!((s.len, s.next, s.oldest()), (3, 2, Some(2)));
+        let rows: Vec<u32> = s.in_age_order().map(|i| s.row(i)).collect();
+        assert_eq!(rows, [2, 3, 4]);
+    }
+}
