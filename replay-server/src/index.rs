@@ -201,6 +201,44 @@ impl SpatialIndex {
         total
     }
 
+    /// The side of a cell and the similarity radius, metres.
+    pub fn tau(&self) -> f32 {
+        self.tau
+    }
+
+    /// Each slot's place in its cell, for `len` slots: with the cells' contents this is the
+    /// whole state a query's random choice depends on, so a snapshot keeps it.
+    pub fn order(&self, len: usize) -> Vec<u32> {
+        self.cell_pos[..len].to_vec()
+    }
+
+    /// Puts every cell's entries in the places `order` gives (from [`Self::order`] of the index
+    /// this one was rebuilt from), so queries continue exactly as they would have.
+    pub fn reorder(&mut self, order: &[u32]) -> Result<(), String> {
+        if order.len() != self.entries {
+            return Err(format!(
+                "index order has {} places for {} entries",
+                order.len(),
+                self.entries
+            ));
+        }
+        for cell in self.cells.values_mut() {
+            cell.sort_by_key(|e| order.get(e.slot as usize).copied().unwrap_or(u32::MAX));
+            for (at, e) in cell.iter().enumerate() {
+                if order[e.slot as usize] as usize != at {
+                    return Err(format!(
+                        "index order puts slot {} at {} of a cell of {}",
+                        e.slot,
+                        order[e.slot as usize],
+                        cell.len()
+                    ));
+                }
+                self.cell_pos[e.slot as usize] = at as u32;
+            }
+        }
+        Ok(())
+    }
+
     /// Checks that `slot` is indexed at `pos` exactly once.
     pub fn contains(&self, slot: usize, pos: [f32; 3]) -> bool {
         let Some(&at) = self.cell_pos.get(slot) else {

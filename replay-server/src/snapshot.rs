@@ -45,6 +45,8 @@ struct Header {
     rows_first: u64,
     rows_end: u64,
     row_chunks: u64,
+    /// tau of the look-back index whose entry order follows the rows (indexed mode only).
+    index_tau: Option<f32>,
 }
 
 /// A frozen copy of a buffer, cheap to take, written with [`Snapshot::write`].
@@ -53,6 +55,8 @@ pub struct Snapshot {
     header: Header,
     slot_chunks: Vec<Arc<SlotChunk>>,
     row_chunks: VecDeque<Arc<RowChunk>>,
+    /// Each slot's place in its look-back index cell (indexed mode only).
+    index_order: Option<Vec<u32>>,
 }
 
 /// What a written snapshot holds.
@@ -113,9 +117,12 @@ impl ReplayBuffer {
                 rows_first: self.rows.first,
                 rows_end: self.rows.end,
                 row_chunks: self.rows.chunks.len() as u64,
+                index_tau: self.index.as_ref().map(|i| i.tau()),
             },
             slot_chunks: self.slots.chunks.clone(),
             row_chunks: self.rows.chunks.clone(),
+            // 4 bytes per transition copied: the one part of a snapshot that is not shared.
+            index_order: self.index.as_ref().map(|i| i.order(self.slots.len)),
         }
     }
 
@@ -170,6 +177,10 @@ impl ReplayBuffer {
         }
         let slots = read_slots(&mut r, &header).map_err(&malformed)?;
         let rows = read_rows(&mut r, &header).map_err(&malformed)?;
+        let index_order = match header.index_tau {
+            Some(_) => Some(r.u32s(header.len as usize).map_err(&malformed)?.collect::<Vec<_>>()),
+            None => None,
+        };
         if !r.bytes.is_empty() {
             return Err(malformed(format!("{} bytes after the data", r.bytes.len())));
         }
@@ -187,8 +198,15 @@ impl ReplayBuffer {
             header.sample_rng.rng(),
         );
         // Every reference is checked before the index reads positions through them.
-        buffer.verify().map_err(malformed)?;
+        buffer.verify().map_err(&malformed)?;
         buffer.build_index();
+        // The saved entry order makes look-back continue exactly; it applies only to an index
+        // of the same tau (a changed mode or tau starts from a fresh order).
+        if let (Some(index), Some(order)) = (&mut buffer.index, &index_order)
+            && header.index_tau == Some(index.tau())
+        {
+            index.reorder(order).map_err(&malformed)?;
+        }
         Ok(buffer)
     }
 }
@@ -247,6 +265,9 @@ impl Snapshot {
                 .flat_map(|f| [u8::from(f.out_of_bounds) | (u8::from(f.collision) << 1), f.legs_on_ground])
                 .collect();
             w.write_all(&flags)?;
+        }
+        if let Some(order) = &self.index_order {
+            write_u32s(&mut w, order)?;
         }
         let mut crc_writer = w.into_inner().map_err(|e| e.into_error())?;
         let payload_len = crc_writer.bytes;
