@@ -21,6 +21,12 @@ pub struct BenchArgs {
     /// Simulator config for `sim` (TOML, the layout of configs/sim.toml).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    /// Transitions the replay buffer holds for `replay` (the paper's 1,000,000).
+    #[arg(long, default_value_t = 1_000_000)]
+    capacity: usize,
+    /// Episodes of 500 env steps timed per setting for `replay`, after the buffer is full.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -30,6 +36,9 @@ pub struct BenchArgs {
 enum BenchTarget {
     /// RL env steps per second on one core, random leg commands every env step.
     Sim,
+    /// Replay buffer: episode ingestion with relabelling per look-back mode and k_h, minibatch
+    /// sampling, memory, snapshots; the buffer full.
+    Replay,
 }
 
 #[derive(Serialize)]
@@ -75,6 +84,7 @@ fn rest_height_range(cfg: &SimConfig, layout: &EnvLayout) -> Result<f32> {
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.target {
         BenchTarget::Sim => bench_sim(&args),
+        BenchTarget::Replay => crate::bench_replay::run(args.capacity, args.episodes, args.json),
     }
 }
 

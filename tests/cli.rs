@@ -106,6 +106,11 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             "must end in .svg or .png",
         ),
         (&["bench", "sim", "--steps", "0"], "--steps 0"),
+        (&["bench", "replay", "--episodes", "0"], "--episodes 0"),
+        (
+            &["bench", "replay", "--capacity", "0"],
+            "replay.capacity = 0",
+        ),
         (
             &["sim", "--config", "/nonexistent/sim.toml"],
             "reading config /nonexistent/sim.toml",
@@ -177,4 +182,42 @@ fn bench_sim_reports_env_steps_per_second() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["env_step_s"].as_f64().unwrap() as f32, 1.0 / 24.0);
+}
+
+#[test]
+fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
+    let o = lalb(&[
+        "bench",
+        "replay",
+        "--capacity",
+        "30000",
+        "--episodes",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for field in [
+        "ingest_ms_sampled",
+        "ingest_ms_indexed",
+        "sample_256_us",
+        "bytes_per_transition",
+        "snapshot_write_ms",
+    ] {
+        assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
+    }
+    assert_eq!(v["capacity"], 30000);
+    // Six settings: two look-back modes at k_h 30, 50 and 200; indexed finds more neighbours.
+    let ingest = v["ingest"].as_array().unwrap();
+    assert_eq!(ingest.len(), 6);
+    let hits = |mode: &str| {
+        ingest.iter().find(|f| f["look_back"] == mode).unwrap()["look_back_per_step"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(hits("indexed") > hits("sampled"), "{v}");
+    assert!(
+        v["bytes_per_transition"].as_f64().unwrap()
+            < v["bytes_per_transition_naive"].as_f64().unwrap()
+    );
 }

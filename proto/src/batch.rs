@@ -151,7 +151,16 @@ mod tests {
         let mut b = batch(3);
         b.next_obs.pop();
         let e = b.validate().unwrap_err();
-        assert!(matches!(e, BatchError::Length { field: "next_obs", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                BatchError::Length {
+                    field: "next_obs",
+                    ..
+                }
+            ),
+            "{e}"
+        );
         let mut b = batch(3);
         b.rewards[2] = f32::INFINITY;
         assert_eq!(

@@ -2,11 +2,11 @@
 //! lines 18–41), uniform minibatch sampling, counters and invariant checks.
 
 use lalb_proto::layout::body_position;
+use lalb_proto::reward::RewardParamsError;
 use lalb_proto::{
     ACTION_DIM, Batch, Episode, EpisodeError, Goal, Obs, RewardParams, StepFlags, goal_reward,
     relabel,
 };
-use lalb_proto::reward::RewardParamsError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -14,9 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{ConfigError, LookBackMode, ReplayConfig};
 use crate::index::SpatialIndex;
 use crate::limiter::{RateLimiter, Wait};
-use crate::store::{
-    Rows, Slot, Slots, TransitionKind, meta_kind, meta_mask, pack_meta,
-};
+use crate::store::{Rows, Slot, Slots, TransitionKind, meta_kind, meta_mask, pack_meta};
 
 /// Counters over the buffer's life; kept in snapshots.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -341,38 +339,60 @@ impl ReplayBuffer {
         }
 
         let plan = std::mem::take(&mut self.plan);
-        for p in &plan {
-            let t = p.step as usize;
-            let r = goal_reward(
-                &self.reward,
-                episode.obs(t),
-                episode.obs(t + 1),
-                episode.goal_free_rewards[t],
-                episode.flags[t],
-                p.goal,
-            );
-            if let Some(old) = self.slots.overwritten_by_next_push() {
-                if self.index.is_some() {
-                    let pos = self.slot_position(old);
-                    self.index.as_mut().expect("checked").remove(old, pos);
+        // A step's transitions go in together: one cell lookup for the look-back index, the
+        // slots they overwrite removed from it first. Groups are cut at the capacity so a
+        // group never overwrites its own transitions.
+        let mut rest = &plan[..];
+        while let Some(first) = rest.first() {
+            let t = first.step as usize;
+            let same_step = rest.iter().take_while(|p| p.step == first.step).count();
+            let n = same_step.min(self.slots.capacity);
+            let (group, tail) = rest.split_at(n);
+            rest = tail;
+            let overwritten = (self.slots.len + n).saturating_sub(self.slots.capacity);
+            if overwritten > 0 {
+                if let Some(index) = &mut self.index {
+                    // The first `n - overwritten` pushes fill free slots, the rest overwrite.
+                    let (slots, rows) = (&self.slots, &self.rows);
+                    let start = slots.next + (n - overwritten);
+                    index.remove_all((0..overwritten).map(|i| {
+                        let slot = (start + i) % slots.capacity;
+                        (slot, rows.position(rows.resolve(slots.row(slot))))
+                    }));
                 }
-                report.overwritten += 1;
+                report.overwritten += overwritten as u64;
             }
-            let slot = self.slots.push(Slot {
-                row: Rows::reference(first_row + t as u64),
-                goal: p.goal,
-                reward: r.reward,
-                meta: pack_meta(r.mask, p.kind),
-            });
+            let first_slot = self.slots.next;
+            let row = Rows::reference(first_row + t as u64);
+            for p in group {
+                let r = goal_reward(
+                    &self.reward,
+                    episode.obs(t),
+                    episode.obs(t + 1),
+                    episode.goal_free_rewards[t],
+                    episode.flags[t],
+                    p.goal,
+                );
+                self.slots.push(Slot {
+                    row,
+                    goal: p.goal,
+                    reward: r.reward,
+                    meta: pack_meta(r.mask, p.kind),
+                });
+                match p.kind {
+                    TransitionKind::Original => report.original += 1,
+                    TransitionKind::LookAhead => report.look_ahead += 1,
+                    TransitionKind::LookBack => report.look_back += 1,
+                }
+                self.counters.add_stored(p.kind);
+            }
             if let Some(index) = &mut self.index {
-                index.insert(slot, body_position(episode.obs(t)));
+                let capacity = self.slots.capacity;
+                index.insert_all(
+                    (0..n).map(|i| (first_slot + i) % capacity),
+                    body_position(episode.obs(t)),
+                );
             }
-            match p.kind {
-                TransitionKind::Original => report.original += 1,
-                TransitionKind::LookAhead => report.look_ahead += 1,
-                TransitionKind::LookBack => report.look_back += 1,
-            }
-            self.counters.add_stored(p.kind);
         }
         self.plan = plan;
         if let Some(oldest) = self.slots.oldest() {
@@ -403,7 +423,11 @@ impl ReplayBuffer {
             // Floyd's algorithm: k distinct offsets in [0, future).
             for j in future - k..future {
                 let r = self.ingest_rng.random_range(0..=j) as u32;
-                let pick = if self.chosen.contains(&r) { j as u32 } else { r };
+                let pick = if self.chosen.contains(&r) {
+                    j as u32
+                } else {
+                    r
+                };
                 self.chosen.push(pick);
             }
         }
@@ -437,8 +461,7 @@ impl ReplayBuffer {
                     report.look_back_examined += 1;
                     let q = self.slot_position(slot);
                     let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
-                    if dx * dx + dy * dy + dz * dz <= tau2
-                        && !self.chosen.contains(&(slot as u32))
+                    if dx * dx + dy * dy + dz * dz <= tau2 && !self.chosen.contains(&(slot as u32))
                     {
                         self.chosen.push(slot as u32);
                         if self.chosen.len() == k {
@@ -451,7 +474,7 @@ impl ReplayBuffer {
                 if self.slots.len == 0 {
                     return;
                 }
-                let index = self.index.as_mut().expect("indexed mode has an index");
+                let index = self.index.as_ref().expect("indexed mode has an index");
                 report.look_back_examined +=
                     index.query(p, k, &mut self.ingest_rng, &mut self.chosen) as u64;
             }
@@ -548,11 +571,16 @@ impl ReplayBuffer {
                 ));
             }
             if previous.is_some_and(|p| row < p) {
-                return Err(format!("slot {slot}: row {row} is older than the slot before"));
+                return Err(format!(
+                    "slot {slot}: row {row} is older than the slot before"
+                ));
             }
             previous = Some(row);
             if meta_kind(s.meta).is_none() {
-                return Err(format!("slot {slot}: kind bits {:#04x} are invalid", s.meta));
+                return Err(format!(
+                    "slot {slot}: kind bits {:#04x} are invalid",
+                    s.meta
+                ));
             }
             if !(s.reward.is_finite() && s.goal.iter().all(|g| g.is_finite())) {
                 return Err(format!("slot {slot}: non-finite reward or goal"));

@@ -40,6 +40,10 @@ pub struct RateLimiterConfig {
     /// 128,000 = one 500-step episode's worth at 256 per env step: the learner may train
     /// through the next episode while it is being collected, as Algorithm 1 does.
     pub sample_lead: f64,
+    /// Env steps actors may store ahead of the learner (beyond what its samples so far account
+    /// for at the ratio) before an insert is told to wait. None, the default: actors never
+    /// wait, no env step is thrown away, and a slow learner simply trains at a lower ratio.
+    pub max_env_steps_ahead: Option<u64>,
 }
 
 impl Default for RateLimiterConfig {
@@ -48,6 +52,7 @@ impl Default for RateLimiterConfig {
             samples_per_env_step: 256.0,
             min_env_steps: 257,
             sample_lead: 128_000.0,
+            max_env_steps_ahead: None,
         }
     }
 }
@@ -134,7 +139,11 @@ impl ReplayConfig {
             ("look_back_goals", self.look_back_goals),
         ] {
             if value > MAX_GOALS_PER_STEP {
-                return bad(field, &value, format!("must be at most {MAX_GOALS_PER_STEP}"));
+                return bad(
+                    field,
+                    &value,
+                    format!("must be at most {MAX_GOALS_PER_STEP}"),
+                );
             }
         }
         if self.look_back_probes > MAX_PROBES_PER_STEP {
@@ -164,6 +173,13 @@ impl ReplayConfig {
                 "rate_limiter.sample_lead",
                 &rl.sample_lead,
                 "must be a finite number of samples, at least 0".into(),
+            );
+        }
+        if rl.max_env_steps_ahead == Some(0) {
+            return bad(
+                "rate_limiter.max_env_steps_ahead",
+                &0,
+                "must be at least 1 env step, or absent for no limit".into(),
             );
         }
         Ok(())
@@ -204,6 +220,13 @@ mod tests {
         let mut c = ReplayConfig::default();
         c.rate_limiter.sample_lead = f64::NAN;
         assert_eq!(c.validate().unwrap_err().field, "rate_limiter.sample_lead");
+    }
+
+    #[test]
+    fn the_documented_default_file_is_the_default() {
+        let text = include_str!("../../configs/replay.toml");
+        let c: ReplayConfig = toml::from_str(text).unwrap();
+        assert_eq!(c, ReplayConfig::default());
     }
 
     #[test]

@@ -1,7 +1,13 @@
 //! The spatial hash behind `indexed` look-back: every stored transition, by the body position
-//! of its first observation, in cubic cells of side tau.
+//! of its first observation, in columns of tau × tau in the x–y plane.
 //!
-//! A query gathers the cells the ball of radius tau can touch (at most 3 × 3 × 3) and picks up
+//! Columns rather than cubes: the body height varies by centimetres while x and y span metres,
+//! so a column holds few transitions too high or too low, and a query looks up 3 × 3 columns
+//! instead of 3 × 3 × 3 cubes (a hash lookup each) and accepts more of the entries it draws
+//! (the disc of radius tau covers 35 % of 3 × 3 columns, the ball 16 % of 27 cubes). Distances
+//! are always checked exactly, in 3-D.
+//!
+//! A query gathers the columns the ball of radius tau can touch (at most 3 × 3) and picks up
 //! to k of the transitions inside the ball uniformly without replacement: by scanning when the
 //! cells hold few entries, by rejection sampling over the cells' entries when they hold many
 //! (falling back to a scan if rejection runs out of draws). Either way the choice is uniform
@@ -11,12 +17,13 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
+use std::sync::Arc;
 
 use rand::Rng;
 
-/// Cell coordinates are clamped to ±2^20 cells on each axis (±52 km at tau = 5 cm); clamping
-/// only merges far-away cells, distances are always checked exactly.
-const CELL_LIMIT: i64 = (1 << 20) - 1;
+/// Cell coordinates are clamped to ±2^31 cells on each axis; clamping only merges far-away
+/// cells, distances are always checked exactly.
+const CELL_LIMIT: i64 = (1 << 31) - 1;
 /// Entries scanned outright below this count per wanted goal.
 const SCAN_PER_GOAL: usize = 32;
 /// Rejection draws allowed per wanted goal before falling back to a scan.
@@ -47,6 +54,65 @@ impl Hasher for CellHasher {
     }
 }
 
+/// floor(v / cell) as a cell coordinate. `f32::floor` is a libm call without SSE4.1; the cast
+/// truncates toward zero and the comparison corrects negative non-integers.
+#[inline]
+fn coord(inv_cell: f32, v: f32) -> i64 {
+    let x = v * inv_cell;
+    let t = x as i64;
+    let floor = if (t as f32) > x { t - 1 } else { t };
+    floor.clamp(-CELL_LIMIT, CELL_LIMIT)
+}
+
+#[inline]
+fn pack(cx: i64, cy: i64) -> u64 {
+    let m = (1u64 << 32) - 1;
+    ((cx as u64) & m) | (((cy as u64) & m) << 32)
+}
+
+/// The column of a position.
+#[inline]
+fn cell_key(inv_cell: f32, p: [f32; 3]) -> u64 {
+    pack(coord(inv_cell, p[0]), coord(inv_cell, p[1]))
+}
+
+/// Each slot's place in its cell, chunked behind `Arc`s like the transition ring, so a snapshot
+/// shares it instead of copying 4 bytes per transition while the buffer waits.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Places {
+    chunks: Vec<Arc<Vec<u32>>>,
+}
+
+impl Places {
+    const CHUNK: usize = 1 << 16;
+
+    #[inline]
+    fn get(&self, slot: usize) -> Option<u32> {
+        self.chunks
+            .get(slot / Self::CHUNK)
+            .map(|c| c[slot % Self::CHUNK])
+            .filter(|&p| p != u32::MAX)
+    }
+
+    #[inline]
+    fn set(&mut self, slot: usize, place: u32) {
+        let c = slot / Self::CHUNK;
+        while self.chunks.len() <= c {
+            self.chunks.push(Arc::new(vec![u32::MAX; Self::CHUNK]));
+        }
+        Arc::make_mut(&mut self.chunks[c])[slot % Self::CHUNK] = place;
+    }
+
+    /// The places of slots `0..len`.
+    pub fn first(&self, len: usize) -> impl Iterator<Item = u32> + '_ {
+        self.chunks.iter().flat_map(|c| c.iter().copied()).take(len)
+    }
+
+    fn bytes(&self) -> usize {
+        self.chunks.len() * Self::CHUNK * 4
+    }
+}
+
 type Cells = HashMap<u64, Vec<Entry>, BuildHasherDefault<CellHasher>>;
 
 #[derive(Clone, Debug)]
@@ -55,10 +121,8 @@ pub(crate) struct SpatialIndex {
     inv_cell: f32,
     cells: Cells,
     /// Per slot: its index inside its cell's entry list.
-    cell_pos: Vec<u32>,
+    cell_pos: Places,
     entries: usize,
-    /// Scratch for a query: the cells touched and their entry counts.
-    touched: Vec<(u64, usize)>,
 }
 
 impl SpatialIndex {
@@ -67,26 +131,24 @@ impl SpatialIndex {
             tau,
             inv_cell: 1.0 / tau,
             cells: Cells::default(),
-            cell_pos: Vec::new(),
+            cell_pos: Places::default(),
             entries: 0,
-            touched: Vec::with_capacity(27),
         }
     }
 
     #[inline]
     fn coord(&self, v: f32) -> i64 {
-        ((v * self.inv_cell).floor() as i64).clamp(-CELL_LIMIT, CELL_LIMIT)
+        coord(self.inv_cell, v)
     }
 
     #[inline]
-    fn key(cx: i64, cy: i64, cz: i64) -> u64 {
-        let m = (1u64 << 21) - 1;
-        ((cx as u64) & m) | (((cy as u64) & m) << 21) | (((cz as u64) & m) << 42)
+    fn key(cx: i64, cy: i64) -> u64 {
+        pack(cx, cy)
     }
 
     #[inline]
     fn key_of(&self, p: [f32; 3]) -> u64 {
-        Self::key(self.coord(p[0]), self.coord(p[1]), self.coord(p[2]))
+        cell_key(self.inv_cell, p)
     }
 
     pub fn len(&self) -> usize {
@@ -94,101 +156,117 @@ impl SpatialIndex {
     }
 
     pub fn insert(&mut self, slot: usize, pos: [f32; 3]) {
+        self.insert_all(std::iter::once(slot), pos);
+    }
+
+    /// Inserts slots that share one position (a step's transitions) with one cell lookup.
+    pub fn insert_all(&mut self, slots: impl Iterator<Item = usize>, pos: [f32; 3]) {
         let cell = self.cells.entry(self.key_of(pos)).or_default();
-        if slot >= self.cell_pos.len() {
-            self.cell_pos.resize(slot + 1, u32::MAX);
+        for slot in slots {
+            self.cell_pos.set(slot, cell.len() as u32);
+            cell.push(Entry {
+                slot: slot as u32,
+                pos,
+            });
+            self.entries += 1;
         }
-        self.cell_pos[slot] = cell.len() as u32;
-        cell.push(Entry {
-            slot: slot as u32,
-            pos,
-        });
-        self.entries += 1;
     }
 
     /// Removes `slot`, stored at `pos` (the position it was inserted with).
+    #[cfg(test)]
     pub fn remove(&mut self, slot: usize, pos: [f32; 3]) {
-        let key = self.key_of(pos);
-        let cell = self
-            .cells
-            .get_mut(&key)
-            .expect("a stored slot's cell exists");
-        let at = self.cell_pos[slot] as usize;
-        debug_assert_eq!(cell[at].slot as usize, slot);
-        cell.swap_remove(at);
-        if let Some(moved) = cell.get(at) {
-            self.cell_pos[moved.slot as usize] = at as u32;
+        self.remove_all(std::iter::once((slot, pos)));
+    }
+
+    /// Removes slots with their positions; a run of slots in one cell (the transitions of one
+    /// old step) costs one cell lookup.
+    pub fn remove_all(&mut self, slots: impl Iterator<Item = (usize, [f32; 3])>) {
+        let mut slots = slots.peekable();
+        while let Some(&(_, pos)) = slots.peek() {
+            let key = self.key_of(pos);
+            let cell = self
+                .cells
+                .get_mut(&key)
+                .expect("a stored slot's cell exists");
+            while let Some(&(slot, pos)) = slots.peek() {
+                if cell_key(self.inv_cell, pos) != key {
+                    break;
+                }
+                slots.next();
+                let at = self.cell_pos.get(slot).expect("a stored slot has a place") as usize;
+                debug_assert_eq!(cell[at].slot as usize, slot);
+                cell.swap_remove(at);
+                if let Some(moved) = cell.get(at) {
+                    self.cell_pos.set(moved.slot as usize, at as u32);
+                }
+                self.cell_pos.set(slot, u32::MAX);
+                self.entries -= 1;
+            }
+            if cell.is_empty() {
+                self.cells.remove(&key);
+            }
         }
-        if cell.is_empty() {
-            self.cells.remove(&key);
-        }
-        self.cell_pos[slot] = u32::MAX;
-        self.entries -= 1;
     }
 
     /// Appends to `out` up to `k` distinct slots within tau of `p` (3-D), chosen uniformly
     /// among all of them; returns the entries examined (the query's cost).
-    pub fn query(&mut self, p: [f32; 3], k: usize, rng: &mut impl Rng, out: &mut Vec<u32>) -> usize {
+    pub fn query(&self, p: [f32; 3], k: usize, rng: &mut impl Rng, out: &mut Vec<u32>) -> usize {
         let start = out.len();
         if k == 0 {
             return 0;
         }
         let tau = self.tau;
         let tau2 = tau * tau;
-        let lo = [p[0] - tau, p[1] - tau, p[2] - tau].map(|v| self.coord(v));
-        let hi = [p[0] + tau, p[1] + tau, p[2] + tau].map(|v| self.coord(v));
-        self.touched.clear();
+        let lo = [p[0] - tau, p[1] - tau].map(|v| self.coord(v));
+        let hi = [p[0] + tau, p[1] + tau].map(|v| self.coord(v));
+        let mut touched: [&[Entry]; 9] = [&[]; 9];
+        let mut cells = 0;
         let mut total = 0;
         for cx in lo[0]..=hi[0] {
             for cy in lo[1]..=hi[1] {
-                for cz in lo[2]..=hi[2] {
-                    let key = Self::key(cx, cy, cz);
-                    if let Some(cell) = self.cells.get(&key) {
-                        total += cell.len();
-                        self.touched.push((key, cell.len()));
-                    }
+                if let Some(cell) = self.cells.get(&Self::key(cx, cy)) {
+                    total += cell.len();
+                    touched[cells] = cell;
+                    cells += 1;
                 }
             }
         }
+        let touched = &touched[..cells];
         let within = |e: &Entry| {
             let (dx, dy, dz) = (e.pos[0] - p[0], e.pos[1] - p[1], e.pos[2] - p[2]);
             dx * dx + dy * dy + dz * dz <= tau2
         };
+        let mut examined = 0;
         if total > SCAN_PER_GOAL * k {
             // Rejection sampling: a uniform entry of the touched cells, kept if within tau and
             // not already chosen. Uniform over the neighbours whenever it completes.
             for _ in 0..DRAWS_PER_GOAL * k {
+                examined += 1;
                 let mut r = rng.random_range(0..total);
-                let &(key, _) = self
-                    .touched
+                let cell = touched
                     .iter()
-                    .find(|&&(_, n)| {
-                        if r < n {
+                    .find(|c| {
+                        if r < c.len() {
                             true
                         } else {
-                            r -= n;
+                            r -= c.len();
                             false
                         }
                     })
                     .expect("r < total");
-                let e = self.cells[&key][r];
+                let e = cell[r];
                 if within(&e) && !out[start..].contains(&e.slot) {
                     out.push(e.slot);
                     if out.len() - start == k {
-                        return DRAWS_PER_GOAL * k;
+                        return examined;
                     }
                 }
             }
             out.truncate(start);
         }
         // Scan every touched entry, then keep a uniform subset of k.
-        for &(key, _) in &self.touched {
-            out.extend(
-                self.cells[&key]
-                    .iter()
-                    .filter(|e| within(e))
-                    .map(|e| e.slot),
-            );
+        for cell in touched {
+            out.extend(cell.iter().filter(|e| within(e)).map(|e| e.slot));
         }
         let found = out.len() - start;
         if found > k {
@@ -198,7 +276,7 @@ impl SpatialIndex {
             }
             out.truncate(start + k);
         }
-        total
+        examined + total
     }
 
     /// The side of a cell and the similarity radius, metres.
@@ -206,10 +284,11 @@ impl SpatialIndex {
         self.tau
     }
 
-    /// Each slot's place in its cell, for `len` slots: with the cells' contents this is the
-    /// whole state a query's random choice depends on, so a snapshot keeps it.
-    pub fn order(&self, len: usize) -> Vec<u32> {
-        self.cell_pos[..len].to_vec()
+    /// Each slot's place in its cell (read the first `len`): with the cells' contents this is
+    /// the whole state a query's random choice depends on, so a snapshot keeps it. Shared, not
+    /// copied.
+    pub fn order(&self) -> Places {
+        self.cell_pos.clone()
     }
 
     /// Puts every cell's entries in the places `order` gives (from [`Self::order`] of the index
@@ -233,7 +312,7 @@ impl SpatialIndex {
                         cell.len()
                     ));
                 }
-                self.cell_pos[e.slot as usize] = at as u32;
+                self.cell_pos.set(e.slot as usize, at as u32);
             }
         }
         Ok(())
@@ -241,7 +320,7 @@ impl SpatialIndex {
 
     /// Checks that `slot` is indexed at `pos` exactly once.
     pub fn contains(&self, slot: usize, pos: [f32; 3]) -> bool {
-        let Some(&at) = self.cell_pos.get(slot) else {
+        let Some(at) = self.cell_pos.get(slot) else {
             return false;
         };
         self.cells
@@ -266,7 +345,7 @@ impl SpatialIndex {
                 .values()
                 .map(|c| c.capacity() * std::mem::size_of::<Entry>())
                 .sum::<usize>()
-            + self.cell_pos.capacity() * 4
+            + self.cell_pos.bytes()
     }
 }
 
@@ -324,6 +403,16 @@ mod tests {
     }
 
     #[test]
+    fn cell_coordinates_are_floors() {
+        for v in [
+            -1.0f32, -0.05, -0.049, -0.0, 0.0, 0.049, 0.05, 0.1, 2.97, -2.97, 1e12, -1e12,
+        ] {
+            let expected = ((v * 20.0).floor() as i64).clamp(-CELL_LIMIT, CELL_LIMIT);
+            assert_eq!(coord(20.0, v), expected, "{v}");
+        }
+    }
+
+    #[test]
     fn removal_keeps_back_pointers_right() {
         let mut index = SpatialIndex::new(0.05);
         let p = |i: usize| [0.01 * (i % 7) as f32, 0.0, 0.1];
@@ -359,13 +448,16 @@ mod tests {
         for _ in 0..rounds {
             out.clear();
             let cost = index.query([0.0, 0.0, 0.0], 5, &mut rng, &mut out);
-            by_rejection += usize::from(cost < 2000);
+            by_rejection += usize::from(cost < 1000);
             assert_eq!(out.len(), 5);
             for &s in &out {
                 counts[s as usize] += 1;
             }
         }
-        assert!(by_rejection > rounds * 9 / 10, "rejection ran {by_rejection} times");
+        assert!(
+            by_rejection > rounds * 9 / 10,
+            "rejection ran {by_rejection} times"
+        );
         // Each neighbour is chosen with probability 5/200: expected 100 per neighbour.
         let expected = rounds as f64 * 5.0 / n as f64;
         let chi2: f64 = counts

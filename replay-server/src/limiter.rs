@@ -24,6 +24,8 @@ pub enum Wait {
         allowed: u64,
         env_steps_needed: u64,
     },
+    #[error("actors are {env_steps_ahead} env steps ahead of the learner, the limit is {limit}")]
+    InsertsAhead { env_steps_ahead: u64, limit: u64 },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -106,6 +108,25 @@ impl RateLimiter {
         Ok(())
     }
 
+    /// Whether another episode may be stored now, under `max_env_steps_ahead`: yes while the
+    /// actors are fewer env steps ahead than the limit (so an episode longer than the limit
+    /// still goes in once the learner has caught up). Before sampling can start every insert is
+    /// allowed: the warm-up must fill the buffer.
+    pub fn check_insert(&self) -> Result<(), Wait> {
+        let (Some(limit), Some(start)) = (self.config.max_env_steps_ahead, self.start) else {
+            return Ok(());
+        };
+        let consumed = (self.sampled as f64 / self.config.samples_per_env_step).floor() as u64;
+        let env_steps_ahead = (self.env_steps - start).saturating_sub(consumed);
+        if env_steps_ahead >= limit {
+            return Err(Wait::InsertsAhead {
+                env_steps_ahead,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
     /// Records `n` sampled transitions (after a successful `check`, or for a caller that
     /// samples without the limiter).
     pub fn sampled(&mut self, n: usize) {
@@ -144,6 +165,7 @@ mod tests {
                 samples_per_env_step: 256.0,
                 min_env_steps: 257,
                 sample_lead: 512.0,
+                max_env_steps_ahead: None,
             },
             2,
         )
@@ -191,5 +213,40 @@ mod tests {
         }
         assert!(l.check(1).is_err());
         assert_eq!(l.total_sampled(), 512 + 2560);
+    }
+
+    #[test]
+    fn inserts_wait_only_when_a_limit_is_set_and_the_learner_is_behind() {
+        let mut l = limiter();
+        for _ in 0..3 {
+            l.inserted(100);
+            l.check_insert().unwrap();
+        }
+        let mut capped = RateLimiter::new(
+            RateLimiterConfig {
+                max_env_steps_ahead: Some(150),
+                ..*l.config()
+            },
+            2,
+        );
+        for _ in 0..3 {
+            // The warm-up is never held back.
+            capped.check_insert().unwrap();
+            capped.inserted(100);
+        }
+        capped.check_insert().unwrap();
+        capped.inserted(100);
+        capped.check_insert().unwrap();
+        capped.inserted(100);
+        assert_eq!(
+            capped.check_insert(),
+            Err(Wait::InsertsAhead {
+                env_steps_ahead: 200,
+                limit: 150
+            })
+        );
+        // 256 samples account for one env step at 256 per env step.
+        capped.sampled(256 * 51);
+        capped.check_insert().unwrap();
     }
 }

@@ -22,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::buffer::{ReplayBuffer, ReplayCounters, RngState};
 use crate::config::ReplayConfig;
+use crate::index::Places;
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
@@ -56,7 +57,7 @@ pub struct Snapshot {
     slot_chunks: Vec<Arc<SlotChunk>>,
     row_chunks: VecDeque<Arc<RowChunk>>,
     /// Each slot's place in its look-back index cell (indexed mode only).
-    index_order: Option<Vec<u32>>,
+    index_order: Option<Places>,
 }
 
 /// What a written snapshot holds.
@@ -121,8 +122,7 @@ impl ReplayBuffer {
             },
             slot_chunks: self.slots.chunks.clone(),
             row_chunks: self.rows.chunks.clone(),
-            // 4 bytes per transition copied: the one part of a snapshot that is not shared.
-            index_order: self.index.as_ref().map(|i| i.order(self.slots.len)),
+            index_order: self.index.as_ref().map(|i| i.order()),
         }
     }
 
@@ -178,7 +178,11 @@ impl ReplayBuffer {
         let slots = read_slots(&mut r, &header).map_err(&malformed)?;
         let rows = read_rows(&mut r, &header).map_err(&malformed)?;
         let index_order = match header.index_tau {
-            Some(_) => Some(r.u32s(header.len as usize).map_err(&malformed)?.collect::<Vec<_>>()),
+            Some(_) => Some(
+                r.u32s(header.len as usize)
+                    .map_err(&malformed)?
+                    .collect::<Vec<_>>(),
+            ),
             None => None,
         };
         if !r.bytes.is_empty() {
@@ -262,12 +266,18 @@ impl Snapshot {
             let flags: Vec<u8> = c
                 .flags
                 .iter()
-                .flat_map(|f| [u8::from(f.out_of_bounds) | (u8::from(f.collision) << 1), f.legs_on_ground])
+                .flat_map(|f| {
+                    [
+                        u8::from(f.out_of_bounds) | (u8::from(f.collision) << 1),
+                        f.legs_on_ground,
+                    ]
+                })
                 .collect();
             w.write_all(&flags)?;
         }
         if let Some(order) = &self.index_order {
-            write_u32s(&mut w, order)?;
+            let order: Vec<u32> = order.first(self.header.len as usize).collect();
+            write_u32s(&mut w, &order)?;
         }
         let mut crc_writer = w.into_inner().map_err(|e| e.into_error())?;
         let payload_len = crc_writer.bytes;
@@ -366,7 +376,10 @@ fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
         chunk.reward.extend(r.f32s(n)?);
         let meta = r.take(n)?;
         if let Some(bad) = meta.iter().position(|&m| meta_kind(m).is_none()) {
-            return Err(format!("transition {} has invalid kind bits", c * SLOT_CHUNK + bad));
+            return Err(format!(
+                "transition {} has invalid kind bits",
+                c * SLOT_CHUNK + bad
+            ));
         }
         chunk.meta.extend_from_slice(meta);
         chunks.push(Arc::new(chunk));
@@ -380,8 +393,11 @@ fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
 }
 
 fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
-    if h.rows_first % ROW_CHUNK as u64 != 0 || h.rows_end < h.rows_first {
-        return Err(format!("row range [{}, {}) is invalid", h.rows_first, h.rows_end));
+    if !h.rows_first.is_multiple_of(ROW_CHUNK as u64) || h.rows_end < h.rows_first {
+        return Err(format!(
+            "row range [{}, {}) is invalid",
+            h.rows_first, h.rows_end
+        ));
     }
     let live = h.rows_end - h.rows_first;
     if h.row_chunks != live.div_ceil(ROW_CHUNK as u64) {
@@ -497,7 +513,9 @@ impl<'a> Reader<'a> {
     }
 
     fn u64(&mut self) -> Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
 
     fn f32s(&mut self, n: usize) -> Result<impl Iterator<Item = f32> + 'a, String> {

@@ -26,8 +26,7 @@ pub(crate) const ROW_CHUNK: usize = 4096;
 pub(crate) const SLOT_CHUNK: usize = 1 << 16;
 
 /// Bytes one row takes: observation, action, goal-free reward, flags.
-pub const ROW_BYTES: usize =
-    4 * (OBS_DIM + ACTION_DIM + 1) + std::mem::size_of::<StepFlags>();
+pub const ROW_BYTES: usize = 4 * (OBS_DIM + ACTION_DIM + 1) + std::mem::size_of::<StepFlags>();
 /// Bytes one transition slot takes: row reference, goal, reward, mask and kind.
 pub const SLOT_BYTES: usize = 4 + 4 * GOAL_DIM + 4 + 1;
 
@@ -168,7 +167,13 @@ impl Rows {
     }
 
     /// Appends one row; returns its sequence number.
-    pub fn push(&mut self, obs: &[f32], action: &[f32], goal_free_reward: f32, flags: StepFlags) -> u64 {
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        goal_free_reward: f32,
+        flags: StepFlags,
+    ) -> u64 {
         if self.chunks.back().is_none_or(|c| c.len() == ROW_CHUNK) {
             self.chunks.push_back(Arc::new(RowChunk::new()));
         }
@@ -294,12 +299,8 @@ impl Slots {
         self.chunks[slot / SLOT_CHUNK].goal[slot % SLOT_CHUNK]
     }
 
-    /// The slot `push` writes next, and the transition it overwrites if the ring is full.
-    pub fn overwritten_by_next_push(&self) -> Option<usize> {
-        (self.len == self.capacity).then_some(self.next)
-    }
-
     /// Stores a transition at `next`, overwriting the oldest when full; returns the slot.
+    #[inline]
     pub fn push(&mut self, s: Slot) -> usize {
         let slot = self.next;
         let (c, i) = (slot / SLOT_CHUNK, slot % SLOT_CHUNK);

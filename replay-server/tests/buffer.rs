@@ -138,13 +138,19 @@ fn indexed_look_back_gives_every_step_min_k_neighbours() {
         let look_back = by_row(&b, TransitionKind::LookBack);
         for t in 0..e.steps() {
             let p = body_position(e.obs(t));
-            let near = before.iter().filter(|(q, _)| distance(p, *q) <= tau).count();
+            let near = before
+                .iter()
+                .filter(|(q, _)| distance(p, *q) <= tau)
+                .count();
             let got = look_back.get(&(end_row + t as u64)).map_or(0, Vec::len);
             assert_eq!(got, near.min(kb), "step {t}: {near} neighbours");
             with_neighbours += usize::from(near > 0);
         }
     }
-    assert!(with_neighbours > 200, "too few steps had neighbours: {with_neighbours}");
+    assert!(
+        with_neighbours > 200,
+        "too few steps had neighbours: {with_neighbours}"
+    );
 }
 
 #[test]
@@ -176,13 +182,23 @@ fn a_full_buffer_overwrites_the_oldest_and_frees_their_rows() {
     }
     assert_eq!(b.len(), 5_000);
     let c = b.counters();
-    assert_eq!(c.original + c.look_ahead + c.look_back - c.overwritten, 5_000);
+    assert_eq!(
+        c.original + c.look_ahead + c.look_back - c.overwritten,
+        5_000
+    );
     // Rows still held: the episodes the ring refers to, plus at most a chunk.
     let oldest = b.transitions().next().unwrap().row;
     let newest = b.transitions().last().unwrap().row;
-    assert!(b.rows() <= newest + 2 - oldest + 4096, "{} rows held", b.rows());
+    assert!(
+        b.rows() <= newest + 2 - oldest + 4096,
+        "{} rows held",
+        b.rows()
+    );
     let per_transition = b.memory_bytes() as f64 / b.len() as f64;
-    assert!(per_transition < 400.0, "{per_transition} bytes per transition");
+    assert!(
+        per_transition < 400.0,
+        "{per_transition} bytes per transition"
+    );
 }
 
 #[test]
@@ -207,7 +223,11 @@ fn invalid_episodes_are_refused_counted_and_change_nothing() {
     }
     assert!(matches!(
         b.ingest(&bad[1]).unwrap_err().reason,
-        EpisodeError::NonFinite { field: "obs", index: 100, .. }
+        EpisodeError::NonFinite {
+            field: "obs",
+            index: 100,
+            ..
+        }
     ));
     assert_eq!(b.counters().episodes_rejected, 5);
     assert_eq!(b.counters().episodes, 1);
@@ -271,7 +291,14 @@ fn a_sampled_batch_is_the_stored_transitions_relabelled() {
             .filter(|t| t.action[0].to_bits() == batch.actions[i * 12].to_bits())
             .find(|t| (t.goal[0] - goal[0]).abs() < 1e-5 && (t.goal[1] - goal[1]).abs() < 1e-5)
             .expect("sampled transition is stored");
-        let r = relabel(b.reward_params(), &t.obs, &t.next_obs, t.goal_free_reward, t.flags, t.goal);
+        let r = relabel(
+            b.reward_params(),
+            &t.obs,
+            &t.next_obs,
+            t.goal_free_reward,
+            t.flags,
+            t.goal,
+        );
         assert_eq!(obs.map(f32::to_bits), r.obs.map(f32::to_bits));
         assert_eq!(&batch.next_obs[i * 49..(i + 1) * 49], &r.next_obs[..]);
         assert_eq!((batch.rewards[i], batch.masks[i]), (r.reward, r.mask));
@@ -286,6 +313,7 @@ fn the_rate_limiter_makes_the_learner_wait_and_counts_it() {
             samples_per_env_step: 2.56,
             min_env_steps: 257,
             sample_lead: 0.0,
+            max_env_steps_ahead: None,
         },
         ..config(100_000, LookBackMode::Sampled)
     });
@@ -294,13 +322,19 @@ fn the_rate_limiter_makes_the_learner_wait_and_counts_it() {
     b.ingest(&all[0]).unwrap();
     assert!(matches!(
         b.try_sample_into(256, &mut batch),
-        Err(SampleError::Wait(Wait::WarmUp { episodes: 1, needed: 2 }))
+        Err(SampleError::Wait(Wait::WarmUp {
+            episodes: 1,
+            needed: 2
+        }))
     ));
     b.ingest(&all[1]).unwrap();
     // Sampling opens at 400 env steps with no lead: nothing earned yet.
     assert!(matches!(
         b.try_sample_into(256, &mut batch),
-        Err(SampleError::Wait(Wait::AheadOfRatio { env_steps_needed: 100, .. }))
+        Err(SampleError::Wait(Wait::AheadOfRatio {
+            env_steps_needed: 100,
+            ..
+        }))
     ));
     b.ingest(&all[2]).unwrap();
     // 200 env steps at 2.56 samples each: two minibatches of 256.

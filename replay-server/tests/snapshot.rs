@@ -10,7 +10,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 fn dir(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("snapshot-tests").join(name);
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("snapshot-tests")
+        .join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -58,12 +60,18 @@ fn round_trip_gives_an_identical_buffer_that_continues_identically() {
         assert_eq!(restored.limiter(), original.limiter());
         // The random streams are restored too: the next episode and minibatch are the same.
         let next = synthetic::episode(&mut rng, 99, 120);
-        assert_eq!(original.ingest(&next).unwrap(), restored.ingest(&next).unwrap());
+        assert_eq!(
+            original.ingest(&next).unwrap(),
+            restored.ingest(&next).unwrap()
+        );
         let (mut a, mut b) = (Batch::default(), Batch::default());
         original.sample_into(256, &mut a).unwrap();
         restored.sample_into(256, &mut b).unwrap();
         let first_diff = (a.rewards.iter().zip(&b.rewards)).position(|(x, y)| x != y);
-        assert!(a == b, "{mode:?}: minibatches differ, first at reward {first_diff:?}");
+        assert!(
+            a == b,
+            "{mode:?}: minibatches differ, first at reward {first_diff:?}"
+        );
         assert!(contents(&restored) == contents(&original));
         let leftovers: Vec<_> = std::fs::read_dir(&d).unwrap().collect();
         assert_eq!(leftovers.len(), 1, "temporary files left: {leftovers:?}");
@@ -117,24 +125,43 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
         let err = ReplayBuffer::restore(&path, cfg, RewardParams::default())
             .err()
             .expect("a bad snapshot is refused");
-        assert_eq!(std::fs::read(&path).unwrap(), content, "{name} was modified");
-        assert!(err.to_string().contains(name), "{err} does not name the file");
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            content,
+            "{name} was modified"
+        );
+        assert!(
+            err.to_string().contains(name),
+            "{err} does not name the file"
+        );
         err
     };
 
     let mut flipped = bytes.clone();
     flipped[bytes.len() / 2] ^= 0x40;
-    assert!(matches!(restore("flipped", &flipped), SnapshotError::Checksum { .. }));
+    assert!(matches!(
+        restore("flipped", &flipped),
+        SnapshotError::Checksum { .. }
+    ));
 
     let truncated = &bytes[..bytes.len() - 1000];
-    assert!(matches!(restore("truncated", truncated), SnapshotError::Truncated { .. }));
+    assert!(matches!(
+        restore("truncated", truncated),
+        SnapshotError::Truncated { .. }
+    ));
 
     let foreign = b"[replay]\ncapacity = 9000\n".repeat(10);
-    assert!(matches!(restore("foreign", &foreign), SnapshotError::NotASnapshot { .. }));
+    assert!(matches!(
+        restore("foreign", &foreign),
+        SnapshotError::NotASnapshot { .. }
+    ));
 
     let mut future = bytes.clone();
     future[8] = 2;
-    assert!(matches!(restore("future", &future), SnapshotError::Version { found: 2, .. }));
+    assert!(matches!(
+        restore("future", &future),
+        SnapshotError::Version { found: 2, .. }
+    ));
 
     let missing = ReplayBuffer::restore(&d.join("absent"), cfg, RewardParams::default());
     assert!(matches!(missing, Err(SnapshotError::Io { .. })));
@@ -144,14 +171,25 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
         capacity: 10_000,
         ..cfg
     };
-    let err = ReplayBuffer::restore(&good, other, RewardParams::default()).err().unwrap();
+    let err = ReplayBuffer::restore(&good, other, RewardParams::default())
+        .err()
+        .unwrap();
     assert!(err.to_string().contains("replay.capacity = 9000"), "{err}");
     let reward = RewardParams {
         goal_gain_per_m: 100.0,
         ..Default::default()
     };
     let err = ReplayBuffer::restore(&good, cfg, reward).err().unwrap();
-    assert!(matches!(err, SnapshotError::Mismatch { field: "reward", .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            SnapshotError::Mismatch {
+                field: "reward",
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert_eq!(std::fs::read(&good).unwrap(), bytes);
 }
 

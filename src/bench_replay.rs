@@ -1,0 +1,258 @@
+//! `lalb bench replay`: ingestion, sampling, memory and snapshots of a full replay buffer.
+//!
+//! The buffer is filled with synthetic 500-step episodes (`lalb_replay::synthetic`: body paths
+//! shaped like the robot's in the training arena) until it is full and overwriting, then
+//! `episodes` more are ingested one by one and timed, for each look-back mode and k_h.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use lalb_proto::{Batch, Episode, RewardParams};
+use lalb_replay::{LookBackMode, ReplayBuffer, ReplayConfig, synthetic};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+const EPISODE_STEPS: usize = 500;
+const PROBES: [usize; 3] = [30, 50, 200];
+const BATCH: usize = 256;
+
+#[derive(Serialize)]
+struct IngestFigure {
+    look_back: &'static str,
+    look_back_probes: usize,
+    /// Median time to store one 500-step episode with all its relabels, ms.
+    ingest_ms: f64,
+    /// Transitions stored per episode, all kinds.
+    transitions_per_episode: f64,
+    /// Look-back relabels per env step (the hit rate).
+    look_back_per_step: f64,
+    /// Look-back cost per env step: probes (sampled) or index entries examined (indexed).
+    look_back_examined_per_step: f64,
+    bytes_per_transition: f64,
+    memory_mib: f64,
+}
+
+#[derive(Serialize)]
+pub struct ReplayBench {
+    capacity: usize,
+    episode_steps: usize,
+    look_ahead_goals: usize,
+    look_back_goals: usize,
+    timed_episodes: usize,
+    /// Ingest at k_h = 30, ms per 500-step episode.
+    ingest_ms_sampled: f64,
+    ingest_ms_indexed: f64,
+    /// Mean time to sample one minibatch of 256 from the full buffer, µs.
+    sample_256_us: f64,
+    /// Full buffer, default (`sampled`) mode: heap bytes / transitions.
+    bytes_per_transition: f64,
+    bytes_per_transition_indexed: f64,
+    /// A naive store of (obs, action, reward, next_obs, mask) per transition, for comparison.
+    bytes_per_transition_naive: usize,
+    /// Time `snapshot()` holds the buffer (the stall), µs; the write runs beside ingestion.
+    snapshot_freeze_us: f64,
+    snapshot_write_ms: f64,
+    snapshot_restore_ms: f64,
+    snapshot_mib: f64,
+    /// Peak resident memory of this process, MiB (all buffers built during the run).
+    peak_rss_mib: Option<f64>,
+    ingest: Vec<IngestFigure>,
+}
+
+fn config(capacity: usize, mode: LookBackMode, probes: usize) -> ReplayConfig {
+    ReplayConfig {
+        capacity,
+        look_back: mode,
+        look_back_probes: probes,
+        warmup_episodes: 0,
+        seed: 1,
+        ..Default::default()
+    }
+}
+
+/// A buffer filled with synthetic episodes until full and 5 % overwritten.
+fn filled(c: ReplayConfig, rng: &mut ChaCha8Rng) -> Result<ReplayBuffer> {
+    let mut b = ReplayBuffer::new(c, RewardParams::default())?;
+    let mut id = 0;
+    while b.counters().overwritten < (c.capacity / 20) as u64 {
+        b.ingest(&synthetic::episode(rng, id, EPISODE_STEPS))?;
+        id += 1;
+    }
+    Ok(b)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn ingest_figure(
+    capacity: usize,
+    mode: LookBackMode,
+    probes: usize,
+    timed: &[Episode],
+) -> Result<(IngestFigure, ReplayBuffer)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut b = filled(config(capacity, mode, probes), &mut rng)?;
+    let before = *b.counters();
+    let mut times = Vec::with_capacity(timed.len());
+    for e in timed {
+        let t0 = Instant::now();
+        b.ingest(e)?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let after = b.counters();
+    let stored = |c: &lalb_replay::ReplayCounters| c.original + c.look_ahead + c.look_back;
+    let steps = (after.env_steps - before.env_steps) as f64;
+    let figure = IngestFigure {
+        look_back: mode.name(),
+        look_back_probes: probes,
+        ingest_ms: median(times),
+        transitions_per_episode: (stored(after) - stored(&before)) as f64 / timed.len() as f64,
+        look_back_per_step: (after.look_back - before.look_back) as f64 / steps,
+        look_back_examined_per_step: (after.look_back_examined - before.look_back_examined) as f64
+            / steps,
+        bytes_per_transition: b.memory_bytes() as f64 / b.len() as f64,
+        memory_mib: b.memory_bytes() as f64 / (1 << 20) as f64,
+    };
+    Ok((figure, b))
+}
+
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes 0: nothing to time");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let timed: Vec<Episode> = (0..episodes as u64)
+        .map(|id| synthetic::episode(&mut rng, 1_000_000 + id, EPISODE_STEPS))
+        .collect();
+    let mut ingest = Vec::new();
+    let mut kept = None;
+    for mode in [LookBackMode::Sampled, LookBackMode::Indexed] {
+        for probes in PROBES {
+            let (figure, buffer) = ingest_figure(capacity, mode, probes, &timed)?;
+            if !json {
+                eprintln!(
+                    "ingest {:>7} k_h {:>3}: {:.2} ms per episode, {:.2} look-back relabels per step",
+                    figure.look_back, probes, figure.ingest_ms, figure.look_back_per_step
+                );
+            }
+            ingest.push(figure);
+            if mode == LookBackMode::Indexed && probes == PROBES[0] {
+                kept = Some(buffer);
+            }
+        }
+    }
+    let mut b = kept.expect("the indexed buffer at k_h 30 was kept");
+
+    let mut batch = Batch::with_capacity(BATCH);
+    for _ in 0..200 {
+        b.sample_into(BATCH, &mut batch)?;
+    }
+    let rounds = 5_000;
+    let t0 = Instant::now();
+    for _ in 0..rounds {
+        b.sample_into(BATCH, &mut batch)?;
+    }
+    let sample_256_us = t0.elapsed().as_secs_f64() * 1e6 / rounds as f64;
+
+    let dir = std::env::temp_dir().join(format!("lalb-bench-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("replay.snapshot");
+    let t0 = Instant::now();
+    let snapshot = b.snapshot();
+    let freeze = t0.elapsed();
+    let t0 = Instant::now();
+    let info = snapshot.write(&path)?;
+    let write = t0.elapsed();
+    drop(snapshot);
+    let t0 = Instant::now();
+    let restored = ReplayBuffer::restore(&path, *b.config(), *b.reward_params())?;
+    let restore = t0.elapsed();
+    anyhow::ensure!(
+        restored.len() == b.len(),
+        "restored buffer has another size"
+    );
+    drop(restored);
+    std::fs::remove_dir_all(&dir)?;
+
+    let pick = |mode: &str, probes: usize| {
+        ingest
+            .iter()
+            .find(|f| f.look_back == mode && f.look_back_probes == probes)
+            .expect("measured")
+    };
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let report = ReplayBench {
+        capacity,
+        episode_steps: EPISODE_STEPS,
+        look_ahead_goals: b.config().look_ahead_goals,
+        look_back_goals: b.config().look_back_goals,
+        timed_episodes: episodes,
+        ingest_ms_sampled: pick("sampled", 30).ingest_ms,
+        ingest_ms_indexed: pick("indexed", 30).ingest_ms,
+        sample_256_us,
+        bytes_per_transition: pick("sampled", 30).bytes_per_transition,
+        bytes_per_transition_indexed: pick("indexed", 30).bytes_per_transition,
+        bytes_per_transition_naive: 4 * (2 * lalb_proto::OBS_DIM + lalb_proto::ACTION_DIM + 2),
+        snapshot_freeze_us: freeze.as_secs_f64() * 1e6,
+        snapshot_write_ms: ms(write),
+        snapshot_restore_ms: ms(restore),
+        snapshot_mib: info.bytes as f64 / (1 << 20) as f64,
+        peak_rss_mib: peak_rss_mib(),
+        ingest,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!(
+        "replay, {} transitions, 500-step episodes, k = {}:",
+        report.capacity, report.look_ahead_goals
+    );
+    println!(
+        "  look-back  k_h  ingest ms  transitions/episode  look-back/step  examined/step  bytes/transition"
+    );
+    for f in &report.ingest {
+        println!(
+            "  {:<9} {:>4} {:>10.2} {:>20.0} {:>15.2} {:>14.1} {:>17.1}",
+            f.look_back,
+            f.look_back_probes,
+            f.ingest_ms,
+            f.transitions_per_episode,
+            f.look_back_per_step,
+            f.look_back_examined_per_step,
+            f.bytes_per_transition
+        );
+    }
+    println!(
+        "  sample 256: {:.1} µs ({:.0} minibatches/s)",
+        report.sample_256_us,
+        1e6 / report.sample_256_us
+    );
+    println!(
+        "  memory: {:.1} bytes per transition sampled mode, {:.1} indexed (naive copy {}); peak RSS {}",
+        report.bytes_per_transition,
+        report.bytes_per_transition_indexed,
+        report.bytes_per_transition_naive,
+        report
+            .peak_rss_mib
+            .map_or("unknown".into(), |m| format!("{m:.0} MiB"))
+    );
+    println!(
+        "  snapshot: freeze {:.0} µs, write {:.0} ms ({:.1} MiB), restore {:.0} ms",
+        report.snapshot_freeze_us,
+        report.snapshot_write_ms,
+        report.snapshot_mib,
+        report.snapshot_restore_ms
+    );
+    Ok(())
+}
