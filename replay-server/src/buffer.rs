@@ -176,6 +176,7 @@ pub struct ReplayBuffer {
     pub(crate) sample_rng: ChaCha8Rng,
     plan: Vec<Planned>,
     chosen: Vec<u32>,
+    group: Vec<Slot>,
 }
 
 impl ReplayBuffer {
@@ -227,6 +228,7 @@ impl ReplayBuffer {
             sample_rng,
             plan: Vec::new(),
             chosen: Vec::new(),
+            group: Vec::new(),
         }
     }
 
@@ -364,6 +366,7 @@ impl ReplayBuffer {
             }
             let first_slot = self.slots.next;
             let row = Rows::reference(first_row + t as u64);
+            self.group.clear();
             for p in group {
                 let r = goal_reward(
                     &self.reward,
@@ -373,7 +376,7 @@ impl ReplayBuffer {
                     episode.flags[t],
                     p.goal,
                 );
-                self.slots.push(Slot {
+                self.group.push(Slot {
                     row,
                     goal: p.goal,
                     reward: r.reward,
@@ -386,6 +389,7 @@ impl ReplayBuffer {
                 }
                 self.counters.add_stored(p.kind);
             }
+            self.slots.extend(&self.group);
             if let Some(index) = &mut self.index {
                 let capacity = self.slots.capacity;
                 index.insert_all(

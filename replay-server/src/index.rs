@@ -17,7 +17,6 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
-use std::sync::Arc;
 
 use rand::Rng;
 
@@ -76,43 +75,6 @@ fn cell_key(inv_cell: f32, p: [f32; 3]) -> u64 {
     pack(coord(inv_cell, p[0]), coord(inv_cell, p[1]))
 }
 
-/// Each slot's place in its cell, chunked behind `Arc`s like the transition ring, so a snapshot
-/// shares it instead of copying 4 bytes per transition while the buffer waits.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct Places {
-    chunks: Vec<Arc<Vec<u32>>>,
-}
-
-impl Places {
-    const CHUNK: usize = 1 << 16;
-
-    #[inline]
-    fn get(&self, slot: usize) -> Option<u32> {
-        self.chunks
-            .get(slot / Self::CHUNK)
-            .map(|c| c[slot % Self::CHUNK])
-            .filter(|&p| p != u32::MAX)
-    }
-
-    #[inline]
-    fn set(&mut self, slot: usize, place: u32) {
-        let c = slot / Self::CHUNK;
-        while self.chunks.len() <= c {
-            self.chunks.push(Arc::new(vec![u32::MAX; Self::CHUNK]));
-        }
-        Arc::make_mut(&mut self.chunks[c])[slot % Self::CHUNK] = place;
-    }
-
-    /// The places of slots `0..len`.
-    pub fn first(&self, len: usize) -> impl Iterator<Item = u32> + '_ {
-        self.chunks.iter().flat_map(|c| c.iter().copied()).take(len)
-    }
-
-    fn bytes(&self) -> usize {
-        self.chunks.len() * Self::CHUNK * 4
-    }
-}
-
 type Cells = HashMap<u64, Vec<Entry>, BuildHasherDefault<CellHasher>>;
 
 #[derive(Clone, Debug)]
@@ -121,7 +83,7 @@ pub(crate) struct SpatialIndex {
     inv_cell: f32,
     cells: Cells,
     /// Per slot: its index inside its cell's entry list.
-    cell_pos: Places,
+    cell_pos: Vec<u32>,
     entries: usize,
 }
 
@@ -131,7 +93,7 @@ impl SpatialIndex {
             tau,
             inv_cell: 1.0 / tau,
             cells: Cells::default(),
-            cell_pos: Places::default(),
+            cell_pos: Vec::new(),
             entries: 0,
         }
     }
@@ -163,7 +125,10 @@ impl SpatialIndex {
     pub fn insert_all(&mut self, slots: impl Iterator<Item = usize>, pos: [f32; 3]) {
         let cell = self.cells.entry(self.key_of(pos)).or_default();
         for slot in slots {
-            self.cell_pos.set(slot, cell.len() as u32);
+            if slot >= self.cell_pos.len() {
+                self.cell_pos.resize(slot + 1, u32::MAX);
+            }
+            self.cell_pos[slot] = cell.len() as u32;
             cell.push(Entry {
                 slot: slot as u32,
                 pos,
@@ -193,13 +158,13 @@ impl SpatialIndex {
                     break;
                 }
                 slots.next();
-                let at = self.cell_pos.get(slot).expect("a stored slot has a place") as usize;
+                let at = self.cell_pos[slot] as usize;
                 debug_assert_eq!(cell[at].slot as usize, slot);
                 cell.swap_remove(at);
                 if let Some(moved) = cell.get(at) {
-                    self.cell_pos.set(moved.slot as usize, at as u32);
+                    self.cell_pos[moved.slot as usize] = at as u32;
                 }
-                self.cell_pos.set(slot, u32::MAX);
+                self.cell_pos[slot] = u32::MAX;
                 self.entries -= 1;
             }
             if cell.is_empty() {
@@ -284,11 +249,12 @@ impl SpatialIndex {
         self.tau
     }
 
-    /// Each slot's place in its cell (read the first `len`): with the cells' contents this is
-    /// the whole state a query's random choice depends on, so a snapshot keeps it. Shared, not
-    /// copied.
-    pub fn order(&self) -> Places {
-        self.cell_pos.clone()
+    /// Each slot's place in its cell, for slots `0..len`: with the cells' contents this is the
+    /// whole state a query's random choice depends on, so a snapshot keeps it. A copy, 4 bytes
+    /// per transition (about 0.5 ms at 1,000,000): sharing it copy-on-write like the rest would
+    /// put an atomic check on each of the ~30,000 index updates of every episode instead.
+    pub fn order(&self, len: usize) -> Vec<u32> {
+        self.cell_pos[..len].to_vec()
     }
 
     /// Puts every cell's entries in the places `order` gives (from [`Self::order`] of the index
@@ -312,7 +278,7 @@ impl SpatialIndex {
                         cell.len()
                     ));
                 }
-                self.cell_pos.set(e.slot as usize, at as u32);
+                self.cell_pos[e.slot as usize] = at as u32;
             }
         }
         Ok(())
@@ -320,7 +286,7 @@ impl SpatialIndex {
 
     /// Checks that `slot` is indexed at `pos` exactly once.
     pub fn contains(&self, slot: usize, pos: [f32; 3]) -> bool {
-        let Some(at) = self.cell_pos.get(slot) else {
+        let Some(&at) = self.cell_pos.get(slot) else {
             return false;
         };
         self.cells
@@ -345,7 +311,7 @@ impl SpatialIndex {
                 .values()
                 .map(|c| c.capacity() * std::mem::size_of::<Entry>())
                 .sum::<usize>()
-            + self.cell_pos.bytes()
+            + self.cell_pos.capacity() * 4
     }
 }
 

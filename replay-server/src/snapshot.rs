@@ -1,7 +1,7 @@
 //! Snapshots: the buffer and its counters on disk, written atomically and checked on restore.
 //!
-//! [`ReplayBuffer::snapshot`] freezes the buffer by cloning the `Arc`s of its chunks (a few
-//! microseconds); [`Snapshot::write`] then encodes and writes it on any thread while the buffer
+//! [`ReplayBuffer::snapshot`] freezes the buffer by cloning the `Arc`s of its chunks (and, in
+//! indexed mode, copying the index's entry order, 4 bytes per transition); [`Snapshot::write`] then encodes and writes it on any thread while the buffer
 //! goes on ingesting and sampling. A chunk the buffer writes while a snapshot holds it is copied
 //! once (copy on write), so the stall is a pointer copy, not the write.
 //!
@@ -22,7 +22,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::buffer::{ReplayBuffer, ReplayCounters, RngState};
 use crate::config::ReplayConfig;
-use crate::index::Places;
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
@@ -57,7 +56,7 @@ pub struct Snapshot {
     slot_chunks: Vec<Arc<SlotChunk>>,
     row_chunks: VecDeque<Arc<RowChunk>>,
     /// Each slot's place in its look-back index cell (indexed mode only).
-    index_order: Option<Places>,
+    index_order: Option<Vec<u32>>,
 }
 
 /// What a written snapshot holds.
@@ -122,7 +121,7 @@ impl ReplayBuffer {
             },
             slot_chunks: self.slots.chunks.clone(),
             row_chunks: self.rows.chunks.clone(),
-            index_order: self.index.as_ref().map(|i| i.order()),
+            index_order: self.index.as_ref().map(|i| i.order(self.slots.len)),
         }
     }
 
@@ -276,8 +275,7 @@ impl Snapshot {
             w.write_all(&flags)?;
         }
         if let Some(order) = &self.index_order {
-            let order: Vec<u32> = order.first(self.header.len as usize).collect();
-            write_u32s(&mut w, &order)?;
+            write_u32s(&mut w, order)?;
         }
         let mut crc_writer = w.into_inner().map_err(|e| e.into_error())?;
         let payload_len = crc_writer.bytes;
@@ -477,21 +475,23 @@ impl<W: Write> Write for Crc32Writer<W> {
 }
 
 fn write_f32s(w: &mut impl Write, values: &[f32]) -> io::Result<()> {
-    let mut buf = [0u8; 4096];
-    for block in values.chunks(buf.len() / 4) {
-        for (b, v) in buf.chunks_exact_mut(4).zip(block) {
-            b.copy_from_slice(&v.to_le_bytes());
-        }
-        w.write_all(&buf[..block.len() * 4])?;
-    }
-    Ok(())
+    write_words(w, values, f32::to_le_bytes)
 }
 
 fn write_u32s(w: &mut impl Write, values: &[u32]) -> io::Result<()> {
+    write_words(w, values, u32::to_le_bytes)
+}
+
+/// Writes 4-byte values little-endian through a block buffer.
+fn write_words<T: Copy>(
+    w: &mut impl Write,
+    values: &[T],
+    le_bytes: impl Fn(T) -> [u8; 4],
+) -> io::Result<()> {
     let mut buf = [0u8; 4096];
     for block in values.chunks(buf.len() / 4) {
-        for (b, v) in buf.chunks_exact_mut(4).zip(block) {
-            b.copy_from_slice(&v.to_le_bytes());
+        for (b, &v) in buf.chunks_exact_mut(4).zip(block) {
+            b.copy_from_slice(&le_bytes(v));
         }
         w.write_all(&buf[..block.len() * 4])?;
     }

@@ -299,29 +299,44 @@ impl Slots {
         self.chunks[slot / SLOT_CHUNK].goal[slot % SLOT_CHUNK]
     }
 
-    /// Stores a transition at `next`, overwriting the oldest when full; returns the slot.
-    #[inline]
+    /// Stores transitions from `next` on, overwriting the oldest when full. One copy-on-write
+    /// check per chunk written, not per transition.
+    pub fn extend(&mut self, items: &[Slot]) {
+        let mut items = items;
+        while !items.is_empty() {
+            let slot = self.next;
+            let (c, i) = (slot / SLOT_CHUNK, slot % SLOT_CHUNK);
+            let chunk_len = SLOT_CHUNK.min(self.capacity - c * SLOT_CHUNK);
+            if c == self.chunks.len() {
+                self.chunks.push(Arc::new(SlotChunk::new(chunk_len)));
+            }
+            let n = items.len().min(chunk_len - i);
+            let (now, later) = items.split_at(n);
+            let chunk = Arc::make_mut(&mut self.chunks[c]);
+            for (j, s) in now.iter().enumerate() {
+                if i + j == chunk.len() {
+                    chunk.row.push(s.row);
+                    chunk.goal.push(s.goal);
+                    chunk.reward.push(s.reward);
+                    chunk.meta.push(s.meta);
+                } else {
+                    chunk.row[i + j] = s.row;
+                    chunk.goal[i + j] = s.goal;
+                    chunk.reward[i + j] = s.reward;
+                    chunk.meta[i + j] = s.meta;
+                }
+            }
+            self.len = (self.len + n).min(self.capacity);
+            self.next = (slot + n) % self.capacity;
+            items = later;
+        }
+    }
+
+    /// Stores one transition; returns its slot.
+    #[cfg(test)]
     pub fn push(&mut self, s: Slot) -> usize {
         let slot = self.next;
-        let (c, i) = (slot / SLOT_CHUNK, slot % SLOT_CHUNK);
-        if c == self.chunks.len() {
-            let len = SLOT_CHUNK.min(self.capacity - c * SLOT_CHUNK);
-            self.chunks.push(Arc::new(SlotChunk::new(len)));
-        }
-        let chunk = Arc::make_mut(&mut self.chunks[c]);
-        if i == chunk.len() {
-            chunk.row.push(s.row);
-            chunk.goal.push(s.goal);
-            chunk.reward.push(s.reward);
-            chunk.meta.push(s.meta);
-        } else {
-            chunk.row[i] = s.row;
-            chunk.goal[i] = s.goal;
-            chunk.reward[i] = s.reward;
-            chunk.meta[i] = s.meta;
-        }
-        self.len = (self.len + 1).min(self.capacity);
-        self.next = (slot + 1) % self.capacity;
+        self.extend(&[s]);
         slot
     }
 
