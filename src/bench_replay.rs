@@ -50,8 +50,11 @@ pub struct ReplayBench {
     bytes_per_transition_indexed: f64,
     /// A naive store of (obs, action, reward, next_obs, mask) per transition, for comparison.
     bytes_per_transition_naive: usize,
-    /// Time `snapshot()` holds the buffer (the stall), µs; the write runs beside ingestion.
+    /// Time `snapshot()` holds the full indexed buffer (the stall), µs; the write runs beside
+    /// ingestion. Most of it is copying the index order, 4 bytes per transition.
     snapshot_freeze_us: f64,
+    /// The same for the full buffer in sampled mode (no index): pointer copies only.
+    snapshot_freeze_us_sampled: f64,
     snapshot_write_ms: f64,
     snapshot_restore_ms: f64,
     snapshot_mib: f64,
@@ -136,6 +139,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         .collect();
     let mut ingest = Vec::new();
     let mut kept = None;
+    let mut freeze_sampled = None;
     for mode in [LookBackMode::Sampled, LookBackMode::Indexed] {
         for probes in PROBES {
             let (figure, buffer) = ingest_figure(capacity, mode, probes, &timed)?;
@@ -148,6 +152,11 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
             ingest.push(figure);
             if mode == LookBackMode::Indexed && probes == PROBES[0] {
                 kept = Some(buffer);
+            } else if mode == LookBackMode::Sampled && probes == PROBES[0] {
+                let t0 = Instant::now();
+                let snapshot = buffer.snapshot();
+                freeze_sampled = Some(t0.elapsed());
+                drop(snapshot);
             }
         }
     }
@@ -204,6 +213,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         bytes_per_transition_indexed: pick("indexed", 30).bytes_per_transition,
         bytes_per_transition_naive: 4 * (2 * lalb_proto::OBS_DIM + lalb_proto::ACTION_DIM + 2),
         snapshot_freeze_us: freeze.as_secs_f64() * 1e6,
+        snapshot_freeze_us_sampled: freeze_sampled.expect("measured").as_secs_f64() * 1e6,
         snapshot_write_ms: ms(write),
         snapshot_restore_ms: ms(restore),
         snapshot_mib: info.bytes as f64 / (1 << 20) as f64,
@@ -248,8 +258,9 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
             .map_or("unknown".into(), |m| format!("{m:.0} MiB"))
     );
     println!(
-        "  snapshot: freeze {:.0} µs, write {:.0} ms ({:.1} MiB), restore {:.0} ms",
+        "  snapshot: freeze {:.0} µs ({:.0} µs without an index), write {:.0} ms ({:.1} MiB), restore {:.0} ms",
         report.snapshot_freeze_us,
+        report.snapshot_freeze_us_sampled,
         report.snapshot_write_ms,
         report.snapshot_mib,
         report.snapshot_restore_ms

@@ -393,7 +393,7 @@ fn small_config() -> impl Strategy<Value = ReplayConfig> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(ProptestConfig::with_cases(128))]
 
     /// Through any sequence of episodes and wrap-arounds: every stored reward and mask is
     /// `relabel` recomputed from scratch, every look-back goal is the goal of a transition
