@@ -451,12 +451,15 @@ impl ReplayBuffer {
         let k = self.config.look_back_goals;
         let p = body_position(episode.obs(t));
         self.chosen.clear();
+        if k == 0 {
+            return;
+        }
         match self.config.look_back {
             LookBackMode::Off => return,
             LookBackMode::Sampled => {
                 // Algorithm 1, line 26: only once the buffer holds more than k_h transitions.
                 let len = self.slots.len;
-                if len <= self.config.look_back_probes || k == 0 {
+                if len <= self.config.look_back_probes {
                     return;
                 }
                 let tau2 = self.config.similarity_m * self.config.similarity_m;
@@ -532,6 +535,9 @@ impl ReplayBuffer {
     /// Samples `n` transitions if the rate limiter allows it; otherwise says why to wait (and
     /// counts the wait), leaving `batch` untouched.
     pub fn try_sample_into(&mut self, n: usize, batch: &mut Batch) -> Result<(), SampleError> {
+        if n == 0 || n > lalb_proto::batch::MAX_BATCH_TRANSITIONS {
+            return Err(SampleError::Size(n));
+        }
         if let Err(wait) = self.limiter.check(n) {
             self.counters.sample_waits += 1;
             return Err(SampleError::Wait(wait));
@@ -561,8 +567,9 @@ impl ReplayBuffer {
         }
     }
 
-    /// Checks every invariant of the store and the index; the error says which one broke.
-    /// For tests and for a restored snapshot.
+    /// Checks every invariant of the store and the index, and that every stored reward and
+    /// mask is the one recomputed for its goal; the error says which one broke. O(len): for
+    /// tests and for a restored snapshot.
     pub fn verify(&self) -> Result<(), String> {
         let mut previous = None;
         for slot in self.slots.in_age_order() {
@@ -586,8 +593,25 @@ impl ReplayBuffer {
                     s.meta
                 ));
             }
-            if !(s.reward.is_finite() && s.goal.iter().all(|g| g.is_finite())) {
-                return Err(format!("slot {slot}: non-finite reward or goal"));
+            if !s.goal.iter().all(|g| g.is_finite()) {
+                return Err(format!("slot {slot}: non-finite goal {:?}", s.goal));
+            }
+            let r = goal_reward(
+                &self.reward,
+                self.rows.obs(row),
+                self.rows.obs(row + 1),
+                self.rows.goal_free_reward(row),
+                self.rows.flags(row),
+                s.goal,
+            );
+            if r.reward.to_bits() != s.reward.to_bits() || r.mask != meta_mask(s.meta) {
+                return Err(format!(
+                    "slot {slot}: reward {} and mask {} are not {} and {} recomputed for its goal",
+                    s.reward,
+                    meta_mask(s.meta),
+                    r.reward,
+                    r.mask
+                ));
             }
             if let Some(index) = &self.index {
                 let pos = self.rows.position(row);

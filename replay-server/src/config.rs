@@ -101,10 +101,13 @@ impl Default for ReplayConfig {
     }
 }
 
-/// Largest capacity: slot numbers and row references are 32-bit.
-pub const MAX_CAPACITY: usize = 1 << 31;
-/// Largest k or k_h accepted; beyond it a step's relabels would dwarf the buffer.
-pub const MAX_GOALS_PER_STEP: usize = 1_000;
+/// Largest capacity. Row references are 32-bit and resolve uniquely while the live rows span
+/// fewer than 2^32 rows; every step has at least its original transition, so the span stays
+/// under twice the capacity plus a chunk.
+pub const MAX_CAPACITY: usize = 1 << 30;
+/// Largest k (look-ahead or look-back goals per step) accepted; the paper's grid goes to 15.
+/// It bounds the relabels one episode can plan: 10,000 steps × 201 transitions.
+pub const MAX_GOALS_PER_STEP: usize = 100;
 /// Largest k_h accepted.
 pub const MAX_PROBES_PER_STEP: usize = 100_000;
 

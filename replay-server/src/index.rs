@@ -57,7 +57,8 @@ impl Hasher for CellHasher {
 /// truncates toward zero and the comparison corrects negative non-integers.
 #[inline]
 fn coord(inv_cell: f32, v: f32) -> i64 {
-    let x = v * inv_cell;
+    // Clamped first, so the cast cannot saturate and the correction cannot overflow.
+    let x = (v * inv_cell).clamp(-(CELL_LIMIT as f32), CELL_LIMIT as f32);
     let t = x as i64;
     let floor = if (t as f32) > x { t - 1 } else { t };
     floor.clamp(-CELL_LIMIT, CELL_LIMIT)
@@ -182,9 +183,13 @@ impl SpatialIndex {
         }
         let tau = self.tau;
         let tau2 = tau * tau;
-        let lo = [p[0] - tau, p[1] - tau].map(|v| self.coord(v));
-        let hi = [p[0] + tau, p[1] + tau].map(|v| self.coord(v));
-        let mut touched: [&[Entry]; 9] = [&[]; 9];
+        // The ball's x–y extent, widened by a few ulps so that f32 rounding of p ± tau never
+        // leaves out the column of a neighbour the exact distance test accepts. It spans 3
+        // columns, or 4 when a bound falls on a column edge after rounding.
+        let reach = |v: f32| tau + (v.abs() + tau) * 4.0 * f32::EPSILON;
+        let lo = [p[0] - reach(p[0]), p[1] - reach(p[1])].map(|v| self.coord(v));
+        let hi = [p[0] + reach(p[0]), p[1] + reach(p[1])].map(|v| self.coord(v));
+        let mut touched: [&[Entry]; 16] = [&[]; 16];
         let mut cells = 0;
         let mut total = 0;
         for cx in lo[0]..=hi[0] {
@@ -370,12 +375,70 @@ mod tests {
 
     #[test]
     fn cell_coordinates_are_floors() {
-        for v in [
-            -1.0f32, -0.05, -0.049, -0.0, 0.0, 0.049, 0.05, 0.1, 2.97, -2.97, 1e12, -1e12,
-        ] {
+        let values = [
+            -1.0f32,
+            -0.05,
+            -0.049,
+            -0.0,
+            0.0,
+            0.049,
+            0.05,
+            0.1,
+            2.97,
+            -2.97,
+            1e12,
+            -1e12,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::MIN,
+        ];
+        for v in values {
             let expected = ((v * 20.0).floor() as i64).clamp(-CELL_LIMIT, CELL_LIMIT);
             assert_eq!(coord(20.0, v), expected, "{v}");
         }
+    }
+
+    #[test]
+    fn a_query_on_a_column_edge_spans_four_columns_and_misses_nothing() {
+        // With tau = 0.05, x = 4.1499996 puts x - tau and x + tau on column edges after
+        // rounding: the query touches 4 columns on that axis.
+        let tau = 0.05;
+        let mut index = SpatialIndex::new(tau);
+        let centre = [4.1499996f32, 1.0999999, 0.16];
+        let mut points = Vec::new();
+        for i in -3..=3 {
+            for j in -3..=3 {
+                points.push([
+                    centre[0] + 0.02 * i as f32,
+                    centre[1] + 0.02 * j as f32,
+                    0.16,
+                ]);
+            }
+        }
+        for (slot, &q) in points.iter().enumerate() {
+            index.insert(slot, q);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut out = Vec::new();
+        index.query(centre, 1000, &mut rng, &mut out);
+        out.sort();
+        assert_eq!(out, brute(&points, centre, tau));
+    }
+
+    #[test]
+    fn runs_of_removals_from_one_cell_keep_back_pointers_right() {
+        let mut index = SpatialIndex::new(0.05);
+        let p = |slot: usize| [0.001 * (slot % 3) as f32, 0.2 * (slot / 40) as f32, 0.1];
+        for slot in 0..120 {
+            index.insert(slot, p(slot));
+        }
+        // The oldest 50 go in one call: runs within a cell and across cells.
+        index.remove_all((0..50).map(|slot| (slot, p(slot))));
+        for slot in 0..120 {
+            assert_eq!(index.contains(slot, p(slot)), slot >= 50, "slot {slot}");
+        }
+        assert_eq!(index.len(), 70);
     }
 
     #[test]

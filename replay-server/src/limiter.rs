@@ -74,11 +74,14 @@ impl RateLimiter {
     pub fn allowed(&self) -> u64 {
         match self.start {
             None => 0,
-            Some(start) => {
-                let earned = (self.env_steps - start) as f64 * self.config.samples_per_env_step;
-                (earned + self.config.sample_lead).floor() as u64
-            }
+            Some(start) => self.allowed_after(self.env_steps.saturating_sub(start)),
         }
+    }
+
+    /// Samples allowed once `env_steps` have been stored since sampling opened.
+    fn allowed_after(&self, env_steps: u64) -> u64 {
+        let earned = env_steps as f64 * self.config.samples_per_env_step;
+        (earned + self.config.sample_lead).floor() as u64
     }
 
     /// Whether `n` transitions may be sampled now.
@@ -96,16 +99,32 @@ impl RateLimiter {
             });
         }
         let allowed = self.allowed();
-        let wanted = self.sampled + n as u64;
+        let wanted = self.sampled.saturating_add(n as u64);
         if wanted > allowed {
-            let short = (wanted - allowed) as f64;
             return Err(Wait::AheadOfRatio {
                 sampled: self.sampled,
                 allowed,
-                env_steps_needed: (short / self.config.samples_per_env_step).ceil() as u64,
+                env_steps_needed: self.env_steps_needed(wanted),
             });
         }
         Ok(())
+    }
+
+    /// The fewest further env steps after which `wanted` samples are allowed.
+    fn env_steps_needed(&self, wanted: u64) -> u64 {
+        let since = self.env_steps - self.start.unwrap_or(self.env_steps);
+        let spi = self.config.samples_per_env_step;
+        let estimate = ((wanted as f64 - self.config.sample_lead) / spi).ceil() - since as f64;
+        let mut needed = estimate.max(1.0).min(u64::MAX as f64 / 2.0) as u64;
+        // The estimate is within one step of the answer either way; settle it with the same
+        // floor the check uses.
+        while needed > 1 && self.allowed_after(since + needed - 1) >= wanted {
+            needed -= 1;
+        }
+        while self.allowed_after(since.saturating_add(needed)) < wanted && needed < u64::MAX / 2 {
+            needed += 1;
+        }
+        needed
     }
 
     /// Whether another episode may be stored now, under `max_env_steps_ahead`: yes while the
@@ -117,7 +136,10 @@ impl RateLimiter {
             return Ok(());
         };
         let consumed = (self.sampled as f64 / self.config.samples_per_env_step).floor() as u64;
-        let env_steps_ahead = (self.env_steps - start).saturating_sub(consumed);
+        let env_steps_ahead = self
+            .env_steps
+            .saturating_sub(start)
+            .saturating_sub(consumed);
         if env_steps_ahead >= limit {
             return Err(Wait::InsertsAhead {
                 env_steps_ahead,
@@ -136,14 +158,37 @@ impl RateLimiter {
     }
 
     /// The same counts under other settings (a restored snapshot under a new config).
+    /// Sampling stays open from the same point if the new warm-up and minimum size are met,
+    /// closes if they are not (and reopens from the env step where they are met).
     pub(crate) fn with_config(self, config: RateLimiterConfig, warmup_episodes: u64) -> Self {
         let mut limiter = Self {
             config,
             warmup_episodes,
             ..self
         };
+        if limiter.episodes < warmup_episodes || limiter.env_steps < config.min_env_steps {
+            limiter.start = None;
+            limiter.sampled = 0;
+        }
         limiter.open_if_ready();
         limiter
+    }
+
+    /// Checks a restored limiter against the buffer's counters.
+    pub(crate) fn check_counts(&self, episodes: u64, env_steps: u64) -> Result<(), String> {
+        if (self.episodes, self.env_steps) != (episodes, env_steps) {
+            return Err(format!(
+                "rate limiter counts {} episodes and {} env steps, the buffer {episodes} and {env_steps}",
+                self.episodes, self.env_steps
+            ));
+        }
+        if self.start.is_some_and(|s| s > env_steps) {
+            return Err(format!(
+                "rate limiter opened at env step {:?}, after the {env_steps} stored",
+                self.start
+            ));
+        }
+        Ok(())
     }
 
     pub fn total_sampled(&self) -> u64 {
@@ -213,6 +258,38 @@ mod tests {
         }
         assert!(l.check(1).is_err());
         assert_eq!(l.total_sampled(), 512 + 2560);
+    }
+
+    #[test]
+    fn the_wait_is_the_fewest_env_steps_that_allow_the_sample() {
+        let mut l = RateLimiter::new(
+            RateLimiterConfig {
+                samples_per_env_step: 0.3,
+                min_env_steps: 1,
+                sample_lead: 0.0,
+                max_env_steps_ahead: None,
+            },
+            0,
+        );
+        l.inserted(1);
+        for n in 1..40usize {
+            let Err(Wait::AheadOfRatio {
+                env_steps_needed, ..
+            }) = l.check(n)
+            else {
+                panic!("{n} samples allowed with nothing earned");
+            };
+            let mut later = l;
+            later.inserted(env_steps_needed);
+            later.check(n).unwrap();
+            let mut sooner = l;
+            sooner.inserted(env_steps_needed - 1);
+            assert!(
+                sooner.check(n).is_err(),
+                "{n}: {env_steps_needed} is not the fewest"
+            );
+        }
+        assert!(l.check(usize::MAX).is_err(), "an absurd size must not wrap");
     }
 
     #[test]

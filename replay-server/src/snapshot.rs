@@ -16,7 +16,9 @@ use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
+use lalb_proto::episode::MAX_EPISODE_STEPS;
 use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};
 use serde::{Deserialize, Serialize};
 
@@ -174,6 +176,7 @@ impl ReplayBuffer {
                 config: format!("{reward:?}"),
             });
         }
+        check_counts(&header).map_err(&malformed)?;
         let slots = read_slots(&mut r, &header).map_err(&malformed)?;
         let rows = read_rows(&mut r, &header).map_err(&malformed)?;
         let index_order = match header.index_tau {
@@ -222,27 +225,16 @@ impl Snapshot {
 
     /// Writes the snapshot to `path` atomically: a temporary file beside it, synced, then
     /// renamed over `path`. On error the temporary file is removed and `path` is untouched.
+    /// Concurrent writers of one path each rename a whole file; the last rename wins.
     pub fn write(&self, path: &Path) -> Result<SnapshotInfo, SnapshotError> {
-        let io_err = |source| SnapshotError::Io {
-            path: path.into(),
-            source,
-        };
-        let tmp = temp_path(path);
-        let result = self.write_file(&tmp).and_then(|info| {
-            fs::rename(&tmp, path)?;
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                File::open(dir)?.sync_all()?;
-            }
-            Ok(info)
-        });
-        if result.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        result.map_err(io_err)
+        commit(path, |tmp| self.write_file(tmp))
     }
 
     fn write_file(&self, tmp: &Path) -> io::Result<SnapshotInfo> {
-        let file = File::create(tmp)?;
+        let file = fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(tmp)?;
         let mut w = BufWriter::with_capacity(1 << 20, Crc32Writer::new(file));
         w.write_all(MAGIC)?;
         w.write_all(&SNAPSHOT_VERSION.to_le_bytes())?;
@@ -292,9 +284,39 @@ impl Snapshot {
     }
 }
 
+/// Writes a file with `produce` under a temporary name beside `path`, then renames it over
+/// `path`; if `produce` or the rename fails, the temporary file is removed and `path` keeps
+/// what it had.
+fn commit(
+    path: &Path,
+    produce: impl FnOnce(&Path) -> io::Result<SnapshotInfo>,
+) -> Result<SnapshotInfo, SnapshotError> {
+    let io_err = |source| SnapshotError::Io {
+        path: path.into(),
+        source,
+    };
+    let tmp = temp_path(path);
+    let result = produce(&tmp).and_then(|info| fs::rename(&tmp, path).map(|()| info));
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    let info = result.map_err(io_err)?;
+    // The new file is in place; syncing the directory makes the rename durable. Its failure
+    // (some file systems refuse to sync a directory) does not undo the rename, so it is not
+    // reported as a failed write.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        let _ = File::open(dir).and_then(|d| d.sync_all());
+    }
+    Ok(info)
+}
+
+/// A temporary name beside `path`, unique to this write: two writers of the same path (two
+/// threads, or two processes) never share one.
 fn temp_path(path: &Path) -> PathBuf {
+    static WRITES: AtomicU64 = AtomicU64::new(0);
+    let n = WRITES.fetch_add(1, Ordering::Relaxed);
     let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".tmp-{}", std::process::id()));
+    name.push(format!(".tmp-{}-{n}", std::process::id()));
     path.with_file_name(name)
 }
 
@@ -339,6 +361,25 @@ fn check_envelope<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], Snapshot
     Ok(&bytes[12..body_end])
 }
 
+/// The counters must account for the transitions held and agree with the rate limiter's.
+fn check_counts(h: &Header) -> Result<(), String> {
+    let c = &h.counters;
+    let stored = u128::from(c.original) + u128::from(c.look_ahead) + u128::from(c.look_back);
+    if stored.checked_sub(u128::from(c.overwritten)) != Some(u128::from(h.len)) {
+        return Err(format!(
+            "counters say {stored} transitions stored and {} overwritten, the ring holds {}",
+            c.overwritten, h.len
+        ));
+    }
+    if c.env_steps != c.original || c.episodes > c.env_steps {
+        return Err(format!(
+            "counters say {} episodes, {} env steps and {} original transitions",
+            c.episodes, c.env_steps, c.original
+        ));
+    }
+    h.limiter.check_counts(c.episodes, c.env_steps)
+}
+
 fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
     let capacity = h.capacity as usize;
     let len = h.len as usize;
@@ -360,12 +401,7 @@ fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
     for c in 0..expected_chunks {
         let n = SLOT_CHUNK.min(len - c * SLOT_CHUNK);
         let cap = SLOT_CHUNK.min(capacity - c * SLOT_CHUNK);
-        let mut chunk = SlotChunk {
-            row: Vec::with_capacity(cap),
-            goal: Vec::with_capacity(cap),
-            reward: Vec::with_capacity(cap),
-            meta: Vec::with_capacity(cap),
-        };
+        let mut chunk = SlotChunk::new(cap);
         chunk.row.extend(r.u32s(n)?);
         let goals: Vec<f32> = r.f32s(n * GOAL_DIM)?.collect();
         chunk
@@ -398,6 +434,15 @@ fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
         ));
     }
     let live = h.rows_end - h.rows_first;
+    // Every step has its original transition in the ring, so the live rows are at most two per
+    // slot (1-step episodes) plus a partly freed chunk and one episode being written.
+    let max_live = 2 * h.capacity + (ROW_CHUNK + MAX_EPISODE_STEPS + 1) as u64;
+    if h.rows_end > 1 << 62 || live > max_live {
+        return Err(format!(
+            "row range [{}, {}) is impossible for capacity {}",
+            h.rows_first, h.rows_end, h.capacity
+        ));
+    }
     if h.row_chunks != live.div_ceil(ROW_CHUNK as u64) {
         return Err(format!("{} row chunks for {live} rows", h.row_chunks));
     }
@@ -408,12 +453,7 @@ fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
         if n != expected {
             return Err(format!("row chunk {c} has {n} rows, expected {expected}"));
         }
-        let mut chunk = RowChunk {
-            obs: Vec::with_capacity(ROW_CHUNK * OBS_DIM),
-            actions: Vec::with_capacity(ROW_CHUNK * ACTION_DIM),
-            goal_free_rewards: Vec::with_capacity(ROW_CHUNK),
-            flags: Vec::with_capacity(ROW_CHUNK),
-        };
+        let mut chunk = RowChunk::new();
         chunk.obs.extend(r.f32s(n * OBS_DIM)?);
         chunk.actions.extend(r.f32s(n * ACTION_DIM)?);
         chunk.goal_free_rewards.extend(r.f32s(n)?);
@@ -530,5 +570,48 @@ impl<'a> Reader<'a> {
             .take(n * 4)?
             .chunks_exact(4)
             .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{LookBackMode, ReplayConfig};
+    use crate::synthetic;
+    use rand::SeedableRng;
+
+    #[test]
+    fn a_failed_write_keeps_the_previous_snapshot_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("lalb-commit-test-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let mut b = ReplayBuffer::new(
+            ReplayConfig {
+                capacity: 1000,
+                look_back: LookBackMode::Indexed,
+                ..Default::default()
+            },
+            RewardParams::default(),
+        )
+        .unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        b.ingest(&synthetic::episode(&mut rng, 0, 50)).unwrap();
+        let path = dir.join("replay.snapshot");
+        b.snapshot().write(&path).unwrap();
+        let before = fs::read(&path).unwrap();
+        // A write that fails half-way, after putting bytes in its file.
+        let err = commit(&path, |tmp| {
+            fs::write(tmp, b"LALBRPLY half a snapshot")?;
+            Err(io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("disk full"), "{err}");
+        assert_eq!(fs::read(&path).unwrap(), before);
+        let names: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["replay.snapshot"]);
+        fs::remove_dir_all(&dir).unwrap();
     }
 }

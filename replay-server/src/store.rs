@@ -89,7 +89,7 @@ pub(crate) fn meta_kind(meta: u8) -> Option<TransitionKind> {
     TransitionKind::from_bits(meta >> 1)
 }
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
 pub(crate) struct RowChunk {
     pub obs: Vec<f32>,
     pub actions: Vec<f32>,
@@ -97,8 +97,22 @@ pub(crate) struct RowChunk {
     pub flags: Vec<StepFlags>,
 }
 
+/// A copy made for copy-on-write keeps a whole chunk's room, so appending to it never
+/// reallocates.
+impl Clone for RowChunk {
+    fn clone(&self) -> Self {
+        let mut c = Self::new();
+        c.obs.extend_from_slice(&self.obs);
+        c.actions.extend_from_slice(&self.actions);
+        c.goal_free_rewards
+            .extend_from_slice(&self.goal_free_rewards);
+        c.flags.extend_from_slice(&self.flags);
+        c
+    }
+}
+
 impl RowChunk {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             obs: Vec::with_capacity(ROW_CHUNK * OBS_DIM),
             actions: Vec::with_capacity(ROW_CHUNK * ACTION_DIM),
@@ -210,14 +224,14 @@ impl Rows {
     }
 
     /// The row a 32-bit reference denotes: the live row with those low bits. Live rows span
-    /// fewer than 2^32 sequence numbers (capacity ≤ 2^31), so the answer is unique.
+    /// fewer than 2^32 sequence numbers (capacity ≤ 2^30), so the answer is unique.
     #[inline]
     pub fn resolve(&self, reference: u32) -> u64 {
         self.first + u64::from(reference.wrapping_sub(self.first as u32))
     }
 }
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
 pub(crate) struct SlotChunk {
     pub row: Vec<u32>,
     pub goal: Vec<Goal>,
@@ -225,8 +239,20 @@ pub(crate) struct SlotChunk {
     pub meta: Vec<u8>,
 }
 
+/// A copy made for copy-on-write keeps the chunk's room (see `RowChunk`).
+impl Clone for SlotChunk {
+    fn clone(&self) -> Self {
+        let mut c = Self::new(self.row.capacity().max(self.row.len()));
+        c.row.extend_from_slice(&self.row);
+        c.goal.extend_from_slice(&self.goal);
+        c.reward.extend_from_slice(&self.reward);
+        c.meta.extend_from_slice(&self.meta);
+        c
+    }
+}
+
 impl SlotChunk {
-    fn new(len: usize) -> Self {
+    pub(crate) fn new(len: usize) -> Self {
         Self {
             row: Vec::with_capacity(len),
             goal: Vec::with_capacity(len),

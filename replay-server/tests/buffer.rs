@@ -202,6 +202,30 @@ fn a_full_buffer_overwrites_the_oldest_and_frees_their_rows() {
 }
 
 #[test]
+fn rings_across_chunk_boundaries_stay_consistent() {
+    // Capacities just past one slot chunk (65,536) and between chunks; enough episodes to wrap
+    // twice and free row chunks.
+    for capacity in [65_537, 70_000] {
+        let mut b = buffer(config(capacity, LookBackMode::Indexed));
+        let mut rng = ChaCha8Rng::seed_from_u64(capacity as u64);
+        let mut id = 0;
+        while b.counters().overwritten < 2 * capacity as u64 {
+            b.ingest(&synthetic::episode(&mut rng, id, 400)).unwrap();
+            id += 1;
+            if id % 5 == 0 {
+                b.verify().unwrap();
+            }
+        }
+        b.verify().unwrap();
+        assert!(
+            b.rows() < b.next_row() / 2,
+            "rows were not freed: {}",
+            b.rows()
+        );
+    }
+}
+
+#[test]
 fn invalid_episodes_are_refused_counted_and_change_nothing() {
     let mut b = buffer(config(10_000, LookBackMode::Indexed));
     let good = episodes(6, 3, 30);
@@ -367,7 +391,7 @@ fn the_same_seed_relabels_and_samples_identically() {
 
 fn small_config() -> impl Strategy<Value = ReplayConfig> {
     (
-        40usize..600,
+        5usize..600,
         0usize..6,
         0usize..6,
         1usize..40,
@@ -403,6 +427,8 @@ proptest! {
         c in small_config(),
         lengths in proptest::collection::vec(1usize..60, 1..10),
         terminal in proptest::collection::vec(any::<bool>(), 10),
+        goal_x in proptest::collection::vec(-3.0f32..3.0, 10),
+        goal_y in proptest::collection::vec(-1.5f32..5.0, 10),
         seed in any::<u64>(),
     ) {
         let params = RewardParams::default();
@@ -410,6 +436,11 @@ proptest! {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for (i, &steps) in lengths.iter().enumerate() {
             let mut e = synthetic::episode(&mut rng, i as u64, steps);
+            // Each episode its own goal, so original and look-back goals say where they came from.
+            e.goal = [goal_x[i], goal_y[i]];
+            for o in e.obs.chunks_exact_mut(lalb_proto::OBS_DIM) {
+                lalb_proto::layout::set_goal(o.try_into().unwrap(), e.goal);
+            }
             if terminal[i] {
                 e.flags[steps - 1].out_of_bounds = true;
                 e.outcome = Outcome::OutOfBounds;
@@ -435,7 +466,7 @@ proptest! {
                         "look-back goal {:?} at {:?} has no stored neighbour with it", t.goal, p
                     );
                 }
-                if t.kind == TransitionKind::Original {
+                if t.kind == TransitionKind::Original && t.row >= first_new_row {
                     prop_assert_eq!(t.goal, e.goal);
                 }
             }
