@@ -74,8 +74,15 @@ impl Batch {
         self.masks.clear();
     }
 
-    /// Checks shapes, finiteness and that every mask is 0 or 1.
+    /// Checks shapes, finiteness and that every mask is 0 or 1, for the robot's observation
+    /// and action sizes.
     pub fn validate(&self) -> Result<(), BatchError> {
+        self.validate_dims(OBS_DIM, ACTION_DIM)
+    }
+
+    /// [`Batch::validate`] for other observation and action sizes (a learner trained on
+    /// another task).
+    pub fn validate_dims(&self, obs_dim: usize, action_dim: usize) -> Result<(), BatchError> {
         let len = self.len();
         if len == 0 {
             return Err(BatchError::Empty);
@@ -84,9 +91,9 @@ impl Batch {
             return Err(BatchError::TooLarge { len });
         }
         let shapes = [
-            ("obs", len * OBS_DIM, self.obs.len()),
-            ("actions", len * ACTION_DIM, self.actions.len()),
-            ("next_obs", len * OBS_DIM, self.next_obs.len()),
+            ("obs", len * obs_dim, self.obs.len()),
+            ("actions", len * action_dim, self.actions.len()),
+            ("next_obs", len * obs_dim, self.next_obs.len()),
             ("masks", len, self.masks.len()),
         ];
         for (field, expected, found) in shapes {

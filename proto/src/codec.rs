@@ -10,6 +10,7 @@ use serde::de::DeserializeOwned;
 
 use crate::batch::{Batch, BatchError, MAX_BATCH_TRANSITIONS};
 use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
+use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
 use crate::layout::{ACTION_DIM, OBS_DIM};
 
 /// The wire format version this build speaks. Bump it on any change to a message's layout.
@@ -23,6 +24,7 @@ pub const HEADER_LEN: usize = 3;
 pub enum MessageKind {
     Episode = 1,
     Batch = 2,
+    Policy = 3,
 }
 
 impl MessageKind {
@@ -30,6 +32,7 @@ impl MessageKind {
         match b {
             1 => Some(Self::Episode),
             2 => Some(Self::Batch),
+            3 => Some(Self::Policy),
             _ => None,
         }
     }
@@ -67,6 +70,20 @@ impl Message for Batch {
     }
 }
 
+impl Message for PolicyWeights {
+    const KIND: MessageKind = MessageKind::Policy;
+    // The widest, deepest network allowed, with its two heads and room for names.
+    const MAX_BYTES: usize = HEADER_LEN
+        + 4096
+        + 4 * (MAX_WIDTH * (OBS_DIM + 1)
+            + MAX_HIDDEN_LAYERS * MAX_WIDTH * (MAX_WIDTH + 1)
+            + 2 * ACTION_DIM * (MAX_WIDTH + 1));
+    type Invalid = PolicyError;
+    fn validate(&self) -> Result<(), PolicyError> {
+        PolicyWeights::validate(self)
+    }
+}
+
 /// Why bytes were not accepted as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
@@ -86,6 +103,8 @@ pub enum DecodeError {
     Episode(#[from] EpisodeError),
     #[error("invalid batch: {0}")]
     Batch(#[from] BatchError),
+    #[error("invalid policy: {0}")]
+    Policy(#[from] PolicyError),
 }
 
 fn bincode_config() -> impl bincode::config::Config {
@@ -282,6 +301,23 @@ mod tests {
         assert!(matches!(
             decode::<Batch>(&encode(&bad)),
             Err(DecodeError::Batch(BatchError::Mask { index: 0, .. }))
+        ));
+    }
+
+    #[test]
+    fn policy_weights_round_trip_exactly() {
+        use crate::policy::{Algorithm, tests::sample_weights};
+        for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+            let w = sample_weights(algorithm, 256);
+            let bytes = encode(&w);
+            assert!(bytes.len() <= PolicyWeights::MAX_BYTES);
+            assert_eq!(decode::<PolicyWeights>(&bytes).unwrap(), w);
+        }
+        let mut bad = sample_weights(Algorithm::Sac, 8);
+        bad.hidden[0].bias.pop();
+        assert!(matches!(
+            decode::<PolicyWeights>(&encode(&bad)),
+            Err(DecodeError::Policy(PolicyError::Length { .. }))
         ));
     }
 }
