@@ -27,6 +27,12 @@ pub struct BenchArgs {
     /// Episodes of 500 env steps timed per setting for `replay`, after the buffer is full.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
+    /// Optimiser steps timed per algorithm and backend for `learner`.
+    #[arg(long, default_value_t = 100)]
+    updates: usize,
+    /// Backends for `learner` (flex, ndarray); default both.
+    #[arg(long, value_delimiter = ',')]
+    backend: Vec<String>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -39,6 +45,8 @@ enum BenchTarget {
     /// Replay buffer: episode ingestion with relabelling per look-back mode and k_h, minibatch
     /// sampling, memory, snapshots; the buffer full.
     Replay,
+    /// Learner: SAC and TD3 optimiser steps per second per backend, batch-1 policy inference.
+    Learner,
 }
 
 #[derive(Serialize)]
@@ -85,6 +93,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.target {
         BenchTarget::Sim => bench_sim(&args),
         BenchTarget::Replay => crate::bench_replay::run(args.capacity, args.episodes, args.json),
+        BenchTarget::Learner => {
+            let backends = if args.backend.is_empty() {
+                vec![lalb_learner::Backend::Flex, lalb_learner::Backend::NdArray]
+            } else {
+                args.backend
+                    .iter()
+                    .map(|b| match b.as_str() {
+                        "flex" => Ok(lalb_learner::Backend::Flex),
+                        "ndarray" => Ok(lalb_learner::Backend::NdArray),
+                        other => anyhow::bail!("--backend {other}: expected flex or ndarray"),
+                    })
+                    .collect::<Result<_>>()?
+            };
+            crate::bench_learner::run(args.updates, &backends, args.json)
+        }
     }
 }
 

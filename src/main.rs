@@ -1,6 +1,7 @@
 //! `lalb`: the one binary. Each subcommand parses its arguments and hands them to a library.
 
 mod bench;
+mod bench_learner;
 mod bench_replay;
 mod render;
 mod sim_cmd;

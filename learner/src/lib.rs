@@ -1,4 +1,15 @@
-//! The lalb learner: SAC and TD3 with burn, checkpoints, and the policy weights the actors run.
+//! The lalb learner: SAC and TD3 with burn, policy export and checkpoints.
 //!
-//! Not built yet (issue 3). This crate holds no code so that nothing here can be mistaken for a
-//! working learner; the workspace already pins burn and burn-ndarray for it.
+//! [`Learner`] is the core with no I/O: `update(batch)` takes one optimiser step, so the
+//! distributed service, the single-process Algorithm-1 loop, benchmarks and the learning tests
+//! all drive the same code. The actors never link this crate to act: they run the exported
+//! [`lalb_proto::PolicyWeights`] with `lalb_proto::Policy`, a plain forward pass.
+
+pub mod checkpoint;
+pub mod config;
+pub mod learner;
+pub mod nets;
+
+pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};
+pub use config::{Backend, ConfigError, LearnerConfig, SacConfig, Td3Config};
+pub use learner::{Learner, SetupError, UpdateError, UpdateStats};

@@ -10,8 +10,8 @@ use serde::de::DeserializeOwned;
 
 use crate::batch::{Batch, BatchError, MAX_BATCH_TRANSITIONS};
 use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
-use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
 use crate::layout::{ACTION_DIM, OBS_DIM};
+use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
 
 /// The wire format version this build speaks. Bump it on any change to a message's layout.
 pub const FORMAT_VERSION: u16 = 1;

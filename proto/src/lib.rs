@@ -6,6 +6,7 @@
 
 pub mod batch;
 pub mod codec;
+pub mod envelope;
 pub mod episode;
 pub mod layout;
 pub mod policy;
@@ -14,10 +15,10 @@ pub mod reward;
 pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode};
 pub use episode::{Episode, EpisodeError, Outcome};
-pub use policy::{Algorithm, Dense, Policy, PolicyError, PolicyOutput, PolicyWeights};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
 };
+pub use policy::{Algorithm, Dense, Policy, PolicyError, PolicyOutput, PolicyWeights};
 pub use reward::{
     GoalFreeTerms, GoalReward, GoalTerms, Relabelled, RewardParams, StepFlags, goal_reward, relabel,
 };

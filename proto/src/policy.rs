@@ -98,7 +98,10 @@ pub enum PolicyError {
     },
     #[error("policy log-std clamp [{min}, {max}] is not a finite interval")]
     LogStdRange { min: f32, max: f32 },
-    #[error("policy run id is {len} bytes long, more than {}", crate::episode::MAX_NAME_LEN)]
+    #[error(
+        "policy run id is {len} bytes long, more than {}",
+        crate::episode::MAX_NAME_LEN
+    )]
     NameTooLong { len: usize },
 }
 
@@ -119,10 +122,9 @@ impl Dense {
             });
         }
         let (i, o) = (self.inputs as usize, self.outputs as usize);
-        for (what, expected, values) in [
-            ("weights", i * o, &self.weights),
-            ("biases", o, &self.bias),
-        ] {
+        for (what, expected, values) in
+            [("weights", i * o, &self.weights), ("biases", o, &self.bias)]
+        {
             if values.len() != expected {
                 return Err(PolicyError::Length {
                     layer,
@@ -131,8 +133,7 @@ impl Dense {
                     found: values.len(),
                 });
             }
-            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite())
-            {
+            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
                 return Err(PolicyError::NonFinite {
                     layer,
                     what,
@@ -175,7 +176,10 @@ impl PolicyWeights {
             layer.check(format!("hidden.{i}"), inputs)?;
             inputs = layer.outputs;
         }
-        let heads = [("mean", Some(&self.mean)), ("log_std", self.log_std.as_ref())];
+        let heads = [
+            ("mean", Some(&self.mean)),
+            ("log_std", self.log_std.as_ref()),
+        ];
         for (name, head) in heads {
             let Some(head) = head else { continue };
             head.check(name.into(), inputs)?;

@@ -5,18 +5,16 @@
 //! goes on ingesting and sampling. A chunk the buffer writes while a snapshot holds it is copied
 //! once (copy on write), so the stall is a pointer copy, not the write.
 //!
-//! File layout, little-endian:
-//! `b"LALBRPLY"`, format version (u32), header length (u64), header (bincode), the slot chunks
-//! and the row chunks as raw arrays, then the payload length (u64) and the CRC-32 of everything
-//! before it (u32). A file is written to `<path>.tmp-<pid>`, synced, and renamed over `path`;
-//! a failed write leaves the previous snapshot in place.
+//! The file is a `lalb_proto::envelope` (magic `LALBRPLY`, version, CRC-32, written atomically)
+//! around, little-endian: header length (u64), header (bincode), the slot chunks and the row
+//! chunks as raw arrays, and in indexed mode the index's entry order.
 
 use std::collections::VecDeque;
-use std::fs::{self, File};
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+
+use lalb_proto::envelope::{self, EnvelopeError, FileKind};
 
 use lalb_proto::episode::MAX_EPISODE_STEPS;
 use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};
@@ -27,10 +25,13 @@ use crate::config::ReplayConfig;
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
-const MAGIC: &[u8; 8] = b"LALBRPLY";
 /// Bump on any change to the file layout.
 pub const SNAPSHOT_VERSION: u32 = 1;
-const TRAILER_LEN: usize = 12;
+const KIND: FileKind = FileKind {
+    magic: b"LALBRPLY",
+    name: "replay snapshot",
+    version: SNAPSHOT_VERSION,
+};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Header {
@@ -66,30 +67,14 @@ pub struct Snapshot {
 pub struct SnapshotInfo {
     pub bytes: u64,
     pub transitions: u64,
-    pub crc32: u32,
 }
 
 /// Why a snapshot could not be written or restored. A refused file is never modified.
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
-    #[error("snapshot {path}: {source}")]
-    Io { path: PathBuf, source: io::Error },
-    #[error("{path} is not a replay snapshot (no LALBRPLY magic)")]
-    NotASnapshot { path: PathBuf },
-    #[error("snapshot {path} has format version {found}, this build reads {SNAPSHOT_VERSION}")]
-    Version { path: PathBuf, found: u32 },
-    #[error("snapshot {path} is truncated: {len} bytes, {reason}")]
-    Truncated {
-        path: PathBuf,
-        len: u64,
-        reason: &'static str,
-    },
-    #[error("snapshot {path} is corrupt: checksum {found:#010x}, expected {expected:#010x}")]
-    Checksum {
-        path: PathBuf,
-        expected: u32,
-        found: u32,
-    },
+    /// Missing, unreadable, foreign, of another version, truncated or corrupt.
+    #[error(transparent)]
+    File(#[from] EnvelopeError),
     #[error("snapshot {path} is malformed: {reason}")]
     Malformed { path: PathBuf, reason: String },
     #[error("snapshot {path} was made with {field} = {snapshot}, the config has {config}")]
@@ -141,11 +126,8 @@ impl ReplayBuffer {
             reason: format!("the config to restore into is invalid: {e}"),
         })?;
         drop(probe);
-        let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
-            path: path.into(),
-            source,
-        })?;
-        let payload = check_envelope(path, &bytes)?;
+        let (bytes, payload) = envelope::read_checked(path, KIND)?;
+        let payload = &bytes[payload];
         let malformed = |reason: String| SnapshotError::Malformed {
             path: path.into(),
             reason,
@@ -223,37 +205,33 @@ impl Snapshot {
         self.header.len
     }
 
-    /// Writes the snapshot to `path` atomically: a temporary file beside it, synced, then
-    /// renamed over `path`. On error the temporary file is removed and `path` is untouched.
-    /// Concurrent writers of one path each rename a whole file; the last rename wins.
+    /// Writes the snapshot to `path` atomically (see `lalb_proto::envelope`). On error `path`
+    /// is untouched.
     pub fn write(&self, path: &Path) -> Result<SnapshotInfo, SnapshotError> {
-        commit(path, |tmp| self.write_file(tmp))
+        let bytes = envelope::write_atomic(path, KIND, |w| self.write_payload(w))?;
+        Ok(SnapshotInfo {
+            bytes,
+            transitions: self.header.len,
+        })
     }
 
-    fn write_file(&self, tmp: &Path) -> io::Result<SnapshotInfo> {
-        let file = fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(tmp)?;
-        let mut w = BufWriter::with_capacity(1 << 20, Crc32Writer::new(file));
-        w.write_all(MAGIC)?;
-        w.write_all(&SNAPSHOT_VERSION.to_le_bytes())?;
+    fn write_payload(&self, w: &mut dyn Write) -> io::Result<()> {
         let header = bincode::serde::encode_to_vec(&self.header, bincode::config::standard())
             .map_err(io::Error::other)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(&header)?;
         for c in &self.slot_chunks {
-            write_u32s(&mut w, &c.row)?;
+            write_u32s(w, &c.row)?;
             let goals: Vec<f32> = c.goal.iter().flatten().copied().collect();
-            write_f32s(&mut w, &goals)?;
-            write_f32s(&mut w, &c.reward)?;
+            write_f32s(w, &goals)?;
+            write_f32s(w, &c.reward)?;
             w.write_all(&c.meta)?;
         }
         for c in &self.row_chunks {
             w.write_all(&(c.len() as u64).to_le_bytes())?;
-            write_f32s(&mut w, &c.obs)?;
-            write_f32s(&mut w, &c.actions)?;
-            write_f32s(&mut w, &c.goal_free_rewards)?;
+            write_f32s(w, &c.obs)?;
+            write_f32s(w, &c.actions)?;
+            write_f32s(w, &c.goal_free_rewards)?;
             let flags: Vec<u8> = c
                 .flags
                 .iter()
@@ -267,98 +245,10 @@ impl Snapshot {
             w.write_all(&flags)?;
         }
         if let Some(order) = &self.index_order {
-            write_u32s(&mut w, order)?;
+            write_u32s(w, order)?;
         }
-        let mut crc_writer = w.into_inner().map_err(|e| e.into_error())?;
-        let payload_len = crc_writer.bytes;
-        crc_writer.write_all(&payload_len.to_le_bytes())?;
-        let crc = crc_writer.hasher.clone().finalize();
-        let mut file = crc_writer.inner;
-        file.write_all(&crc.to_le_bytes())?;
-        file.sync_all()?;
-        Ok(SnapshotInfo {
-            bytes: payload_len + TRAILER_LEN as u64,
-            transitions: self.header.len,
-            crc32: crc,
-        })
+        Ok(())
     }
-}
-
-/// Writes a file with `produce` under a temporary name beside `path`, then renames it over
-/// `path`; if `produce` or the rename fails, the temporary file is removed and `path` keeps
-/// what it had.
-fn commit(
-    path: &Path,
-    produce: impl FnOnce(&Path) -> io::Result<SnapshotInfo>,
-) -> Result<SnapshotInfo, SnapshotError> {
-    let io_err = |source| SnapshotError::Io {
-        path: path.into(),
-        source,
-    };
-    let tmp = temp_path(path);
-    let result = produce(&tmp).and_then(|info| fs::rename(&tmp, path).map(|()| info));
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    let info = result.map_err(io_err)?;
-    // The new file is in place; syncing the directory makes the rename durable. Its failure
-    // (some file systems refuse to sync a directory) does not undo the rename, so it is not
-    // reported as a failed write.
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        let _ = File::open(dir).and_then(|d| d.sync_all());
-    }
-    Ok(info)
-}
-
-/// A temporary name beside `path`, unique to this write: two writers of the same path (two
-/// threads, or two processes) never share one.
-fn temp_path(path: &Path) -> PathBuf {
-    static WRITES: AtomicU64 = AtomicU64::new(0);
-    let n = WRITES.fetch_add(1, Ordering::Relaxed);
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".tmp-{}-{n}", std::process::id()));
-    path.with_file_name(name)
-}
-
-/// Checks magic, version, length and checksum; returns the payload after the magic and version.
-fn check_envelope<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], SnapshotError> {
-    let len = bytes.len() as u64;
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(SnapshotError::NotASnapshot { path: path.into() });
-    }
-    if bytes.len() < MAGIC.len() + 4 + TRAILER_LEN {
-        return Err(SnapshotError::Truncated {
-            path: path.into(),
-            len,
-            reason: "shorter than the header and trailer",
-        });
-    }
-    let found = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if found != SNAPSHOT_VERSION {
-        return Err(SnapshotError::Version {
-            path: path.into(),
-            found,
-        });
-    }
-    let body_end = bytes.len() - TRAILER_LEN;
-    let recorded = u64::from_le_bytes(bytes[body_end..body_end + 8].try_into().expect("8 bytes"));
-    if recorded != body_end as u64 {
-        return Err(SnapshotError::Truncated {
-            path: path.into(),
-            len,
-            reason: "the recorded length does not match the file",
-        });
-    }
-    let expected = u32::from_le_bytes(bytes[body_end + 8..].try_into().expect("4 bytes"));
-    let found = crc32fast::hash(&bytes[..body_end + 8]);
-    if found != expected {
-        return Err(SnapshotError::Checksum {
-            path: path.into(),
-            expected,
-            found,
-        });
-    }
-    Ok(&bytes[12..body_end])
 }
 
 /// The counters must account for the transitions held and agree with the rate limiter's.
@@ -485,46 +375,17 @@ fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
     })
 }
 
-/// Counts the bytes written through it and their CRC-32.
-struct Crc32Writer<W> {
-    inner: W,
-    hasher: crc32fast::Hasher,
-    bytes: u64,
-}
-
-impl<W> Crc32Writer<W> {
-    fn new(inner: W) -> Self {
-        Self {
-            inner,
-            hasher: crc32fast::Hasher::new(),
-            bytes: 0,
-        }
-    }
-}
-
-impl<W: Write> Write for Crc32Writer<W> {
-    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.hasher.update(&buf[..n]);
-        self.bytes += n as u64;
-        Ok(n)
-    }
-    fn flush(&mut self) -> io::Result<()> {
-        self.inner.flush()
-    }
-}
-
-fn write_f32s(w: &mut impl Write, values: &[f32]) -> io::Result<()> {
+fn write_f32s(w: &mut dyn Write, values: &[f32]) -> io::Result<()> {
     write_words(w, values, f32::to_le_bytes)
 }
 
-fn write_u32s(w: &mut impl Write, values: &[u32]) -> io::Result<()> {
+fn write_u32s(w: &mut dyn Write, values: &[u32]) -> io::Result<()> {
     write_words(w, values, u32::to_le_bytes)
 }
 
 /// Writes 4-byte values little-endian through a block buffer.
 fn write_words<T: Copy>(
-    w: &mut impl Write,
+    w: &mut dyn Write,
     values: &[T],
     le_bytes: impl Fn(T) -> [u8; 4],
 ) -> io::Result<()> {
@@ -570,48 +431,5 @@ impl<'a> Reader<'a> {
             .take(n * 4)?
             .chunks_exact(4)
             .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::{LookBackMode, ReplayConfig};
-    use crate::synthetic;
-    use rand::SeedableRng;
-
-    #[test]
-    fn a_failed_write_keeps_the_previous_snapshot_and_leaves_no_temporary_file() {
-        let dir = std::env::temp_dir().join(format!("lalb-commit-test-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        fs::create_dir_all(&dir).unwrap();
-        let mut b = ReplayBuffer::new(
-            ReplayConfig {
-                capacity: 1000,
-                look_back: LookBackMode::Indexed,
-                ..Default::default()
-            },
-            RewardParams::default(),
-        )
-        .unwrap();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        b.ingest(&synthetic::episode(&mut rng, 0, 50)).unwrap();
-        let path = dir.join("replay.snapshot");
-        b.snapshot().write(&path).unwrap();
-        let before = fs::read(&path).unwrap();
-        // A write that fails half-way, after putting bytes in its file.
-        let err = commit(&path, |tmp| {
-            fs::write(tmp, b"LALBRPLY half a snapshot")?;
-            Err(io::Error::other("disk full"))
-        })
-        .unwrap_err();
-        assert!(err.to_string().contains("disk full"), "{err}");
-        assert_eq!(fs::read(&path).unwrap(), before);
-        let names: Vec<_> = fs::read_dir(&dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names, ["replay.snapshot"]);
-        fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use lalb_proto::envelope::EnvelopeError;
 use lalb_proto::{Batch, RewardParams};
 use lalb_replay::synthetic;
 use lalb_replay::{LookBackMode, ReplayBuffer, ReplayConfig, SnapshotError, StoredTransition};
@@ -141,30 +142,33 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
     flipped[bytes.len() / 2] ^= 0x40;
     assert!(matches!(
         restore("flipped", &flipped),
-        SnapshotError::Checksum { .. }
+        SnapshotError::File(EnvelopeError::Checksum { .. })
     ));
 
     let truncated = &bytes[..bytes.len() - 1000];
     assert!(matches!(
         restore("truncated", truncated),
-        SnapshotError::Truncated { .. }
+        SnapshotError::File(EnvelopeError::Truncated { .. })
     ));
 
     let foreign = b"[replay]\ncapacity = 9000\n".repeat(10);
     assert!(matches!(
         restore("foreign", &foreign),
-        SnapshotError::NotASnapshot { .. }
+        SnapshotError::File(EnvelopeError::Foreign { .. })
     ));
 
     let mut future = bytes.clone();
     future[8] = 2;
     assert!(matches!(
         restore("future", &future),
-        SnapshotError::Version { found: 2, .. }
+        SnapshotError::File(EnvelopeError::Version { found: 2, .. })
     ));
 
     let missing = ReplayBuffer::restore(&d.join("absent"), cfg, RewardParams::default());
-    assert!(matches!(missing, Err(SnapshotError::Io { .. })));
+    assert!(matches!(
+        missing,
+        Err(SnapshotError::File(EnvelopeError::Io { .. }))
+    ));
 
     // A snapshot of another capacity or reward is refused by the field's name.
     let other = ReplayConfig {

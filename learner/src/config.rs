@@ -1,0 +1,226 @@
+//! The learner's configuration: the `[learner]` section of a run config.
+
+use lalb_proto::{ACTION_DIM, Algorithm, OBS_DIM};
+use serde::{Deserialize, Serialize};
+
+/// The burn CPU backend the learner trains on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// burn's flex backend: pure Rust, SIMD and multi-threaded matrix products; the fastest
+    /// measured here (DEPENDENCIES.md), so the default.
+    Flex,
+    /// burn-ndarray, the backend that builds everywhere (cargo feature `ndarray`, on by default).
+    #[serde(rename = "ndarray")]
+    NdArray,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Flex => "flex",
+            Self::NdArray => "ndarray",
+        }
+    }
+}
+
+/// TD3's own settings (Fujimoto et al. 2018, the standard values).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Td3Config {
+    /// Std of the Gaussian noise added to the target policy's action (target policy smoothing).
+    pub target_noise: f32,
+    /// The smoothing noise is clipped to ± this.
+    pub target_noise_clip: f32,
+    /// The actor and the target networks are updated once every this many optimiser steps.
+    pub policy_delay: u32,
+    /// Std of the Gaussian noise actors add to the deterministic action while exploring.
+    pub exploration_noise: f32,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            target_noise: 0.2,
+            target_noise_clip: 0.5,
+            policy_delay: 2,
+            exploration_noise: 0.1,
+        }
+    }
+}
+
+/// SAC's own settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Temperature alpha at the start; learned from there (eq. 11).
+    pub initial_alpha: f32,
+    /// Target entropy H*; absent: −(action dimension) = −12 (NOTES.md).
+    pub target_entropy: Option<f32>,
+    /// Learning rate of log alpha.
+    pub alpha_lr: f64,
+    /// The actor's log-std output is clamped to [min, max].
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            initial_alpha: 1.0,
+            target_entropy: None,
+            alpha_lr: 1e-4,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    pub algorithm: Algorithm,
+    pub backend: Backend,
+    /// Widths of the hidden layers of the actor and of each critic (the paper gives none:
+    /// 256-256 is the usual choice, NOTES.md).
+    pub hidden: Vec<usize>,
+    /// Adam learning rate of the actor and the critics (Table 2: 1e-4).
+    pub lr: f64,
+    /// Discount (Table 2: 0.99).
+    pub gamma: f32,
+    /// Soft target update rate (Table 2: 0.005).
+    pub tau: f32,
+    /// Transitions per minibatch (Table 2: 256).
+    pub batch_size: usize,
+    /// Observation and action sizes: the robot's 49 and 12; other values train other tasks
+    /// (the learning tests' pendulum and point mass).
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    /// Seed of the network initialisation and of every noise draw in the updates.
+    pub seed: u64,
+    pub sac: SacConfig,
+    pub td3: Td3Config,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            algorithm: Algorithm::Sac,
+            backend: Backend::Flex,
+            hidden: vec![256, 256],
+            lr: 1e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            batch_size: 256,
+            obs_dim: OBS_DIM,
+            action_dim: ACTION_DIM,
+            seed: 0,
+            sac: SacConfig::default(),
+            td3: Td3Config::default(),
+        }
+    }
+}
+
+/// A config value that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("learner.{field} = {value}: {reason}")]
+pub struct ConfigError {
+    pub field: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+impl LearnerConfig {
+    /// H*: the configured target entropy or −(action dimension).
+    pub fn target_entropy(&self) -> f32 {
+        self.sac.target_entropy.unwrap_or(-(self.action_dim as f32))
+    }
+
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field, value: &dyn std::fmt::Display, reason| {
+            Err(ConfigError {
+                field,
+                value: value.to_string(),
+                reason,
+            })
+        };
+        if self.hidden.is_empty() || self.hidden.len() > lalb_proto::policy::MAX_HIDDEN_LAYERS {
+            return bad(
+                "hidden",
+                &format!("{:?}", self.hidden),
+                "needs 1 to 4 layers",
+            );
+        }
+        if let Some(w) = self
+            .hidden
+            .iter()
+            .find(|&&w| w == 0 || w > lalb_proto::policy::MAX_WIDTH)
+        {
+            return bad("hidden", w, "each width must be in [1, 1024]");
+        }
+        for (field, v) in [("lr", self.lr), ("sac.alpha_lr", self.sac.alpha_lr)] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, &v, "must be a positive learning rate");
+            }
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return bad("gamma", &self.gamma, "must be in (0, 1)");
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad("tau", &self.tau, "must be in (0, 1]");
+        }
+        if self.batch_size == 0 || self.batch_size > lalb_proto::batch::MAX_BATCH_TRANSITIONS {
+            return bad("batch_size", &self.batch_size, "must be in [1, 65536]");
+        }
+        if self.obs_dim == 0 || self.action_dim == 0 {
+            return bad(
+                "obs_dim",
+                &self.obs_dim,
+                "observation and action sizes must be positive",
+            );
+        }
+        if !(self.sac.initial_alpha.is_finite() && self.sac.initial_alpha > 0.0) {
+            return bad(
+                "sac.initial_alpha",
+                &self.sac.initial_alpha,
+                "must be positive",
+            );
+        }
+        if !(self.sac.log_std_min.is_finite()
+            && self.sac.log_std_max.is_finite()
+            && self.sac.log_std_min < self.sac.log_std_max)
+        {
+            return bad(
+                "sac.log_std_min",
+                &self.sac.log_std_min,
+                "must be below sac.log_std_max",
+            );
+        }
+        if self.sac.target_entropy.is_some_and(|h| !h.is_finite()) {
+            return bad(
+                "sac.target_entropy",
+                &format!("{:?}", self.sac.target_entropy),
+                "must be finite",
+            );
+        }
+        let t = &self.td3;
+        for (field, v) in [
+            ("td3.target_noise", t.target_noise),
+            ("td3.target_noise_clip", t.target_noise_clip),
+            ("td3.exploration_noise", t.exploration_noise),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, &v, "must be a finite std, at least 0");
+            }
+        }
+        if t.policy_delay == 0 {
+            return bad(
+                "td3.policy_delay",
+                &t.policy_delay,
+                "must be at least 1 optimiser step",
+            );
+        }
+        Ok(())
+    }
+}

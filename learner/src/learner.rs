@@ -1,0 +1,415 @@
+//! The learner core, with no I/O: one SAC or TD3 optimiser step per minibatch, policy export.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use lalb_proto::{Algorithm, Batch, BatchError, Dense, PolicyWeights};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Backend, ConfigError, LearnerConfig};
+use crate::nets::{
+    Actor, ActorConfig, CriticConfig, Temperature, TwinCritic, initialise, soft_update,
+    squashed_gaussian,
+};
+
+/// What one optimiser step did.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Optimiser steps taken, this one included.
+    pub opt_step: u64,
+    /// The twin critics' loss, mean squared TD error summed over both.
+    pub critic_loss: f32,
+    /// The actor's loss; TD3 updates the actor every `policy_delay` steps only.
+    pub actor_loss: Option<f32>,
+    /// SAC's temperature after the step.
+    pub alpha: Option<f32>,
+    pub alpha_loss: Option<f32>,
+    /// Mean Q1 of the minibatch's (obs, action) pairs.
+    pub mean_q: f32,
+    /// SAC's policy entropy estimate, −mean log π, on the minibatch's observations.
+    pub entropy: Option<f32>,
+}
+
+/// Why an optimiser step was not taken, or why training must stop.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum UpdateError {
+    #[error("minibatch refused: {0}")]
+    Batch(#[from] BatchError),
+    #[error("minibatch has {found} transitions, the learner trains on {expected}")]
+    BatchSize { expected: usize, found: usize },
+    #[error(
+        "{what} is {value} at optimiser step {opt_step}: training stopped (the last checkpoint is kept)"
+    )]
+    NonFinite {
+        what: &'static str,
+        value: f32,
+        opt_step: u64,
+    },
+}
+
+/// Why a learner could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetupError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("backend {0} is not compiled into this build (cargo feature `{0}`)")]
+    Backend(&'static str),
+}
+
+/// The training device for a backend: the CPU backend with autodiff recording.
+pub fn training_device(backend: Backend) -> Result<Device, SetupError> {
+    let plain = match backend {
+        Backend::Flex => Device::flex(),
+        #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
+        Backend::NdArray => Device::ndarray(),
+        #[cfg(not(feature = "ndarray"))]
+        Backend::NdArray => return Err(SetupError::Backend("ndarray")),
+    };
+    Ok(plain.autodiff())
+}
+
+/// SAC or TD3: the networks, their targets, the optimisers and the counters.
+pub struct Learner {
+    pub(crate) config: LearnerConfig,
+    pub(crate) device: Device,
+    pub(crate) actor: Actor,
+    pub(crate) critics: TwinCritic,
+    /// Plain (no autodiff) copies that track the online networks by soft updates.
+    pub(crate) target_critics: TwinCritic,
+    /// TD3 only.
+    pub(crate) target_actor: Option<Actor>,
+    /// SAC only.
+    pub(crate) temperature: Option<Temperature>,
+    pub(crate) actor_opt: ModuleOptimizer,
+    pub(crate) critic_opt: ModuleOptimizer,
+    pub(crate) alpha_opt: Option<ModuleOptimizer>,
+    /// Every noise draw of the updates (SAC's reparameterisation, TD3's target smoothing).
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) opt_steps: u64,
+}
+
+/// Adam as the paper uses it (Table 2), with PyTorch's epsilon.
+pub(crate) fn adam() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+impl Learner {
+    /// Fresh networks from the config's seed.
+    pub fn new(config: LearnerConfig) -> Result<Self, SetupError> {
+        config.validate()?;
+        let device = training_device(config.backend)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let sac = config.algorithm == Algorithm::Sac;
+        let actor = initialise(config.actor_config().init(&device), &mut rng);
+        let critic_config = config.critic_config();
+        let critics = initialise(TwinCritic::init(&critic_config, &device), &mut rng);
+        Ok(Self {
+            target_critics: critics.valid(),
+            target_actor: (!sac).then(|| actor.valid()),
+            temperature: sac.then(|| Temperature::new(config.sac.initial_alpha, &device)),
+            actor_opt: adam(),
+            critic_opt: adam(),
+            alpha_opt: sac.then(adam),
+            actor,
+            critics,
+            device,
+            rng,
+            opt_steps: 0,
+            config,
+        })
+    }
+
+    pub fn config(&self) -> &LearnerConfig {
+        &self.config
+    }
+
+    /// Optimiser steps taken.
+    pub fn opt_steps(&self) -> u64 {
+        self.opt_steps
+    }
+
+    /// SAC's current temperature.
+    pub fn alpha(&self) -> Option<f32> {
+        self.temperature.as_ref().map(Temperature::alpha)
+    }
+
+    fn tensor(&self, values: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(values.to_vec(), [rows, cols]), device)
+    }
+
+    /// `rows × cols` standard normal draws from the learner's generator.
+    fn normal(&mut self, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+        let values = standard_normals(&mut self.rng, rows * cols);
+        Tensor::from_data(TensorData::new(values, [rows, cols]), device)
+    }
+
+    /// One optimiser step on a minibatch of `batch_size` transitions (Algorithm 1, line 14).
+    /// A minibatch of another size, the wrong shape or with a non-finite value is refused
+    /// before anything is trained; a non-finite loss stops training with an error.
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
+        let c = &self.config;
+        batch.validate_dims(c.obs_dim, c.action_dim)?;
+        if batch.len() != c.batch_size {
+            return Err(UpdateError::BatchSize {
+                expected: c.batch_size,
+                found: batch.len(),
+            });
+        }
+        match c.algorithm {
+            Algorithm::Sac => self.update_sac(batch),
+            Algorithm::Td3 => self.update_td3(batch),
+        }
+    }
+
+    fn check(&self, what: &'static str, value: f32) -> Result<f32, UpdateError> {
+        if value.is_finite() {
+            Ok(value)
+        } else {
+            Err(UpdateError::NonFinite {
+                what,
+                value,
+                opt_step: self.opt_steps + 1,
+            })
+        }
+    }
+
+    /// The minibatch as tensors: (obs, action) on the training device, next obs, reward and
+    /// mask on the plain device (the TD target is a constant).
+    fn inputs(&self, batch: &Batch) -> Inputs {
+        let (n, od, ad) = (batch.len(), self.config.obs_dim, self.config.action_dim);
+        let plain = self.device.clone().without_autodiff();
+        Inputs {
+            obs: self.tensor(&batch.obs, n, od, &self.device),
+            actions: self.tensor(&batch.actions, n, ad, &self.device),
+            next_obs: self.tensor(&batch.next_obs, n, od, &plain),
+            rewards: self.tensor(&batch.rewards, n, 1, &plain),
+            masks: self.tensor(&batch.masks, n, 1, &plain),
+            plain,
+        }
+    }
+
+    /// The critics' step against `target`; returns (loss, mean Q1).
+    fn critic_step(
+        &mut self,
+        obs: Tensor<2>,
+        actions: Tensor<2>,
+        target: Tensor<2>,
+    ) -> Result<(f32, f32), UpdateError> {
+        let (q1, q2) = self.critics.forward(Tensor::cat(vec![obs, actions], 1));
+        let mean_q = q1.clone().mean().into_scalar::<f32>();
+        let loss = (q1 - target.clone()).square().mean() + (q2 - target).square().mean();
+        let value = self.check("critic loss", loss.clone().into_scalar::<f32>())?;
+        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.target_critics.clone());
+        self.critics = self.critic_opt.step(self.config.lr, critics, grads);
+        Ok((value, mean_q))
+    }
+
+    /// Adam on the actor (the optimiser consumes the module and returns the stepped one).
+    fn step_actor(&mut self, grads: GradientsParams) {
+        let placeholder = self.actor.valid();
+        let actor = std::mem::replace(&mut self.actor, placeholder);
+        self.actor = self.actor_opt.step(self.config.lr, actor, grads);
+    }
+
+    fn update_sac(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
+        let n = batch.len();
+        let ad = self.config.action_dim;
+        let (lo, hi) = (self.config.sac.log_std_min, self.config.sac.log_std_max);
+        let gamma = self.config.gamma;
+        let x = self.inputs(batch);
+        let temperature = self.temperature.as_ref().expect("SAC has a temperature");
+        let alpha = temperature.alpha();
+
+        // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
+        let actor = self.actor.valid();
+        let (mean, log_std) = actor.forward(x.next_obs.clone());
+        let noise = self.normal(n, ad, &x.plain);
+        let (next_action, next_log_pi) =
+            squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), noise);
+        let (q1, q2) = self
+            .target_critics
+            .forward(Tensor::cat(vec![x.next_obs, next_action], 1));
+        let soft_value = q1.min_pair(q2) - next_log_pi * alpha;
+        let target = x.rewards + x.masks * soft_value * gamma;
+        let (critic_loss, mean_q) = self.critic_step(x.obs.clone(), x.actions, target)?;
+
+        // Actor (eq. 9): E[α log π(a|s) − min Q(s, a)], a = tanh(mean + std·ε), through the
+        // updated critics, whose parameters this loss must not move.
+        let (mean, log_std) = self.actor.forward(x.obs.clone());
+        let noise = self.normal(n, ad, &self.device.clone());
+        let (action, log_pi) =
+            squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), noise);
+        let frozen = self.critics.clone().no_grad();
+        let (q1, q2) = frozen.forward(Tensor::cat(vec![x.obs, action], 1));
+        let actor_loss = (log_pi.clone() * alpha - q1.min_pair(q2)).mean();
+        let actor_loss_value = self.check("actor loss", actor_loss.clone().into_scalar::<f32>())?;
+        let log_pi = log_pi.without_autodiff();
+        let entropy = -log_pi.clone().mean().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.step_actor(grads);
+
+        // Temperature (eq. 11): E[−log α · (log π + H*)].
+        let temperature = self.temperature.take().expect("SAC has a temperature");
+        let log_alpha = temperature.log_alpha.val().unsqueeze::<2>();
+        let alpha_loss = (log_alpha * (log_pi + self.config.target_entropy())).mean() * -1.0;
+        let alpha_loss_value = alpha_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(alpha_loss.backward(), &temperature);
+        let optimiser = self
+            .alpha_opt
+            .as_mut()
+            .expect("SAC has a temperature optimiser");
+        let temperature = optimiser.step(self.config.sac.alpha_lr, temperature, grads);
+        let alpha = self.check("alpha", temperature.alpha())?;
+        self.temperature = Some(temperature);
+
+        let target = std::mem::replace(&mut self.target_critics, self.critics.valid());
+        self.target_critics = soft_update(target, &self.critics, self.config.tau);
+        self.opt_steps += 1;
+        Ok(UpdateStats {
+            opt_step: self.opt_steps,
+            critic_loss,
+            actor_loss: Some(actor_loss_value),
+            alpha: Some(alpha),
+            alpha_loss: Some(alpha_loss_value),
+            mean_q,
+            entropy: Some(entropy),
+        })
+    }
+
+    fn update_td3(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
+        let n = batch.len();
+        let ad = self.config.action_dim;
+        let td3 = self.config.td3;
+        let gamma = self.config.gamma;
+        let x = self.inputs(batch);
+
+        // Target with policy smoothing: a' = clip(tanh(μ'(s')) + clip(ε·σ, −c, c), −1, 1).
+        let target_actor = self.target_actor.as_ref().expect("TD3 has a target actor");
+        let (mean, _) = target_actor.forward(x.next_obs.clone());
+        let noise = (self.normal(n, ad, &x.plain) * td3.target_noise)
+            .clamp(-td3.target_noise_clip, td3.target_noise_clip);
+        let next_action = (mean.tanh() + noise).clamp(-1.0, 1.0);
+        let (q1, q2) = self
+            .target_critics
+            .forward(Tensor::cat(vec![x.next_obs, next_action], 1));
+        let target = x.rewards + x.masks * q1.min_pair(q2) * gamma;
+        let (critic_loss, mean_q) = self.critic_step(x.obs.clone(), x.actions, target)?;
+
+        let mut actor_loss = None;
+        if (self.opt_steps + 1).is_multiple_of(u64::from(td3.policy_delay)) {
+            let (mean, _) = self.actor.forward(x.obs.clone());
+            let frozen = self.critics.clone().no_grad();
+            let q1 = frozen.q1.forward(Tensor::cat(vec![x.obs, mean.tanh()], 1));
+            let loss = q1.mean() * -1.0;
+            actor_loss = Some(self.check("actor loss", loss.clone().into_scalar::<f32>())?);
+            let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+            self.step_actor(grads);
+            let tau = self.config.tau;
+            let target = self.target_actor.take().expect("TD3 has a target actor");
+            self.target_actor = Some(soft_update(target, &self.actor, tau));
+            let target = std::mem::replace(&mut self.target_critics, self.critics.valid());
+            self.target_critics = soft_update(target, &self.critics, tau);
+        }
+        self.opt_steps += 1;
+        Ok(UpdateStats {
+            opt_step: self.opt_steps,
+            critic_loss,
+            actor_loss,
+            alpha: None,
+            alpha_loss: None,
+            mean_q,
+            entropy: None,
+        })
+    }
+
+    /// The actor's mean and clamped log-std (SAC) for `n` observations, computed by burn:
+    /// the reference an exported policy must agree with.
+    pub fn actor_output(&self, obs: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
+        let n = obs.len() / self.config.obs_dim;
+        let plain = self.device.clone().without_autodiff();
+        let (mean, log_std) =
+            self.actor
+                .valid()
+                .forward(self.tensor(obs, n, self.config.obs_dim, &plain));
+        let read = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().expect("f32 tensor");
+        let (lo, hi) = (self.config.sac.log_std_min, self.config.sac.log_std_max);
+        (read(mean), log_std.map(|t| read(t.clamp(lo, hi))))
+    }
+
+    /// The weights an actor needs, as the message the learner publishes.
+    pub fn export_policy(&self, run_id: &str, policy_version: u64) -> PolicyWeights {
+        let actor = self.actor.valid();
+        let dense = |layer: &burn::nn::Linear| {
+            let [inputs, outputs] = layer.weight.val().dims();
+            Dense {
+                inputs: inputs as u32,
+                outputs: outputs as u32,
+                weights: layer
+                    .weight
+                    .val()
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .expect("f32 weights"),
+                bias: layer
+                    .bias
+                    .as_ref()
+                    .map(|b| b.val().into_data().try_into_vec::<f32>().expect("f32 bias"))
+                    .unwrap_or_else(|| vec![0.0; outputs]),
+            }
+        };
+        PolicyWeights {
+            run_id: run_id.into(),
+            policy_version,
+            opt_steps: self.opt_steps,
+            algorithm: self.config.algorithm,
+            hidden: actor.hidden.iter().map(dense).collect(),
+            mean: dense(&actor.mean),
+            log_std: actor.log_std.as_ref().map(dense),
+            log_std_min: self.config.sac.log_std_min,
+            log_std_max: self.config.sac.log_std_max,
+        }
+    }
+}
+
+struct Inputs {
+    obs: Tensor<2>,
+    actions: Tensor<2>,
+    next_obs: Tensor<2>,
+    rewards: Tensor<2>,
+    masks: Tensor<2>,
+    plain: Device,
+}
+
+/// `n` standard normal draws (Box–Muller, both outputs used).
+pub(crate) fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(n + 1);
+    while out.len() < n {
+        let u1: f32 = 1.0 - rng.random::<f32>(); // (0, 1]: ln is finite
+        let u2: f32 = rng.random();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
+        out.push(r * c);
+        out.push(r * s);
+    }
+    out.truncate(n);
+    out
+}
+
+impl LearnerConfig {
+    pub(crate) fn actor_config(&self) -> ActorConfig {
+        ActorConfig::new(
+            self.obs_dim,
+            self.action_dim,
+            self.hidden.clone(),
+            self.algorithm == Algorithm::Sac,
+        )
+    }
+
+    pub(crate) fn critic_config(&self) -> CriticConfig {
+        CriticConfig::new(self.obs_dim, self.action_dim, self.hidden.clone())
+    }
+}

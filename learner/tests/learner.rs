@@ -1,0 +1,252 @@
+//! The learner's contract: exported policies act as the learner's network does, checkpoints
+//! resume exactly, bad minibatches and non-finite losses are refused.
+
+use std::path::PathBuf;
+
+use lalb_learner::checkpoint::CheckpointError;
+use lalb_learner::{Backend, Learner, LearnerConfig, UpdateError};
+use lalb_proto::envelope::EnvelopeError;
+use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM, Policy};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("learner-tests")
+        .join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The robot's shapes with small hidden layers and batches, so the tests are quick.
+fn config(algorithm: Algorithm) -> LearnerConfig {
+    LearnerConfig {
+        algorithm,
+        hidden: vec![64, 32],
+        batch_size: 32,
+        ..Default::default()
+    }
+}
+
+fn batch(n: usize, rng: &mut impl Rng) -> Batch {
+    Batch {
+        obs: (0..n * OBS_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        actions: (0..n * ACTION_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        rewards: (0..n).map(|_| rng.random_range(-20.0..20.0)).collect(),
+        next_obs: (0..n * OBS_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        masks: (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 }).collect(),
+    }
+}
+
+#[test]
+fn an_exported_policy_acts_as_the_learners_network() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+        let mut learner = Learner::new(LearnerConfig {
+            algorithm,
+            ..Default::default()
+        })
+        .unwrap();
+        for _ in 0..3 {
+            learner.update(&batch(256, &mut rng)).unwrap();
+        }
+        let weights = learner.export_policy("run-1", 7);
+        assert_eq!((weights.policy_version, weights.opt_steps), (7, 3));
+        let decoded: lalb_proto::PolicyWeights =
+            lalb_proto::decode(&lalb_proto::encode(&weights)).unwrap();
+        let mut policy = Policy::new(decoded).unwrap();
+        let obs: Vec<f32> = (0..16 * OBS_DIM)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let (mean, log_std) = learner.actor_output(&obs);
+        for i in 0..16 {
+            let o: [f32; OBS_DIM] = obs[i * OBS_DIM..(i + 1) * OBS_DIM].try_into().unwrap();
+            let out = policy.forward(&o);
+            for j in 0..ACTION_DIM {
+                let d = (out.mean[j] - mean[i * ACTION_DIM + j]).abs();
+                assert!(d <= 1e-5, "{algorithm:?} mean {i},{j} differs by {d}");
+                if let Some(ls) = &log_std {
+                    let d = (out.log_std[j] - ls[i * ACTION_DIM + j]).abs();
+                    assert!(d <= 1e-5, "{algorithm:?} log-std {i},{j} differs by {d}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_resumes_training_exactly() {
+    let d = dir("resume");
+    for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut learner = Learner::new(config(algorithm)).unwrap();
+        for _ in 0..5 {
+            learner.update(&batch(32, &mut rng)).unwrap();
+        }
+        let path = d.join(format!("{}.ckpt", algorithm.name()));
+        let info = learner.save_checkpoint(&path).unwrap();
+        assert_eq!(info.opt_steps, 5);
+        let mut resumed = Learner::load_checkpoint(&path).unwrap();
+        assert_eq!(resumed.opt_steps(), 5);
+        assert_eq!(resumed.config(), learner.config());
+        // The next updates on the same minibatches give the same parameters.
+        for _ in 0..3 {
+            let b = batch(32, &mut rng);
+            let a = learner.update(&b).unwrap();
+            let r = resumed.update(&b).unwrap();
+            assert_eq!(a, r);
+        }
+        let (a, b) = (learner.export_policy("r", 1), resumed.export_policy("r", 1));
+        let flat = |w: &lalb_proto::PolicyWeights| -> Vec<f32> {
+            w.hidden
+                .iter()
+                .chain(std::iter::once(&w.mean))
+                .chain(w.log_std.iter())
+                .flat_map(|l| l.weights.iter().chain(&l.bias).copied())
+                .collect()
+        };
+        for (x, y) in flat(&a).iter().zip(flat(&b)) {
+            assert!((x - y).abs() <= 1e-6, "{algorithm:?}: {x} vs {y}");
+        }
+        assert_eq!(learner.alpha(), resumed.alpha());
+    }
+}
+
+#[test]
+fn bad_checkpoints_are_refused_and_left_untouched() {
+    let d = dir("bad");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut learner = Learner::new(config(Algorithm::Sac)).unwrap();
+    learner.update(&batch(32, &mut rng)).unwrap();
+    let good = d.join("good.ckpt");
+    learner.save_checkpoint(&good).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+    let cases: [(&str, Vec<u8>); 3] = [
+        ("truncated.ckpt", bytes[..bytes.len() / 2].to_vec()),
+        (
+            "foreign.ckpt",
+            b"LALBRPLY not a checkpoint at all, a snapshot".to_vec(),
+        ),
+        ("flipped.ckpt", {
+            let mut b = bytes.clone();
+            let mid = b.len() / 2;
+            b[mid] ^= 0x10;
+            b
+        }),
+    ];
+    for (name, content) in cases {
+        let path = d.join(name);
+        std::fs::write(&path, &content).unwrap();
+        let err = Learner::load_checkpoint(&path).err().expect("refused");
+        assert!(err.to_string().contains(name), "{err}");
+        assert!(
+            matches!(
+                err,
+                CheckpointError::File(
+                    EnvelopeError::Truncated { .. }
+                        | EnvelopeError::Foreign { .. }
+                        | EnvelopeError::Checksum { .. }
+                )
+            ),
+            "{name}: {err}"
+        );
+        assert_eq!(std::fs::read(&path).unwrap(), content);
+    }
+    // A checkpoint written over an existing one replaces it whole.
+    learner.update(&batch(32, &mut rng)).unwrap();
+    learner.save_checkpoint(&good).unwrap();
+    assert_eq!(Learner::load_checkpoint(&good).unwrap().opt_steps(), 2);
+}
+
+#[test]
+fn bad_minibatches_are_refused_before_training() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut learner = Learner::new(config(Algorithm::Sac)).unwrap();
+    let before = learner.export_policy("r", 1);
+    let mut short = batch(32, &mut rng);
+    short.next_obs.truncate(31 * OBS_DIM);
+    assert!(matches!(learner.update(&short), Err(UpdateError::Batch(_))));
+    let mut nan = batch(32, &mut rng);
+    nan.rewards[3] = f32::NAN;
+    let e = learner.update(&nan).unwrap_err();
+    assert!(e.to_string().contains("rewards"), "{e}");
+    assert!(matches!(
+        learner.update(&batch(31, &mut rng)),
+        Err(UpdateError::BatchSize {
+            expected: 32,
+            found: 31
+        })
+    ));
+    assert_eq!(learner.opt_steps(), 0);
+    assert_eq!(learner.export_policy("r", 1), before);
+}
+
+#[test]
+fn an_infinite_loss_stops_training_with_a_clear_error() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut learner = Learner::new(config(Algorithm::Td3)).unwrap();
+    let mut huge = batch(32, &mut rng);
+    // Finite inputs whose squared TD error overflows f32.
+    huge.rewards.iter_mut().for_each(|r| *r = 3e38);
+    let e = learner.update(&huge).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            UpdateError::NonFinite {
+                what: "critic loss",
+                opt_step: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("training stopped"), "{e}");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_training() {
+    let run = |backend| {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut learner = Learner::new(LearnerConfig {
+            backend,
+            ..config(Algorithm::Sac)
+        })
+        .unwrap();
+        let stats: Vec<_> = (0..4)
+            .map(|_| learner.update(&batch(32, &mut rng)).unwrap())
+            .collect();
+        (stats, learner.export_policy("r", 1))
+    };
+    let (a, wa) = run(Backend::Flex);
+    let (b, wb) = run(Backend::Flex);
+    assert_eq!(a, b);
+    assert_eq!(wa, wb);
+    // burn-ndarray starts from the same weights and follows closely.
+    let (c, _) = run(Backend::NdArray);
+    for (x, y) in a.iter().zip(&c) {
+        let rel = (x.critic_loss - y.critic_loss).abs() / x.critic_loss.abs().max(1.0);
+        assert!(rel < 1e-3, "flex {x:?} vs ndarray {y:?}");
+    }
+}
+
+#[test]
+fn bad_configs_are_refused_by_field() {
+    let e = Learner::new(LearnerConfig {
+        gamma: 1.5,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
+    assert!(e.to_string().contains("learner.gamma = 1.5"), "{e}");
+    let e = toml::from_str::<LearnerConfig>("algorithm = \"ppo\"\n").unwrap_err();
+    assert!(e.to_string().contains("ppo"), "{e}");
+    let e = toml::from_str::<LearnerConfig>("hiden = [64]\n").unwrap_err();
+    assert!(e.to_string().contains("hiden"), "{e}");
+}

@@ -1,0 +1,150 @@
+//! `lalb bench learner`: SAC and TD3 optimiser steps per second and batch-1 policy inference,
+//! at the paper's shapes (batch 256, hidden 256-256, 49 → 12).
+
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use lalb_learner::{Backend, Learner, LearnerConfig};
+use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM, Policy};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+#[derive(Serialize)]
+struct UpdateFigure {
+    backend: &'static str,
+    algorithm: &'static str,
+    updates_per_s: f64,
+    ms_per_update: f64,
+}
+
+#[derive(Serialize)]
+struct LearnerBench {
+    batch_size: usize,
+    hidden: Vec<usize>,
+    timed_updates: usize,
+    /// `RAYON_NUM_THREADS` if set (burn's CPU backends use rayon's pool: all cores otherwise).
+    rayon_threads: Option<String>,
+    /// The default backend (flex).
+    sac_updates_per_s: f64,
+    td3_updates_per_s: f64,
+    /// One observation through the exported policy (`lalb_proto::Policy`), µs.
+    infer_batch1_us: f64,
+    /// The same through burn (flex, no autodiff), µs.
+    infer_batch1_us_burn: f64,
+    updates: Vec<UpdateFigure>,
+}
+
+fn batch(n: usize, rng: &mut impl Rng) -> Batch {
+    let mut v = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    Batch {
+        obs: v(n * OBS_DIM, -1.0, 1.0),
+        actions: v(n * ACTION_DIM, -1.0, 1.0),
+        rewards: v(n, -20.0, 20.0),
+        next_obs: v(n * OBS_DIM, -1.0, 1.0),
+        masks: vec![1.0; n],
+    }
+}
+
+fn time_updates(backend: Backend, algorithm: Algorithm, updates: usize) -> Result<f64> {
+    let mut learner = Learner::new(LearnerConfig {
+        algorithm,
+        backend,
+        ..Default::default()
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let pool: Vec<Batch> = (0..8).map(|_| batch(256, &mut rng)).collect();
+    for b in pool.iter().cycle().take(10) {
+        learner.update(b)?;
+    }
+    let t0 = Instant::now();
+    for b in pool.iter().cycle().take(updates) {
+        learner.update(b)?;
+    }
+    Ok(updates as f64 / t0.elapsed().as_secs_f64())
+}
+
+pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
+    if updates == 0 {
+        bail!("--updates 0: nothing to time");
+    }
+    let mut figures = Vec::new();
+    for &backend in backends {
+        for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+            let rate = time_updates(backend, algorithm, updates)?;
+            if !json {
+                eprintln!(
+                    "{} {}: {rate:.1} updates/s",
+                    backend.name(),
+                    algorithm.name()
+                );
+            }
+            figures.push(UpdateFigure {
+                backend: backend.name(),
+                algorithm: algorithm.name(),
+                updates_per_s: rate,
+                ms_per_update: 1e3 / rate,
+            });
+        }
+    }
+
+    let learner = Learner::new(LearnerConfig::default())?;
+    let mut policy = Policy::new(learner.export_policy("bench", 1))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let observations: Vec<[f32; OBS_DIM]> = (0..64)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+        .collect();
+    let mut sink = 0.0f32;
+    let rounds = 20_000;
+    for o in observations.iter().cycle().take(1000) {
+        sink += policy.greedy(o)[0];
+    }
+    let t0 = Instant::now();
+    for o in observations.iter().cycle().take(rounds) {
+        sink += policy.greedy(o)[0];
+    }
+    let infer_batch1_us = t0.elapsed().as_secs_f64() * 1e6 / rounds as f64;
+    let burn_rounds = 2_000;
+    let t0 = Instant::now();
+    for o in observations.iter().cycle().take(burn_rounds) {
+        sink += learner.actor_output(o).0[0];
+    }
+    let infer_batch1_us_burn = t0.elapsed().as_secs_f64() * 1e6 / burn_rounds as f64;
+    std::hint::black_box(sink);
+
+    let pick = |algorithm: &str| {
+        figures
+            .iter()
+            .find(|f| f.backend == "flex" && f.algorithm == algorithm)
+            .map_or(0.0, |f| f.updates_per_s)
+    };
+    let report = LearnerBench {
+        batch_size: 256,
+        hidden: vec![256, 256],
+        timed_updates: updates,
+        rayon_threads: std::env::var("RAYON_NUM_THREADS").ok(),
+        sac_updates_per_s: pick("sac"),
+        td3_updates_per_s: pick("td3"),
+        infer_batch1_us,
+        infer_batch1_us_burn,
+        updates: figures,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!("learner, batch 256, hidden 256-256, {updates} timed updates each:");
+    for f in &report.updates {
+        println!(
+            "  {:<8} {:<4} {:>7.1} updates/s ({:.2} ms each)",
+            f.backend, f.algorithm, f.updates_per_s, f.ms_per_update
+        );
+    }
+    println!(
+        "  batch-1 inference: {:.1} µs exported policy, {:.1} µs through burn",
+        report.infer_batch1_us, report.infer_batch1_us_burn
+    );
+    Ok(())
+}
