@@ -14,6 +14,7 @@ use serde::Serialize;
 struct UpdateFigure {
     backend: &'static str,
     algorithm: &'static str,
+    threads: usize,
     updates_per_s: f64,
     ms_per_update: f64,
 }
@@ -23,9 +24,7 @@ struct LearnerBench {
     batch_size: usize,
     hidden: Vec<usize>,
     timed_updates: usize,
-    /// `RAYON_NUM_THREADS` if set (burn's CPU backends use rayon's pool: all cores otherwise).
-    rayon_threads: Option<String>,
-    /// The default backend (flex).
+    /// The default backend (flex) and thread count (1).
     sac_updates_per_s: f64,
     td3_updates_per_s: f64,
     /// One observation through the exported policy (`lalb_proto::Policy`), µs.
@@ -48,10 +47,16 @@ fn batch(n: usize, rng: &mut impl Rng) -> Batch {
     }
 }
 
-fn time_updates(backend: Backend, algorithm: Algorithm, updates: usize) -> Result<f64> {
+fn time_updates(
+    backend: Backend,
+    algorithm: Algorithm,
+    threads: usize,
+    updates: usize,
+) -> Result<f64> {
     let mut learner = Learner::new(LearnerConfig {
         algorithm,
         backend,
+        threads,
         ..Default::default()
     })?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -71,22 +76,26 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
         bail!("--updates 0: nothing to time");
     }
     let mut figures = Vec::new();
+    let default_threads = LearnerConfig::default().threads;
     for &backend in backends {
-        for algorithm in [Algorithm::Sac, Algorithm::Td3] {
-            let rate = time_updates(backend, algorithm, updates)?;
-            if !json {
-                eprintln!(
-                    "{} {}: {rate:.1} updates/s",
-                    backend.name(),
-                    algorithm.name()
-                );
+        for threads in [1, 2] {
+            for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+                let rate = time_updates(backend, algorithm, threads, updates)?;
+                if !json {
+                    eprintln!(
+                        "{} {} {threads} thread(s): {rate:.1} updates/s",
+                        backend.name(),
+                        algorithm.name()
+                    );
+                }
+                figures.push(UpdateFigure {
+                    backend: backend.name(),
+                    algorithm: algorithm.name(),
+                    threads,
+                    updates_per_s: rate,
+                    ms_per_update: 1e3 / rate,
+                });
             }
-            figures.push(UpdateFigure {
-                backend: backend.name(),
-                algorithm: algorithm.name(),
-                updates_per_s: rate,
-                ms_per_update: 1e3 / rate,
-            });
         }
     }
 
@@ -117,14 +126,15 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
     let pick = |algorithm: &str| {
         figures
             .iter()
-            .find(|f| f.backend == "flex" && f.algorithm == algorithm)
+            .find(|f| {
+                f.backend == "flex" && f.algorithm == algorithm && f.threads == default_threads
+            })
             .map_or(0.0, |f| f.updates_per_s)
     };
     let report = LearnerBench {
         batch_size: 256,
         hidden: vec![256, 256],
         timed_updates: updates,
-        rayon_threads: std::env::var("RAYON_NUM_THREADS").ok(),
         sac_updates_per_s: pick("sac"),
         td3_updates_per_s: pick("td3"),
         infer_batch1_us,
@@ -138,8 +148,8 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
     println!("learner, batch 256, hidden 256-256, {updates} timed updates each:");
     for f in &report.updates {
         println!(
-            "  {:<8} {:<4} {:>7.1} updates/s ({:.2} ms each)",
-            f.backend, f.algorithm, f.updates_per_s, f.ms_per_update
+            "  {:<8} {:<4} {} thread(s) {:>7.1} updates/s ({:.2} ms each)",
+            f.backend, f.algorithm, f.threads, f.updates_per_s, f.ms_per_update
         );
     }
     println!(

@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::LearnerConfig;
-use crate::learner::{Learner, adam, training_device};
+use crate::learner::{Learner, adam, thread_pool, training_device};
 use crate::nets::{Temperature, TwinCritic};
 
 /// Bump on any change to the layout.
@@ -170,6 +170,7 @@ impl Learner {
                 .ok_or_else(|| malformed(format!("no {name} section")))
         };
         let config = header.config;
+        let config_threads = config.threads;
         let device = training_device(config.backend).map_err(|e| malformed(e.to_string()))?;
         let plain = device.clone().without_autodiff();
         let load = |what: &str, bytes: Bytes| -> Result<ModuleRecord, CheckpointError> {
@@ -236,6 +237,7 @@ impl Learner {
             alpha_opt,
             rng,
             opt_steps: header.opt_steps,
+            pool: thread_pool(config_threads),
         })
     }
 }

@@ -98,6 +98,10 @@ pub struct LearnerConfig {
     pub action_dim: usize,
     /// Seed of the network initialisation and of every noise draw in the updates.
     pub seed: u64,
+    /// Threads for burn's matrix products within one optimiser step. 1: at these shapes the
+    /// products are too small to split profitably (flex SAC measured 113 updates/s on 1
+    /// thread, 93 on 2, `lalb bench learner`), and the other core is left to the actors.
+    pub threads: usize,
     pub sac: SacConfig,
     pub td3: Td3Config,
 }
@@ -115,6 +119,7 @@ impl Default for LearnerConfig {
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,
             seed: 0,
+            threads: 1,
             sac: SacConfig::default(),
             td3: Td3Config::default(),
         }
@@ -172,6 +177,9 @@ impl LearnerConfig {
         }
         if self.batch_size == 0 || self.batch_size > lalb_proto::batch::MAX_BATCH_TRANSITIONS {
             return bad("batch_size", &self.batch_size, "must be in [1, 65536]");
+        }
+        if self.threads == 0 || self.threads > 256 {
+            return bad("threads", &self.threads, "must be in [1, 256]");
         }
         if self.obs_dim == 0 || self.action_dim == 0 {
             return bad(

@@ -89,6 +89,19 @@ pub struct Learner {
     /// Every noise draw of the updates (SAC's reparameterisation, TD3's target smoothing).
     pub(crate) rng: ChaCha8Rng,
     pub(crate) opt_steps: u64,
+    /// The pool burn's parallel kernels run in during an update (`threads` wide).
+    pub(crate) pool: std::sync::Arc<rayon::ThreadPool>,
+}
+
+/// The pool an update runs in: burn's CPU backends split work with rayon, and inside
+/// `install` they see this pool instead of the process-wide one.
+pub(crate) fn thread_pool(threads: usize) -> std::sync::Arc<rayon::ThreadPool> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("lalb-learner-{i}"))
+        .build()
+        .expect("a rayon pool of a validated size");
+    std::sync::Arc::new(pool)
 }
 
 /// Adam as the paper uses it (Table 2), with PyTorch's epsilon.
@@ -118,6 +131,7 @@ impl Learner {
             device,
             rng,
             opt_steps: 0,
+            pool: thread_pool(config.threads),
             config,
         })
     }
@@ -158,10 +172,11 @@ impl Learner {
                 found: batch.len(),
             });
         }
-        match c.algorithm {
+        let pool = self.pool.clone();
+        pool.install(|| match self.config.algorithm {
             Algorithm::Sac => self.update_sac(batch),
             Algorithm::Td3 => self.update_td3(batch),
-        }
+        })
     }
 
     fn check(&self, what: &'static str, value: f32) -> Result<f32, UpdateError> {

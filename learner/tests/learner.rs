@@ -250,3 +250,11 @@ fn bad_configs_are_refused_by_field() {
     let e = toml::from_str::<LearnerConfig>("hiden = [64]\n").unwrap_err();
     assert!(e.to_string().contains("hiden"), "{e}");
 }
+
+#[test]
+fn the_documented_default_file_is_the_default() {
+    let text = include_str!("../../configs/learner.toml");
+    let c: LearnerConfig = toml::from_str(text).unwrap();
+    assert_eq!(c, LearnerConfig::default());
+    c.validate().unwrap();
+}

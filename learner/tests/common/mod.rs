@@ -98,8 +98,8 @@ impl Task for PointMass {
     }
 
     fn step(&mut self, action: &[f32]) -> (Vec<f32>, f32, bool) {
-        for i in 0..2 {
-            self.pos[i] = (self.pos[i] + 0.1 * action[i].clamp(-1.0, 1.0)).clamp(-1.0, 1.0);
+        for (p, a) in self.pos.iter_mut().zip(action) {
+            *p = (*p + 0.1 * a.clamp(-1.0, 1.0)).clamp(-1.0, 1.0);
         }
         let d = self.distance();
         (self.obs(), -d, d < 0.05)
