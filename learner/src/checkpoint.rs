@@ -94,7 +94,8 @@ impl Learner {
                 .map_err(|e| encode(e.to_string()))
         };
         sections.push(("actor_opt", opt(&self.actor_opt)?));
-        sections.push(("critic_opt", opt(&self.critic_opt)?));
+        sections.push(("critic1_opt", opt(&self.critic_opts[0])?));
+        sections.push(("critic2_opt", opt(&self.critic_opts[1])?));
         if let Some(o) = &self.alpha_opt {
             sections.push(("alpha_opt", opt(o)?));
         }
@@ -215,7 +216,10 @@ impl Learner {
                 .map_err(|e| malformed(format!("{what}: {e}")))
         };
         let actor_opt = opt("actor_opt", section("actor_opt")?)?;
-        let critic_opt = opt("critic_opt", section("critic_opt")?)?;
+        let critic_opts = [
+            opt("critic1_opt", section("critic1_opt")?)?,
+            opt("critic2_opt", section("critic2_opt")?)?,
+        ];
         let alpha_opt = if sac {
             Some(opt("alpha_opt", section("alpha_opt")?)?)
         } else {
@@ -233,7 +237,7 @@ impl Learner {
             target_actor,
             temperature,
             actor_opt,
-            critic_opt,
+            critic_opts,
             alpha_opt,
             rng,
             opt_steps: header.opt_steps,

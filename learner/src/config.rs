@@ -98,9 +98,10 @@ pub struct LearnerConfig {
     pub action_dim: usize,
     /// Seed of the network initialisation and of every noise draw in the updates.
     pub seed: u64,
-    /// Threads for burn's matrix products within one optimiser step. 1: at these shapes the
-    /// products are too small to split profitably (flex SAC measured 113 updates/s on 1
-    /// thread, 93 on 2, `lalb bench learner`), and the other core is left to the actors.
+    /// Threads of the pool one optimiser step runs in. The step runs the critics' update and
+    /// the actor's side by side, and Q1 and Q2 side by side within the critics', so 2 threads
+    /// use both cores of this machine: flex SAC 224 updates/s on 2 against 124 on 1
+    /// (`lalb bench learner`). Splitting single matrix products instead gained nothing.
     pub threads: usize,
     pub sac: SacConfig,
     pub td3: Td3Config,
@@ -119,7 +120,7 @@ impl Default for LearnerConfig {
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,
             seed: 0,
-            threads: 1,
+            threads: 2,
             sac: SacConfig::default(),
             td3: Td3Config::default(),
         }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Backend, ConfigError, LearnerConfig};
 use crate::nets::{
-    Actor, ActorConfig, CriticConfig, Temperature, TwinCritic, initialise, soft_update,
+    Actor, ActorConfig, Critic, CriticConfig, Temperature, TwinCritic, initialise, soft_update,
     squashed_gaussian,
 };
 
@@ -84,7 +84,8 @@ pub struct Learner {
     /// SAC only.
     pub(crate) temperature: Option<Temperature>,
     pub(crate) actor_opt: ModuleOptimizer,
-    pub(crate) critic_opt: ModuleOptimizer,
+    /// One Adam per critic: the two are stepped in parallel.
+    pub(crate) critic_opts: [ModuleOptimizer; 2],
     pub(crate) alpha_opt: Option<ModuleOptimizer>,
     /// Every noise draw of the updates (SAC's reparameterisation, TD3's target smoothing).
     pub(crate) rng: ChaCha8Rng,
@@ -124,7 +125,7 @@ impl Learner {
             target_actor: (!sac).then(|| actor.valid()),
             temperature: sac.then(|| Temperature::new(config.sac.initial_alpha, &device)),
             actor_opt: adam(),
-            critic_opt: adam(),
+            critic_opts: [adam(), adam()],
             alpha_opt: sac.then(adam),
             actor,
             critics,
@@ -207,20 +208,24 @@ impl Learner {
     }
 
     /// The critics' step against `target`; returns (loss, mean Q1).
+    /// The critics' step against `target`; returns (loss, mean Q1).
     fn critic_step(
         &mut self,
         obs: Tensor<2>,
         actions: Tensor<2>,
         target: Tensor<2>,
     ) -> Result<(f32, f32), UpdateError> {
-        let (q1, q2) = self.critics.forward(Tensor::cat(vec![obs, actions], 1));
-        let mean_q = q1.clone().mean().into_scalar::<f32>();
-        let loss = (q1 - target.clone()).square().mean() + (q2 - target).square().mean();
-        let value = self.check("critic loss", loss.clone().into_scalar::<f32>())?;
-        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
-        let critics = std::mem::replace(&mut self.critics, self.target_critics.clone());
-        self.critics = self.critic_opt.step(self.config.lr, critics, grads);
-        Ok((value, mean_q))
+        let critics = self.critics.clone();
+        let (critics, loss, mean_q) = regress_critics(
+            critics,
+            &mut self.critic_opts,
+            self.config.lr,
+            Tensor::cat(vec![obs, actions], 1),
+            target,
+        );
+        self.critics = critics;
+        self.check("critic loss", loss)?;
+        Ok((loss, mean_q))
     }
 
     /// Adam on the actor (the optimiser consumes the module and returns the stepped one).
@@ -234,38 +239,67 @@ impl Learner {
         let n = batch.len();
         let ad = self.config.action_dim;
         let (lo, hi) = (self.config.sac.log_std_min, self.config.sac.log_std_max);
-        let gamma = self.config.gamma;
+        let (gamma, lr) = (self.config.gamma, self.config.lr);
         let x = self.inputs(batch);
-        let temperature = self.temperature.as_ref().expect("SAC has a temperature");
-        let alpha = temperature.alpha();
+        let alpha = self
+            .temperature
+            .as_ref()
+            .expect("SAC has a temperature")
+            .alpha();
+        // Both noise draws first, in a fixed order, so the result does not depend on threads.
+        let target_noise = self.normal(n, ad, &x.plain);
+        let actor_noise = self.normal(n, ad, &self.device.clone());
 
-        // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
-        let actor = self.actor.valid();
-        let (mean, log_std) = actor.forward(x.next_obs.clone());
-        let noise = self.normal(n, ad, &x.plain);
-        let (next_action, next_log_pi) =
-            squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), noise);
-        let (q1, q2) = self
-            .target_critics
-            .forward(Tensor::cat(vec![x.next_obs, next_action], 1));
-        let soft_value = q1.min_pair(q2) - next_log_pi * alpha;
-        let target = x.rewards + x.masks * soft_value * gamma;
-        let (critic_loss, mean_q) = self.critic_step(x.obs.clone(), x.actions, target)?;
-
-        // Actor (eq. 9): E[α log π(a|s) − min Q(s, a)], a = tanh(mean + std·ε), through the
-        // updated critics, whose parameters this loss must not move.
-        let (mean, log_std) = self.actor.forward(x.obs.clone());
-        let noise = self.normal(n, ad, &self.device.clone());
-        let (action, log_pi) =
-            squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), noise);
+        // The critics' and the actor's losses are both taken on the critics as they were
+        // before this step, as the authors' implementation (softlearning) does, so the two
+        // updates run side by side, one per core.
         let frozen = self.critics.clone().no_grad();
-        let (q1, q2) = frozen.forward(Tensor::cat(vec![x.obs, action], 1));
-        let actor_loss = (log_pi.clone() * alpha - q1.min_pair(q2)).mean();
-        let actor_loss_value = self.check("actor loss", actor_loss.clone().into_scalar::<f32>())?;
-        let log_pi = log_pi.without_autodiff();
+        let placeholder = self.actor.valid();
+        let actor = std::mem::replace(&mut self.actor, placeholder);
+        let actor_plain = actor.valid();
+        let critics = self.critics.clone();
+        let target_critics = &self.target_critics;
+        let critic_opts = &mut self.critic_opts;
+        let actor_opt = &mut self.actor_opt;
+        let (obs, actions) = (x.obs.clone(), x.actions);
+        let critic_side = move || {
+            // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
+            let (mean, log_std) = actor_plain.forward(x.next_obs.clone());
+            let (next_action, next_log_pi) = squashed_gaussian(
+                mean,
+                log_std.expect("SAC actor").clamp(lo, hi),
+                target_noise,
+            );
+            let (q1, q2) = target_critics.forward(Tensor::cat(vec![x.next_obs, next_action], 1));
+            let soft_value = q1.min_pair(q2) - next_log_pi * alpha;
+            let target = x.rewards + x.masks * soft_value * gamma;
+            let obs_action = Tensor::cat(vec![obs, actions], 1);
+            regress_critics(critics, critic_opts, lr, obs_action, target)
+        };
+        let obs = x.obs;
+        let actor_side = move || {
+            // Actor (eq. 9): E[α log π(a|s) − min Q(s, a)], a = tanh(mean + std·ε), through
+            // critics whose parameters this loss must not move.
+            let (mean, log_std) = actor.forward(obs.clone());
+            let (action, log_pi) =
+                squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), actor_noise);
+            let (q1, q2) = frozen.forward(Tensor::cat(vec![obs, action], 1));
+            let loss = (log_pi.clone() * alpha - q1.min_pair(q2)).mean();
+            let value = loss.clone().into_scalar::<f32>();
+            let log_pi = log_pi.without_autodiff();
+            if !value.is_finite() {
+                return (actor, value, log_pi);
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &actor);
+            (actor_opt.step(lr, actor, grads), value, log_pi)
+        };
+        let ((critics, critic_loss, mean_q), (actor, actor_loss, log_pi)) =
+            rayon::join(critic_side, actor_side);
+        self.critics = critics;
+        self.actor = actor;
+        self.check("critic loss", critic_loss)?;
+        self.check("actor loss", actor_loss)?;
         let entropy = -log_pi.clone().mean().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.step_actor(grads);
 
         // Temperature (eq. 11): E[−log α · (log π + H*)].
         let temperature = self.temperature.take().expect("SAC has a temperature");
@@ -287,7 +321,7 @@ impl Learner {
         Ok(UpdateStats {
             opt_step: self.opt_steps,
             critic_loss,
-            actor_loss: Some(actor_loss_value),
+            actor_loss: Some(actor_loss),
             alpha: Some(alpha),
             alpha_loss: Some(alpha_loss_value),
             mean_q,
@@ -388,6 +422,37 @@ impl Learner {
             log_std_max: self.config.sac.log_std_max,
         }
     }
+}
+
+/// Regresses Q1 and Q2 on `target`, each with its own Adam, side by side (they are
+/// independent networks with independent losses). Returns the stepped critics, the summed
+/// loss and the mean Q1; a non-finite loss leaves that critic unstepped.
+fn regress_critics(
+    critics: TwinCritic,
+    opts: &mut [ModuleOptimizer; 2],
+    lr: f64,
+    obs_action: Tensor<2>,
+    target: Tensor<2>,
+) -> (TwinCritic, f32, f32) {
+    let [opt1, opt2] = opts;
+    let regress = |critic: Critic, opt: &mut ModuleOptimizer, x: Tensor<2>, y: Tensor<2>| {
+        let q = critic.forward(x);
+        let mean_q = q.clone().mean().into_scalar::<f32>();
+        let loss = (q - y).square().mean();
+        let value = loss.clone().into_scalar::<f32>();
+        if !value.is_finite() {
+            return (critic, value, mean_q);
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &critic);
+        (opt.step(lr, critic, grads), value, mean_q)
+    };
+    let (x1, y1) = (obs_action.clone(), target.clone());
+    let TwinCritic { q1, q2 } = critics;
+    let ((q1, loss1, mean_q), (q2, loss2, _)) = rayon::join(
+        move || regress(q1, opt1, x1, y1),
+        move || regress(q2, opt2, obs_action, target),
+    );
+    (TwinCritic { q1, q2 }, loss1 + loss2, mean_q)
 }
 
 struct Inputs {

@@ -119,12 +119,10 @@ impl TwinCritic {
         }
     }
 
-    /// Q1 and Q2 of `[obs, action]` (already concatenated).
+    /// Q1 and Q2 of `[obs, action]` (already concatenated), each on its own core.
     pub fn forward(&self, obs_action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        (
-            self.q1.forward(obs_action.clone()),
-            self.q2.forward(obs_action),
-        )
+        let x = obs_action.clone();
+        rayon::join(|| self.q1.forward(x), || self.q2.forward(obs_action))
     }
 }
 
