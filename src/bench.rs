@@ -30,7 +30,7 @@ pub struct BenchArgs {
     /// Optimiser steps timed per algorithm and backend for `learner`.
     #[arg(long, default_value_t = 100)]
     updates: usize,
-    /// Backends for `learner` (flex, ndarray); default both.
+    /// Backends for `learner` (flex, ndarray); default every one compiled in.
     #[arg(long, value_delimiter = ',')]
     backend: Vec<String>,
     /// Print one JSON object.
@@ -95,7 +95,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchTarget::Replay => crate::bench_replay::run(args.capacity, args.episodes, args.json),
         BenchTarget::Learner => {
             let backends = if args.backend.is_empty() {
-                vec![lalb_learner::Backend::Flex, lalb_learner::Backend::NdArray]
+                lalb_learner::Backend::compiled()
             } else {
                 args.backend
                     .iter()

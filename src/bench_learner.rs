@@ -21,6 +21,8 @@ struct UpdateFigure {
 
 #[derive(Serialize)]
 struct LearnerBench {
+    /// Whether flex's AVX-512 kernels were compiled in (cargo feature `x86-v4`).
+    x86_v4: bool,
     batch_size: usize,
     hidden: Vec<usize>,
     timed_updates: usize,
@@ -132,6 +134,7 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
             .map_or(0.0, |f| f.updates_per_s)
     };
     let report = LearnerBench {
+        x86_v4: cfg!(feature = "x86-v4"),
         batch_size: 256,
         hidden: vec![256, 256],
         timed_updates: updates,
@@ -145,7 +148,14 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
     }
-    println!("learner, batch 256, hidden 256-256, {updates} timed updates each:");
+    println!(
+        "learner, batch 256, hidden 256-256, {updates} timed updates each (flex AVX-512 kernels {}):",
+        if report.x86_v4 {
+            "compiled in"
+        } else {
+            "not compiled in"
+        }
+    );
     for f in &report.updates {
         println!(
             "  {:<8} {:<4} {} thread(s) {:>7.1} updates/s ({:.2} ms each)",

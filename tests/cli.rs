@@ -221,3 +221,26 @@ fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
             < v["bytes_per_transition_naive"].as_f64().unwrap()
     );
 }
+
+#[test]
+fn bench_learner_reports_updates_per_second_and_inference() {
+    let o = lalb(&[
+        "bench",
+        "learner",
+        "--updates",
+        "1",
+        "--backend",
+        "flex",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for field in ["sac_updates_per_s", "td3_updates_per_s", "infer_batch1_us"] {
+        assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
+    }
+    // Each algorithm at 1 and 2 threads.
+    assert_eq!(v["updates"].as_array().unwrap().len(), 4, "{v}");
+    let o = lalb(&["bench", "learner", "--backend", "tpu"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--backend tpu"), "{}", stderr(&o));
+}

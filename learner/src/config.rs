@@ -16,6 +16,15 @@ pub enum Backend {
 }
 
 impl Backend {
+    /// The backends compiled into this build.
+    pub fn compiled() -> Vec<Backend> {
+        let mut v = vec![Self::Flex];
+        if cfg!(feature = "ndarray") {
+            v.push(Self::NdArray);
+        }
+        v
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Self::Flex => "flex",
