@@ -5,6 +5,7 @@ mod bench_learner;
 mod bench_replay;
 mod render;
 mod sim_cmd;
+mod train_sync;
 
 use std::process::ExitCode;
 
@@ -27,6 +28,8 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Measure throughput of a component on this machine.
     Bench(bench::BenchArgs),
+    /// Train a policy: `--sync` runs the paper's Algorithm 1 on one thread.
+    Train(train_sync::TrainArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(args) => sim_cmd::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Train(args) => train_sync::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

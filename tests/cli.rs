@@ -244,3 +244,58 @@ fn bench_learner_reports_updates_per_second_and_inference() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--backend tpu"), "{}", stderr(&o));
 }
+
+#[test]
+fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
+    let dir = std::env::temp_dir().join(format!("lalb-cli-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        "[train]\nseed = 3\n[sim]\nmax_env_steps = 40\n[replay]\ncapacity = 20000\n\
+         warmup_episodes = 1\n[learner]\nhidden = [16, 16]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let run = |name: &str| {
+        let out = dir.join(name);
+        let o = lalb(&[
+            "train",
+            "--sync",
+            "--config",
+            config.to_str().unwrap(),
+            "--episodes",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read_to_string(out.join("metrics.csv")).unwrap()
+    };
+    let (a, b) = (run("a"), run("b"));
+    assert_eq!(a, b, "two runs of one seed differ");
+    let rows: Vec<&str> = a.lines().collect();
+    assert_eq!(rows.len(), 4, "{a}");
+    assert!(rows[0].starts_with("episode,env_steps,return"), "{a}");
+    // Optimiser steps start after the warm-up episode.
+    assert!(
+        rows[3].split(',').nth(6).unwrap().parse::<u64>().unwrap() > 0,
+        "{a}"
+    );
+
+    std::fs::write(&config, "[learner]\nbatch_sise = 16\n").unwrap();
+    let o = lalb(&[
+        "train",
+        "--sync",
+        "--config",
+        config.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("batch_sise"), "{}", stderr(&o));
+    let o = lalb(&["train", "--episodes", "1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--sync"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
