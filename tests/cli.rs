@@ -13,9 +13,16 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// Runs the binary, asserts it succeeded, and parses its one JSON object.
+fn lalb_json(args: &[&str]) -> serde_json::Value {
+    let o = lalb(args);
+    assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{args:?}: {e}"))
+}
+
 #[test]
 fn sim_json_reports_the_episode() {
-    let o = lalb(&[
+    let v = lalb_json(&[
         "sim",
         "--env",
         "train",
@@ -29,8 +36,6 @@ fn sim_json_reports_the_episode() {
         "2",
         "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for field in [
         "distance_m",
         "final_xy",
@@ -153,7 +158,7 @@ fn a_config_file_is_applied_and_a_bad_value_named() {
     std::fs::create_dir_all(&dir).unwrap();
     let slow = dir.join("slow.toml");
     std::fs::write(&slow, "[physics]\ndt_s = 0.020833334\nsubsteps = 4\n").unwrap();
-    let o = lalb(&[
+    let v = lalb_json(&[
         "sim",
         "--config",
         slow.to_str().unwrap(),
@@ -161,8 +166,6 @@ fn a_config_file_is_applied_and_a_bad_value_named() {
         "3",
         "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(
         (v["env_step_s"].as_f64().unwrap() - 4.0 / 48.0).abs() < 1e-6,
         "{v}"
@@ -177,16 +180,14 @@ fn a_config_file_is_applied_and_a_bad_value_named() {
 
 #[test]
 fn bench_sim_reports_env_steps_per_second() {
-    let o = lalb(&["bench", "sim", "--steps", "300", "--json"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = lalb_json(&["bench", "sim", "--steps", "300", "--json"]);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["env_step_s"].as_f64().unwrap() as f32, 1.0 / 24.0);
 }
 
 #[test]
 fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
-    let o = lalb(&[
+    let v = lalb_json(&[
         "bench",
         "replay",
         "--capacity",
@@ -195,8 +196,6 @@ fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
         "3",
         "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for field in [
         "ingest_ms_sampled",
         "ingest_ms_indexed",
@@ -224,7 +223,7 @@ fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
 
 #[test]
 fn bench_learner_reports_updates_per_second_and_inference() {
-    let o = lalb(&[
+    let v = lalb_json(&[
         "bench",
         "learner",
         "--updates",
@@ -233,8 +232,6 @@ fn bench_learner_reports_updates_per_second_and_inference() {
         "flex",
         "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for field in ["sac_updates_per_s", "td3_updates_per_s", "infer_batch1_us"] {
         assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
     }
