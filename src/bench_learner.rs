@@ -4,8 +4,9 @@
 use std::time::Instant;
 
 use anyhow::{Result, bail};
+use lalb_learner::synthetic::batch;
 use lalb_learner::{Backend, Learner, LearnerConfig};
-use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM, Policy};
+use lalb_proto::{Algorithm, Batch, OBS_DIM, Policy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -34,19 +35,6 @@ struct LearnerBench {
     /// The same through burn (flex, no autodiff), µs.
     infer_batch1_us_burn: f64,
     updates: Vec<UpdateFigure>,
-}
-
-fn batch(n: usize, rng: &mut impl Rng) -> Batch {
-    let mut v = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
-        (0..len).map(|_| rng.random_range(lo..hi)).collect()
-    };
-    Batch {
-        obs: v(n * OBS_DIM, -1.0, 1.0),
-        actions: v(n * ACTION_DIM, -1.0, 1.0),
-        rewards: v(n, -20.0, 20.0),
-        next_obs: v(n * OBS_DIM, -1.0, 1.0),
-        masks: vec![1.0; n],
-    }
 }
 
 fn time_updates(

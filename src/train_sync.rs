@@ -148,7 +148,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
             // Algorithm 1, line 7: random actions during the warm-up, then the policy.
             let action: [f32; ACTION_DIM] = match (&mut policy, warm_up) {
                 (Some(p), false) => {
-                    let noise = normals(&mut rng);
+                    let mut noise = [0.0; ACTION_DIM];
+                    lalb_learner::fill_standard_normals(&mut rng, &mut noise);
                     p.explore(&obs, &noise, td3_noise)
                 }
                 _ => std::array::from_fn(|_| rng.random_range(-1.0..=1.0)),
@@ -219,12 +220,4 @@ pub fn run(args: TrainArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-fn normals(rng: &mut impl Rng) -> [f32; ACTION_DIM] {
-    std::array::from_fn(|_| {
-        let u1: f32 = 1.0 - rng.random::<f32>();
-        let u2: f32 = rng.random();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos()
-    })
 }

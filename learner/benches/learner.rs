@@ -3,27 +3,15 @@
 //! `lalb bench learner` reports the same with each backend and thread count.
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use lalb_learner::synthetic::batch;
 use lalb_learner::{Learner, LearnerConfig};
-use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM, Policy};
-use rand::{Rng, SeedableRng};
+use lalb_proto::{Algorithm, Batch, OBS_DIM, Policy};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn batch(rng: &mut impl Rng) -> Batch {
-    let n = 256;
-    let mut v =
-        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
-    Batch {
-        obs: v(n * OBS_DIM),
-        actions: v(n * ACTION_DIM),
-        rewards: v(n),
-        next_obs: v(n * OBS_DIM),
-        masks: vec![1.0; n],
-    }
-}
 
 fn updates(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let pool: Vec<Batch> = (0..8).map(|_| batch(&mut rng)).collect();
+    let pool: Vec<Batch> = (0..8).map(|_| batch(256, &mut rng)).collect();
     let mut group = c.benchmark_group("update_batch256_hidden256x256");
     group.sample_size(30);
     for algorithm in [Algorithm::Sac, Algorithm::Td3] {

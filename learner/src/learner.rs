@@ -254,9 +254,8 @@ impl Learner {
         // before this step, as the authors' implementation (softlearning) does, so the two
         // updates run side by side, one per core.
         let frozen = self.critics.clone().no_grad();
-        let placeholder = self.actor.valid();
-        let actor = std::mem::replace(&mut self.actor, placeholder);
-        let actor_plain = actor.valid();
+        let actor_plain = self.actor.valid();
+        let actor = std::mem::replace(&mut self.actor, actor_plain.clone());
         let critics = self.critics.clone();
         let target_critics = &self.target_critics;
         let critic_opts = &mut self.critic_opts;
@@ -465,18 +464,25 @@ struct Inputs {
 }
 
 /// `n` standard normal draws (Box–Muller, both outputs used).
-pub(crate) fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(n + 1);
-    while out.len() < n {
+pub fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    let mut out = vec![0.0; n];
+    fill_standard_normals(rng, &mut out);
+    out
+}
+
+/// Fills `out` with standard normal draws (Box–Muller, both outputs used): the noise of the
+/// updates and of an exploring actor.
+pub fn fill_standard_normals(rng: &mut impl Rng, out: &mut [f32]) {
+    for pair in out.chunks_mut(2) {
         let u1: f32 = 1.0 - rng.random::<f32>(); // (0, 1]: ln is finite
         let u2: f32 = rng.random();
         let r = (-2.0 * u1.ln()).sqrt();
         let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
-        out.push(r * c);
-        out.push(r * s);
+        pair[0] = r * c;
+        if let Some(second) = pair.get_mut(1) {
+            *second = r * s;
+        }
     }
-    out.truncate(n);
-    out
 }
 
 impl LearnerConfig {

@@ -9,7 +9,10 @@ pub mod checkpoint;
 pub mod config;
 pub mod learner;
 pub mod nets;
+pub mod synthetic;
 
 pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};
 pub use config::{Backend, ConfigError, LearnerConfig, SacConfig, Td3Config};
-pub use learner::{Learner, SetupError, UpdateError, UpdateStats};
+pub use learner::{
+    Learner, SetupError, UpdateError, UpdateStats, fill_standard_normals, standard_normals,
+};

@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 
 use lalb_learner::checkpoint::CheckpointError;
+use lalb_learner::synthetic::batch;
 use lalb_learner::{Backend, Learner, LearnerConfig, UpdateError};
 use lalb_proto::envelope::EnvelopeError;
-use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM, Policy};
+use lalb_proto::{ACTION_DIM, Algorithm, OBS_DIM, Policy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -26,22 +27,6 @@ fn config(algorithm: Algorithm) -> LearnerConfig {
         hidden: vec![64, 32],
         batch_size: 32,
         ..Default::default()
-    }
-}
-
-fn batch(n: usize, rng: &mut impl Rng) -> Batch {
-    Batch {
-        obs: (0..n * OBS_DIM)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect(),
-        actions: (0..n * ACTION_DIM)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect(),
-        rewards: (0..n).map(|_| rng.random_range(-20.0..20.0)).collect(),
-        next_obs: (0..n * OBS_DIM)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect(),
-        masks: (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 }).collect(),
     }
 }
 

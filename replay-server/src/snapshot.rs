@@ -20,7 +20,7 @@ use lalb_proto::episode::MAX_EPISODE_STEPS;
 use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};
 use serde::{Deserialize, Serialize};
 
-use crate::buffer::{ReplayBuffer, ReplayCounters, RngState};
+use crate::buffer::{ReplayBuffer, ReplayCounters, RngState, SetupError};
 use crate::config::ReplayConfig;
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
@@ -121,11 +121,14 @@ impl ReplayBuffer {
         reward: RewardParams,
     ) -> Result<Self, SnapshotError> {
         // Checks the settings first, so a bad config is named before the file is read.
-        let probe = ReplayBuffer::new(config, reward).map_err(|e| SnapshotError::Malformed {
-            path: path.into(),
-            reason: format!("the config to restore into is invalid: {e}"),
-        })?;
-        drop(probe);
+        config
+            .validate()
+            .map_err(SetupError::from)
+            .and_then(|()| reward.validate().map_err(SetupError::from))
+            .map_err(|e| SnapshotError::Malformed {
+                path: path.into(),
+                reason: format!("the config to restore into is invalid: {e}"),
+            })?;
         let (bytes, payload) = envelope::read_checked(path, KIND)?;
         let payload = &bytes[payload];
         let malformed = |reason: String| SnapshotError::Malformed {

@@ -1,0 +1,22 @@
+//! Random minibatches of the robot's shapes, for benchmarks and tests of the update.
+
+use lalb_proto::{ACTION_DIM, Batch, OBS_DIM};
+use rand::Rng;
+
+/// `n` transitions: observations and actions uniform in [-1, 1], rewards in [-20, 20], every
+/// seventh one terminal.
+pub fn batch(n: usize, rng: &mut impl Rng) -> Batch {
+    Batch {
+        obs: (0..n * OBS_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        actions: (0..n * ACTION_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        rewards: (0..n).map(|_| rng.random_range(-20.0..20.0)).collect(),
+        next_obs: (0..n * OBS_DIM)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        masks: (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 }).collect(),
+    }
+}
