@@ -12,6 +12,7 @@ use crate::batch::{Batch, BatchError, MAX_BATCH_TRANSITIONS};
 use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
 use crate::layout::{ACTION_DIM, OBS_DIM};
 use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
+use crate::sample::{SampleError, SampleRequest, SampleWait};
 
 /// The wire format version this build speaks. Bump it on any change to a message's layout.
 pub const FORMAT_VERSION: u16 = 1;
@@ -25,6 +26,8 @@ pub enum MessageKind {
     Episode = 1,
     Batch = 2,
     Policy = 3,
+    SampleRequest = 4,
+    SampleWait = 5,
 }
 
 impl MessageKind {
@@ -33,6 +36,8 @@ impl MessageKind {
             1 => Some(Self::Episode),
             2 => Some(Self::Batch),
             3 => Some(Self::Policy),
+            4 => Some(Self::SampleRequest),
+            5 => Some(Self::SampleWait),
             _ => None,
         }
     }
@@ -84,6 +89,24 @@ impl Message for PolicyWeights {
     }
 }
 
+impl Message for SampleRequest {
+    const KIND: MessageKind = MessageKind::SampleRequest;
+    const MAX_BYTES: usize = HEADER_LEN + 16;
+    type Invalid = SampleError;
+    fn validate(&self) -> Result<(), SampleError> {
+        SampleRequest::validate(self)
+    }
+}
+
+impl Message for SampleWait {
+    const KIND: MessageKind = MessageKind::SampleWait;
+    const MAX_BYTES: usize = HEADER_LEN + 32 + crate::sample::MAX_REASON_LEN;
+    type Invalid = SampleError;
+    fn validate(&self) -> Result<(), SampleError> {
+        SampleWait::validate(self)
+    }
+}
+
 /// Why bytes were not accepted as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
@@ -105,6 +128,25 @@ pub enum DecodeError {
     Batch(#[from] BatchError),
     #[error("invalid policy: {0}")]
     Policy(#[from] PolicyError),
+    #[error("invalid sample message: {0}")]
+    Sample(#[from] SampleError),
+}
+
+impl DecodeError {
+    /// A short, fixed name for the failure: the `reason` label of rejection counters.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            DecodeError::Truncated { .. } => "truncated",
+            DecodeError::Oversize { .. } => "oversize",
+            DecodeError::Version { .. } => "version",
+            DecodeError::Kind { .. } => "kind",
+            DecodeError::Malformed(_) | DecodeError::TrailingBytes { .. } => "malformed",
+            DecodeError::Episode(_)
+            | DecodeError::Batch(_)
+            | DecodeError::Policy(_)
+            | DecodeError::Sample(_) => "invalid",
+        }
+    }
 }
 
 fn bincode_config() -> impl bincode::config::Config {
@@ -302,6 +344,28 @@ mod tests {
             decode::<Batch>(&encode(&bad)),
             Err(DecodeError::Batch(BatchError::Mask { index: 0, .. }))
         ));
+    }
+
+    #[test]
+    fn sample_messages_round_trip_and_sizes_are_checked() {
+        let r = SampleRequest { batch_size: 256 };
+        assert_eq!(decode::<SampleRequest>(&encode(&r)).unwrap(), r);
+        let w = SampleWait {
+            reason: "warm-up".into(),
+            env_steps_needed: u64::MAX,
+            transitions: u64::MAX,
+        };
+        assert_eq!(decode::<SampleWait>(&encode(&w)).unwrap(), w);
+        for bad in [0, MAX_BATCH_TRANSITIONS as u32 + 1] {
+            let err =
+                decode::<SampleRequest>(&encode(&SampleRequest { batch_size: bad })).unwrap_err();
+            assert_eq!(err, DecodeError::Sample(SampleError::BatchSize(bad)));
+            assert_eq!(err.reason(), "invalid");
+        }
+        assert_eq!(
+            decode::<SampleWait>(&[1]).unwrap_err().reason(),
+            "truncated"
+        );
     }
 
     #[test]

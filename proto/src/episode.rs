@@ -21,6 +21,19 @@ pub enum Outcome {
     Truncated,
 }
 
+impl Outcome {
+    pub const ALL: [Outcome; 3] = [Outcome::Reached, Outcome::OutOfBounds, Outcome::Truncated];
+
+    /// The name in CSVs, reports and the `outcome` label of metrics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Reached => "reached",
+            Outcome::OutOfBounds => "out_of_bounds",
+            Outcome::Truncated => "truncated",
+        }
+    }
+}
+
 /// One finished episode of T env steps.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Episode {
@@ -98,6 +111,24 @@ impl Episode {
         self.actions[t * ACTION_DIM..(t + 1) * ACTION_DIM]
             .try_into()
             .expect("slice of ACTION_DIM floats")
+    }
+
+    /// The episode's return for its own goal: the sum of the rewards the simulator gave, each
+    /// recomputed by [`goal_reward`](crate::reward::goal_reward) (bit-identical per step).
+    pub fn episode_return(&self, params: &crate::reward::RewardParams) -> f64 {
+        (0..self.steps())
+            .map(|t| {
+                let r = crate::reward::goal_reward(
+                    params,
+                    self.obs(t),
+                    self.obs(t + 1),
+                    self.goal_free_rewards[t],
+                    self.flags[t],
+                    self.goal,
+                );
+                f64::from(r.reward)
+            })
+            .sum()
     }
 
     /// Checks lengths, finiteness, ranges and that the flags agree with the outcome.

@@ -8,12 +8,15 @@ pub mod batch;
 pub mod codec;
 pub mod envelope;
 pub mod episode;
+pub mod keys;
 pub mod layout;
 pub mod policy;
 pub mod reward;
+pub mod sample;
+pub mod shutdown;
 
 pub use batch::{Batch, BatchError};
-pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode};
+pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
 pub use episode::{Episode, EpisodeError, Outcome};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
@@ -22,3 +25,5 @@ pub use policy::{Algorithm, Dense, Policy, PolicyError, PolicyOutput, PolicyWeig
 pub use reward::{
     GoalFreeTerms, GoalReward, GoalTerms, Relabelled, RewardParams, StepFlags, goal_reward, relabel,
 };
+pub use sample::{SampleError, SampleRequest, SampleWait};
+pub use shutdown::{Shutdown, ShutdownSender};

@@ -317,6 +317,21 @@ impl Policy {
     }
 }
 
+/// Fills `out` with standard normal draws (Box–Muller, both outputs used): the noise of the
+/// updates and of an exploring actor.
+pub fn fill_standard_normals(rng: &mut impl rand::Rng, out: &mut [f32]) {
+    for pair in out.chunks_mut(2) {
+        let u1: f32 = 1.0 - rng.random::<f32>(); // (0, 1]: ln is finite
+        let u2: f32 = rng.random();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
+        pair[0] = r * c;
+        if let Some(second) = pair.get_mut(1) {
+            *second = r * s;
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;

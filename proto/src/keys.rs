@@ -1,0 +1,129 @@
+//! Every Zenoh key expression lalb uses, in one place. All live under `lalb/<run>/`, so several
+//! runs can share one router without seeing each other's traffic.
+//!
+//! | key | who declares it | what travels |
+//! |---|---|---|
+//! | `lalb/<run>/episodes/<actor>` | each actor publishes | one finished [`Episode`](crate::Episode) per message |
+//! | `lalb/<run>/sample` | the replay server's queryable | a [`SampleRequest`](crate::SampleRequest) → a [`Batch`](crate::Batch), or a [`SampleWait`](crate::SampleWait) error reply |
+//! | `lalb/<run>/policy` | the learner publishes | [`PolicyWeights`](crate::PolicyWeights), each with its policy version |
+//! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
+//! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
+
+/// Why a name cannot be one chunk of a key expression.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    #[error("{what} is empty; it must be one key-expression chunk such as \"run-1\"")]
+    Empty { what: &'static str },
+    #[error(
+        "{what} {value:?} contains {found:?}; a key-expression chunk may not contain / * $ ? # or whitespace"
+    )]
+    Reserved {
+        what: &'static str,
+        value: String,
+        found: char,
+    },
+}
+
+/// Checks that `value` can be one chunk of a key expression (no separators, wildcards or
+/// selector characters), naming `what` in the error.
+pub fn check_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
+    if value.is_empty() {
+        return Err(KeyError::Empty { what });
+    }
+    if let Some(found) = value
+        .chars()
+        .find(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace())
+    {
+        return Err(KeyError::Reserved {
+            what,
+            value: value.to_owned(),
+            found,
+        });
+    }
+    Ok(())
+}
+
+/// The roles that hold a liveliness token.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    Actor,
+    Replay,
+    Learner,
+}
+
+impl Role {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Actor => "actor",
+            Role::Replay => "replay",
+            Role::Learner => "learner",
+        }
+    }
+}
+
+/// The episodes an actor publishes.
+pub fn episodes(run: &str, actor: u32) -> String {
+    format!("lalb/{run}/episodes/{actor}")
+}
+
+/// Every actor's episodes: what the replay server subscribes to.
+pub fn all_episodes(run: &str) -> String {
+    format!("lalb/{run}/episodes/*")
+}
+
+/// The actor id in an episodes key, if the key is one.
+pub fn episodes_sender(key: &str) -> Option<&str> {
+    key.rsplit_once("/episodes/").map(|(_, id)| id)
+}
+
+/// The replay server's sample queryable.
+pub fn sample(run: &str) -> String {
+    format!("lalb/{run}/sample")
+}
+
+/// Where the learner publishes policy weights.
+pub fn policy(run: &str) -> String {
+    format!("lalb/{run}/policy")
+}
+
+/// The learner's queryable for the newest policy weights.
+pub fn latest_policy(run: &str) -> String {
+    format!("lalb/{run}/policy/latest")
+}
+
+/// One process's liveliness token.
+pub fn alive(run: &str, role: Role, id: &str) -> String {
+    format!("lalb/{run}/alive/{}/{id}", role.as_str())
+}
+
+/// Every liveliness token of one role.
+pub fn all_alive(run: &str, role: Role) -> String {
+    format!("lalb/{run}/alive/{}/*", role.as_str())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunks_refuse_separators_and_wildcards_by_name() {
+        assert!(check_chunk("run id", "paper-1").is_ok());
+        assert_eq!(
+            check_chunk("run id", ""),
+            Err(KeyError::Empty { what: "run id" })
+        );
+        for bad in ["a/b", "a*", "x$y", "q?", "h#", "sp ace"] {
+            let err = check_chunk("run id", bad).unwrap_err();
+            assert!(err.to_string().contains(bad), "{err}");
+        }
+    }
+
+    #[test]
+    fn keys_nest_under_the_run() {
+        assert_eq!(episodes("r", 3), "lalb/r/episodes/3");
+        assert_eq!(episodes_sender(&episodes("r", 3)), Some("3"));
+        assert_eq!(all_episodes("r"), "lalb/r/episodes/*");
+        assert_eq!(alive("r", Role::Learner, "0"), "lalb/r/alive/learner/0");
+        assert!(latest_policy("r").starts_with(&policy("r")));
+    }
+}
