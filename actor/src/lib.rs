@@ -1,5 +1,8 @@
-//! The lalb actor: the robot simulator, hand-written controllers and episode rollouts.
+//! The lalb actor: the robot simulator, hand-written controllers, episode recording, rollouts,
+//! and the actor role over Zenoh.
 
 pub mod controller;
+pub mod episode;
 pub mod rollout;
+pub mod service;
 pub mod sim;

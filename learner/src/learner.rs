@@ -3,6 +3,7 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
+pub use lalb_proto::policy::fill_standard_normals;
 use lalb_proto::{Algorithm, Batch, BatchError, Dense, PolicyWeights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -468,21 +469,6 @@ pub fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
     let mut out = vec![0.0; n];
     fill_standard_normals(rng, &mut out);
     out
-}
-
-/// Fills `out` with standard normal draws (Box–Muller, both outputs used): the noise of the
-/// updates and of an exploring actor.
-pub fn fill_standard_normals(rng: &mut impl Rng, out: &mut [f32]) {
-    for pair in out.chunks_mut(2) {
-        let u1: f32 = 1.0 - rng.random::<f32>(); // (0, 1]: ln is finite
-        let u2: f32 = rng.random();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
-        pair[0] = r * c;
-        if let Some(second) = pair.get_mut(1) {
-            *second = r * s;
-        }
-    }
 }
 
 impl LearnerConfig {

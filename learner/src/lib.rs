@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod learner;
 pub mod nets;
+pub mod service;
 pub mod synthetic;
 
 pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};

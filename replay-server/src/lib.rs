@@ -10,6 +10,7 @@ pub mod buffer;
 pub mod config;
 mod index;
 pub mod limiter;
+pub mod service;
 pub mod snapshot;
 pub mod store;
 pub mod synthetic;

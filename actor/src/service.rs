@@ -1,0 +1,320 @@
+//! The actor role over Zenoh: run episodes with the newest policy weights the learner has
+//! published (random actions until the first arrive: the paper's warm-up), and publish each
+//! finished episode once on `lalb/<run>/episodes/<actor>`.
+//!
+//! Physics runs on its own thread; the async side only declares the Zenoh entities and waits.
+//! An episode cut short by shutdown is dropped, never published.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use lalb_proto::Shutdown;
+use lalb_proto::keys::{self, Role};
+use lalb_proto::{Episode, Outcome, Policy, PolicyWeights, decode, encode};
+use prometheus::{
+    Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
+use crate::sim::{EnvLayout, Sim, SimConfig};
+
+/// What one actor needs besides its Zenoh session.
+#[derive(Clone, Debug)]
+pub struct ActorServiceConfig {
+    pub run_id: String,
+    pub actor_id: u32,
+    pub sim: SimConfig,
+    pub layout: EnvLayout,
+    /// Seed of this actor's reset seeds and exploration noise. Callers derive it from the run's
+    /// seed, the actor id and the episode to start at, so actors and resumed runs differ.
+    pub seed: u64,
+    /// Standard deviation of TD3's Gaussian exploration noise (SAC samples its own policy).
+    pub td3_noise_std: f32,
+    /// Id of the first episode (a resumed run continues its numbering).
+    pub first_episode_id: u64,
+    /// Stop after this many episodes; `None` runs until shutdown.
+    pub max_episodes: Option<u64>,
+    /// How long to wait at start for the learner's current weights.
+    pub latest_policy_timeout: Duration,
+}
+
+/// The actor's Prometheus metrics. One set serves every actor thread of a process.
+pub struct ActorMetrics {
+    pub env_steps: IntCounter,
+    pub episodes: IntCounterVec,
+    pub episode_return: Histogram,
+    pub episode_length: Histogram,
+    pub success_rate: Gauge,
+    pub policy_version: IntGauge,
+    pub policy_lag: IntGauge,
+    pub episodes_dropped: IntCounter,
+    pub policies_rejected: IntCounterVec,
+    recent: Mutex<VecDeque<bool>>,
+}
+
+/// Episodes the success-rate gauge averages over.
+pub const SUCCESS_WINDOW: usize = 100;
+
+impl ActorMetrics {
+    pub fn register(registry: &Registry) -> prometheus::Result<Arc<Self>> {
+        let m = Self {
+            env_steps: IntCounter::new("lalb_actor_env_steps_total", "Env steps simulated")?,
+            episodes: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_episodes_total",
+                    "Episodes published, by outcome",
+                ),
+                &["outcome"],
+            )?,
+            episode_return: Histogram::with_opts(
+                HistogramOpts::new("lalb_actor_episode_return", "Return of published episodes")
+                    .buckets(vec![
+                        -20000.0, -10000.0, -5000.0, -2000.0, -1000.0, -500.0, -200.0, 0.0, 200.0,
+                        500.0, 1000.0, 2000.0,
+                    ]),
+            )?,
+            episode_length: Histogram::with_opts(
+                HistogramOpts::new("lalb_actor_episode_length_steps", "Env steps per episode")
+                    .buckets(vec![10.0, 25.0, 50.0, 100.0, 200.0, 300.0, 400.0, 500.0]),
+            )?,
+            success_rate: Gauge::new(
+                "lalb_actor_success_ratio",
+                "Share of the last 100 episodes that reached their goal",
+            )?,
+            policy_version: IntGauge::new(
+                "lalb_actor_policy_version",
+                "Policy version of the last episode (0: random warm-up actions)",
+            )?,
+            policy_lag: IntGauge::new(
+                "lalb_actor_policy_lag_versions",
+                "Newest policy version received minus the one the last episode ran",
+            )?,
+            episodes_dropped: IntCounter::new(
+                "lalb_actor_episodes_dropped_total",
+                "Episodes cut short by shutdown and not published",
+            )?,
+            policies_rejected: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_policies_rejected_total",
+                    "Policy messages dropped, by reason",
+                ),
+                &["reason"],
+            )?,
+            recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
+        };
+        registry.register(Box::new(m.env_steps.clone()))?;
+        registry.register(Box::new(m.episodes.clone()))?;
+        registry.register(Box::new(m.episode_return.clone()))?;
+        registry.register(Box::new(m.episode_length.clone()))?;
+        registry.register(Box::new(m.success_rate.clone()))?;
+        registry.register(Box::new(m.policy_version.clone()))?;
+        registry.register(Box::new(m.policy_lag.clone()))?;
+        registry.register(Box::new(m.episodes_dropped.clone()))?;
+        registry.register(Box::new(m.policies_rejected.clone()))?;
+        for o in Outcome::ALL {
+            m.episodes.with_label_values(&[o.name()]);
+        }
+        Ok(Arc::new(m))
+    }
+
+    fn episode_published(&self, e: &Episode, episode_return: f64, lag: u64) {
+        self.episodes.with_label_values(&[e.outcome.name()]).inc();
+        self.episode_return.observe(episode_return);
+        self.episode_length.observe(e.steps() as f64);
+        self.policy_version.set(e.policy_version as i64);
+        self.policy_lag.set(lag as i64);
+        let mut recent = self.recent.lock().unwrap();
+        if recent.len() == SUCCESS_WINDOW {
+            recent.pop_front();
+        }
+        recent.push_back(e.outcome == Outcome::Reached);
+        let reached = recent.iter().filter(|&&r| r).count();
+        self.success_rate.set(reached as f64 / recent.len() as f64);
+    }
+}
+
+/// What an actor did, returned when it stops.
+#[derive(Clone, Debug, Default)]
+pub struct ActorReport {
+    pub episodes: u64,
+    pub env_steps: u64,
+    pub reached: u64,
+    pub dropped: u64,
+    pub last_policy_version: u64,
+}
+
+/// The newest policy weights received, and their version.
+#[derive(Default)]
+struct NewestPolicy {
+    policy: Mutex<Option<(u64, Arc<Policy>)>>,
+    version: AtomicU64,
+}
+
+impl NewestPolicy {
+    /// Keeps `weights` if they are newer than what is held; returns whether they were.
+    fn offer(&self, weights: PolicyWeights) -> Result<bool, lalb_proto::PolicyError> {
+        let version = weights.policy_version;
+        let mut held = self.policy.lock().unwrap();
+        if held.as_ref().is_some_and(|(v, _)| *v >= version) {
+            return Ok(false);
+        }
+        *held = Some((version, Arc::new(Policy::new(weights)?)));
+        self.version.store(version, Ordering::Release);
+        Ok(true)
+    }
+
+    fn current(&self) -> Option<(u64, Arc<Policy>)> {
+        self.policy.lock().unwrap().clone()
+    }
+}
+
+/// Decodes a policy message for `run`; a failure is counted by reason and logged.
+fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &ActorMetrics) {
+    let reject = |reason: &str, detail: String| {
+        metrics.policies_rejected.with_label_values(&[reason]).inc();
+        tracing::warn!(reason, "dropped a policy message: {detail}");
+    };
+    match decode::<PolicyWeights>(bytes) {
+        Ok(w) if w.run_id != run => reject("run", format!("run id {:?}, not {run:?}", w.run_id)),
+        Ok(w) => {
+            let version = w.policy_version;
+            match newest.offer(w) {
+                Ok(true) => tracing::debug!(version, "new policy weights"),
+                Ok(false) => {}
+                Err(e) => reject("invalid", e.to_string()),
+            }
+        }
+        Err(e) => reject(e.reason(), e.to_string()),
+    }
+}
+
+/// Runs one actor until `shutdown` turns true or `max_episodes` are published.
+pub async fn run(
+    session: Session,
+    config: ActorServiceConfig,
+    metrics: Arc<ActorMetrics>,
+    shutdown: Shutdown,
+) -> Result<ActorReport> {
+    keys::check_chunk("run id", &config.run_id)?;
+    let run_id = config.run_id.clone();
+    let newest = Arc::new(NewestPolicy::default());
+    let _policy_subscriber = {
+        let (newest, metrics, run) = (newest.clone(), metrics.clone(), run_id.clone());
+        session
+            .declare_subscriber(keys::policy(&run_id))
+            .callback(move |sample| {
+                accept_policy(&sample.payload().to_bytes(), &run, &newest, &metrics)
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring the policy subscriber: {e}"))?
+    };
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive(
+            &run_id,
+            Role::Actor,
+            &config.actor_id.to_string(),
+        ))
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+    // A late joiner asks for the current weights instead of waiting for the next publication.
+    let replies = session
+        .get(keys::latest_policy(&run_id))
+        .timeout(config.latest_policy_timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!("querying the latest policy: {e}"))?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            accept_policy(&sample.payload().to_bytes(), &run_id, &newest, &metrics);
+        }
+    }
+    let publisher = session
+        .declare_publisher(keys::episodes(&run_id, config.actor_id))
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the episodes publisher: {e}"))?;
+    tracing::info!(
+        actor = config.actor_id,
+        policy_version = newest.version.load(Ordering::Acquire),
+        "actor started"
+    );
+
+    let thread = std::thread::Builder::new()
+        .name(format!("actor-{}", config.actor_id))
+        .spawn(move || -> Result<ActorReport> {
+            let mut sim = Sim::new(config.sim.clone(), config.layout.clone())
+                .context("building the simulator")?;
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            let mut report = ActorReport::default();
+            let mut episode_id = config.first_episode_id;
+            let goal = config.layout.target;
+            'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
+                if shutdown.is_set() {
+                    break;
+                }
+                // The newest weights, taken between episodes.
+                // An own copy: the forward pass keeps scratch buffers.
+                let mut policy = newest.current().map(|(v, p)| (v, Policy::clone(&p)));
+                let version = policy.as_ref().map_or(0, |(v, _)| *v);
+                let mut obs = sim.reset(goal, rng.random())?;
+                let meta = EpisodeMeta {
+                    run_id: config.run_id.clone(),
+                    actor_id: config.actor_id,
+                    episode_id,
+                    policy_version: version,
+                    env_id: config.layout.name.clone(),
+                };
+                let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
+                loop {
+                    if shutdown.is_set() {
+                        report.dropped += 1;
+                        metrics.episodes_dropped.inc();
+                        break 'episodes;
+                    }
+                    let p = policy.as_mut().map(|(_, p)| p);
+                    let action = explore_action(p, &obs, &mut rng, config.td3_noise_std);
+                    let step = sim.step(&action)?;
+                    metrics.env_steps.inc();
+                    obs = step.obs;
+                    if recorder.record(&action, &step) {
+                        break;
+                    }
+                }
+                let episode_return = recorder.episode_return();
+                let episode = recorder.finish();
+                publisher
+                    .put(encode(&episode))
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("publishing episode {episode_id}: {e}"))?;
+                let lag = newest
+                    .version
+                    .load(Ordering::Acquire)
+                    .saturating_sub(version);
+                metrics.episode_published(&episode, episode_return, lag);
+                report.episodes += 1;
+                report.env_steps += episode.steps() as u64;
+                report.reached += u64::from(episode.outcome == Outcome::Reached);
+                report.last_policy_version = version;
+                episode_id += 1;
+            }
+            Ok(report)
+        })
+        .context("starting the actor thread")?;
+    let report = tokio::task::spawn_blocking(move || thread.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))??;
+    tracing::info!(
+        episodes = report.episodes,
+        env_steps = report.env_steps,
+        "actor stopped"
+    );
+    Ok(report)
+}

@@ -1,0 +1,385 @@
+//! The learner role over Zenoh: keep several sample queries in flight to the replay server,
+//! take one optimiser step per minibatch, publish the policy weights every N optimiser steps
+//! with their policy version (the optimiser step they were exported at), answer a late-joining
+//! actor's query for the newest weights, and checkpoint.
+//!
+//! The updates run on their own thread (with the learner's own rayon pool); the async side only
+//! declares the Zenoh entities and waits.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use lalb_proto::Shutdown;
+use lalb_proto::keys::{self, Role};
+use lalb_proto::{Batch, SampleRequest, SampleWait, decode, encode};
+use prometheus::{
+    Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+};
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Reply;
+
+use crate::{Learner, LearnerConfig, UpdateStats};
+
+/// What the learner needs besides its Zenoh session.
+#[derive(Clone, Debug)]
+pub struct LearnerServiceConfig {
+    pub run_id: String,
+    pub learner: LearnerConfig,
+    /// Publish the policy weights every this many optimiser steps.
+    pub publish_interval_opt_steps: u64,
+    /// Sample queries kept in flight to the replay server.
+    pub sample_queries_in_flight: usize,
+    /// How long one sample query may go unanswered.
+    pub sample_timeout: Duration,
+    /// Where checkpoints go; `None` keeps none.
+    pub checkpoint_path: Option<PathBuf>,
+    /// Seconds between checkpoints while running (0: only at the end).
+    pub checkpoint_interval_s: f64,
+    /// Load `checkpoint_path` at start if the file exists.
+    pub resume: bool,
+    /// Stop after this many optimiser steps in all (a resumed run counts its earlier ones).
+    pub max_opt_steps: Option<u64>,
+}
+
+/// The learner's Prometheus metrics.
+pub struct LearnerMetrics {
+    pub updates: IntCounter,
+    pub critic_loss: Gauge,
+    pub actor_loss: Gauge,
+    pub alpha: Gauge,
+    pub entropy: Gauge,
+    pub mean_q: Gauge,
+    pub policy_version: IntGauge,
+    pub publications: IntCounter,
+    pub busy_ratio: Gauge,
+    pub update_seconds: Histogram,
+    pub sample_latency_seconds: Histogram,
+    pub sample_waits: IntCounter,
+    pub batches_rejected: IntCounterVec,
+    pub checkpoints: IntCounter,
+    /// Seconds spent inside updates since the first minibatch, and since then in all; the busy
+    /// ratio is their quotient. Kept as f64 bits for lock-free reads by a progress display.
+    busy: Mutex<(f64, Option<Instant>)>,
+}
+
+impl LearnerMetrics {
+    pub fn register(registry: &Registry) -> prometheus::Result<Arc<Self>> {
+        let hist = |name: &str, help: &str, buckets: Vec<f64>| {
+            Histogram::with_opts(HistogramOpts::new(name, help).buckets(buckets))
+        };
+        let m = Self {
+            updates: IntCounter::new("lalb_learner_updates_total", "Optimiser steps taken")?,
+            critic_loss: Gauge::new("lalb_learner_critic_loss", "Twin critics' loss, last step")?,
+            actor_loss: Gauge::new("lalb_learner_actor_loss", "Actor's loss, last actor step")?,
+            alpha: Gauge::new("lalb_learner_alpha", "SAC's temperature")?,
+            entropy: Gauge::new("lalb_learner_entropy", "SAC's policy entropy estimate")?,
+            mean_q: Gauge::new("lalb_learner_mean_q", "Mean Q1 of the last minibatch")?,
+            policy_version: IntGauge::new(
+                "lalb_learner_policy_version",
+                "Version of the last published policy (its optimiser step)",
+            )?,
+            publications: IntCounter::new(
+                "lalb_learner_policy_publications_total",
+                "Policy weights published",
+            )?,
+            busy_ratio: Gauge::new(
+                "lalb_learner_busy_ratio",
+                "Time inside updates over wall time since the first minibatch",
+            )?,
+            update_seconds: hist(
+                "lalb_learner_update_seconds",
+                "Time of one optimiser step",
+                vec![1e-3, 2e-3, 4e-3, 6e-3, 8e-3, 1e-2, 2e-2, 5e-2, 1e-1],
+            )?,
+            sample_latency_seconds: hist(
+                "lalb_learner_sample_latency_seconds",
+                "Time from sending a sample query to its minibatch arriving",
+                vec![1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1],
+            )?,
+            sample_waits: IntCounter::new(
+                "lalb_learner_sample_waits_total",
+                "Sample queries the replay server's rate limiter answered with a wait",
+            )?,
+            batches_rejected: IntCounterVec::new(
+                Opts::new(
+                    "lalb_learner_batches_rejected_total",
+                    "Replies dropped, by reason",
+                ),
+                &["reason"],
+            )?,
+            checkpoints: IntCounter::new("lalb_learner_checkpoints_total", "Checkpoints written")?,
+            busy: Mutex::new((0.0, None)),
+        };
+        registry.register(Box::new(m.updates.clone()))?;
+        registry.register(Box::new(m.critic_loss.clone()))?;
+        registry.register(Box::new(m.actor_loss.clone()))?;
+        registry.register(Box::new(m.alpha.clone()))?;
+        registry.register(Box::new(m.entropy.clone()))?;
+        registry.register(Box::new(m.mean_q.clone()))?;
+        registry.register(Box::new(m.policy_version.clone()))?;
+        registry.register(Box::new(m.publications.clone()))?;
+        registry.register(Box::new(m.busy_ratio.clone()))?;
+        registry.register(Box::new(m.update_seconds.clone()))?;
+        registry.register(Box::new(m.sample_latency_seconds.clone()))?;
+        registry.register(Box::new(m.sample_waits.clone()))?;
+        registry.register(Box::new(m.batches_rejected.clone()))?;
+        registry.register(Box::new(m.checkpoints.clone()))?;
+        Ok(Arc::new(m))
+    }
+
+    fn updated(&self, stats: &UpdateStats, seconds: f64) {
+        self.updates.inc();
+        self.update_seconds.observe(seconds);
+        self.critic_loss.set(f64::from(stats.critic_loss));
+        if let Some(l) = stats.actor_loss {
+            self.actor_loss.set(f64::from(l));
+        }
+        if let Some(a) = stats.alpha {
+            self.alpha.set(f64::from(a));
+        }
+        if let Some(h) = stats.entropy {
+            self.entropy.set(f64::from(h));
+        }
+        self.mean_q.set(f64::from(stats.mean_q));
+        let mut busy = self.busy.lock().unwrap();
+        let since = *busy
+            .1
+            .get_or_insert_with(|| Instant::now() - Duration::from_secs_f64(seconds));
+        busy.0 += seconds;
+        self.busy_ratio
+            .set(busy.0 / since.elapsed().as_secs_f64().max(1e-9));
+    }
+
+    /// Seconds inside updates and wall seconds, both since the first minibatch.
+    pub fn busy(&self) -> (f64, f64) {
+        let busy = self.busy.lock().unwrap();
+        (busy.0, busy.1.map_or(0.0, |t| t.elapsed().as_secs_f64()))
+    }
+}
+
+/// What the learner did, returned when it stops.
+#[derive(Clone, Debug, Default)]
+pub struct LearnerReport {
+    pub opt_steps: u64,
+    pub updates_this_run: u64,
+    pub policy_version: u64,
+    pub busy_seconds: f64,
+    pub wall_seconds: f64,
+    pub checkpoint: Option<PathBuf>,
+}
+
+fn save(learner: &Learner, path: &Option<PathBuf>, metrics: &LearnerMetrics) -> Result<()> {
+    if let Some(path) = path {
+        let info = learner
+            .save_checkpoint(path)
+            .with_context(|| format!("writing the checkpoint {}", path.display()))?;
+        metrics.checkpoints.inc();
+        tracing::info!(
+            opt_steps = info.opt_steps,
+            bytes = info.bytes,
+            "checkpoint written"
+        );
+    }
+    Ok(())
+}
+
+/// Runs the learner until `shutdown` turns true or `max_opt_steps` are taken; writes a final
+/// checkpoint (if a path is set) and returns.
+pub async fn run(
+    session: Session,
+    config: LearnerServiceConfig,
+    metrics: Arc<LearnerMetrics>,
+    shutdown: Shutdown,
+) -> Result<LearnerReport> {
+    keys::check_chunk("run id", &config.run_id)?;
+    if config.publish_interval_opt_steps == 0 {
+        anyhow::bail!("publish_interval_opt_steps = 0: must be at least 1 optimiser step");
+    }
+    if config.sample_queries_in_flight == 0 {
+        anyhow::bail!("sample_queries_in_flight = 0: must be at least 1");
+    }
+    let learner = match &config.checkpoint_path {
+        Some(path) if config.resume && path.exists() => {
+            let l = Learner::load_checkpoint(path)
+                .with_context(|| format!("resuming from the checkpoint {}", path.display()))?;
+            tracing::info!(
+                opt_steps = l.opt_steps(),
+                "learner resumed from {}",
+                path.display()
+            );
+            l
+        }
+        _ => Learner::new(config.learner.clone())?,
+    };
+    let run_id = config.run_id.clone();
+    let latest: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::default();
+    let _latest_queryable = {
+        let latest = latest.clone();
+        session
+            .declare_queryable(keys::latest_policy(&run_id))
+            .callback(move |query| {
+                let held = latest.lock().unwrap().clone();
+                if let Some(bytes) = held {
+                    let _ = query
+                        .reply(query.key_expr().clone(), bytes.as_slice().to_vec())
+                        .wait();
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("declaring the latest-policy queryable: {e}"))?
+    };
+    let publisher = session
+        .declare_publisher(keys::policy(&run_id))
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow!("declaring the policy publisher: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive(&run_id, Role::Learner, "0"))
+        .await
+        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+    tracing::info!(
+        run = run_id,
+        opt_steps = learner.opt_steps(),
+        "learner started"
+    );
+
+    let thread = std::thread::Builder::new()
+        .name("learner".into())
+        .spawn(move || -> Result<LearnerReport> {
+            let mut learner = learner;
+            let publish = |learner: &Learner| -> Result<()> {
+                let version = learner.opt_steps();
+                let bytes = Arc::new(encode(&learner.export_policy(&run_id, version)));
+                *latest.lock().unwrap() = Some(bytes.clone());
+                publisher
+                    .put(bytes.as_slice().to_vec())
+                    .wait()
+                    .map_err(|e| anyhow!("publishing policy version {version}: {e}"))?;
+                metrics.publications.inc();
+                metrics.policy_version.set(version as i64);
+                Ok(())
+            };
+            // A resumed learner's policy is better than random actions: publish it at once.
+            if learner.opt_steps() > 0 {
+                publish(&learner)?;
+            }
+            let request = encode(&SampleRequest {
+                batch_size: learner.config().batch_size as u32,
+            });
+            let issue = || -> Result<(Instant, FifoChannelHandler<Reply>)> {
+                let replies = session
+                    .get(keys::sample(&run_id))
+                    .payload(request.clone())
+                    .timeout(config.sample_timeout)
+                    .wait()
+                    .map_err(|e| anyhow!("sending a sample query: {e}"))?;
+                Ok((Instant::now(), replies))
+            };
+            let mut pending = VecDeque::new();
+            for _ in 0..config.sample_queries_in_flight {
+                pending.push_back(issue()?);
+            }
+            let (mut last_checkpoint, mut updates_this_run) = (Instant::now(), 0u64);
+            let mut told_no_replay = false;
+            let mut last_wait_logged = Instant::now() - Duration::from_secs(60);
+            let checkpoint_every = Duration::from_secs_f64(config.checkpoint_interval_s.max(0.0));
+            while !shutdown.is_set() && config.max_opt_steps.is_none_or(|n| learner.opt_steps() < n)
+            {
+                let (sent, replies) = pending.pop_front().expect("queries are in flight");
+                let reply = loop {
+                    match replies.recv_timeout(Duration::from_millis(50)) {
+                        Ok(Some(r)) => break Some(r),
+                        Ok(None) if shutdown.is_set() => break None,
+                        Ok(None) => {}
+                        Err(_) => break None, // no reply before the timeout, or no replay server
+                    }
+                };
+                match reply.as_ref().map(Reply::result) {
+                    Some(Ok(sample)) => match decode::<Batch>(&sample.payload().to_bytes()) {
+                        Ok(batch) => {
+                            metrics
+                                .sample_latency_seconds
+                                .observe(sent.elapsed().as_secs_f64());
+                            told_no_replay = false;
+                            let start = Instant::now();
+                            let stats = learner.update(&batch)?;
+                            metrics.updated(&stats, start.elapsed().as_secs_f64());
+                            updates_this_run += 1;
+                            if learner.opt_steps() % config.publish_interval_opt_steps == 0 {
+                                publish(&learner)?;
+                            }
+                            if config.checkpoint_interval_s > 0.0
+                                && last_checkpoint.elapsed() >= checkpoint_every
+                            {
+                                save(&learner, &config.checkpoint_path, &metrics)?;
+                                last_checkpoint = Instant::now();
+                            }
+                        }
+                        Err(e) => {
+                            metrics
+                                .batches_rejected
+                                .with_label_values(&[e.reason()])
+                                .inc();
+                            tracing::warn!("dropped a minibatch: {e}");
+                        }
+                    },
+                    Some(Err(err)) => {
+                        metrics.sample_waits.inc();
+                        match decode::<SampleWait>(&err.payload().to_bytes()) {
+                            Ok(w) if last_wait_logged.elapsed() > Duration::from_secs(10) => {
+                                tracing::info!(
+                                    env_steps_needed = w.env_steps_needed,
+                                    transitions = w.transitions,
+                                    "sampling waits: {}",
+                                    w.reason
+                                );
+                                last_wait_logged = Instant::now();
+                            }
+                            Ok(_) => {}
+                            Err(_) => tracing::warn!(
+                                "sample query refused: {}",
+                                String::from_utf8_lossy(&err.payload().to_bytes())
+                            ),
+                        }
+                        // The limiter opens as actors store env steps: a few ms each.
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                    None if shutdown.is_set() => break,
+                    None => {
+                        if !told_no_replay {
+                            tracing::warn!("no replay server answered a sample query; retrying");
+                            told_no_replay = true;
+                        }
+                        std::thread::sleep(Duration::from_millis(100));
+                    }
+                }
+                pending.push_back(issue()?);
+            }
+            if learner.opt_steps() % config.publish_interval_opt_steps != 0 {
+                publish(&learner)?;
+            }
+            save(&learner, &config.checkpoint_path, &metrics)?;
+            let (busy_seconds, wall_seconds) = metrics.busy();
+            Ok(LearnerReport {
+                opt_steps: learner.opt_steps(),
+                updates_this_run,
+                policy_version: learner.opt_steps(),
+                busy_seconds,
+                wall_seconds,
+                checkpoint: config.checkpoint_path.clone(),
+            })
+        })
+        .context("starting the learner thread")?;
+    let report = tokio::task::spawn_blocking(move || thread.join())
+        .await?
+        .map_err(|_| anyhow!("the learner thread panicked"))??;
+    tracing::info!(opt_steps = report.opt_steps, "learner stopped");
+    Ok(report)
+}

@@ -1,0 +1,440 @@
+//! The replay server role over Zenoh: subscribe to every actor's episodes, store them with their
+//! look-ahead and look-back relabels, answer minibatch sample queries (or say, from the rate
+//! limiter, how many env steps the learner must wait for), and snapshot to disk.
+//!
+//! Three threads share the buffer behind one mutex: ingestion (about 1 ms an episode),
+//! sampling (about 40 µs a minibatch) and snapshots (the lock is held only to freeze the
+//! chunks; writing happens outside it). Nothing here runs on the async runtime.
+
+use std::collections::HashSet;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use lalb_proto::Shutdown;
+use lalb_proto::keys::{self, Role};
+use lalb_proto::{Batch, Episode, RewardParams, SampleRequest, SampleWait, decode, encode};
+use prometheus::{
+    Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+};
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+
+use crate::buffer::{ReplayBuffer, SampleError};
+use crate::config::ReplayConfig;
+use crate::limiter::Wait as LimiterWait;
+use crate::store::TransitionKind;
+
+/// What the replay server needs besides its Zenoh session.
+#[derive(Clone, Debug)]
+pub struct ReplayServiceConfig {
+    pub run_id: String,
+    pub replay: ReplayConfig,
+    /// The reward the stored rewards are computed with (the simulator's).
+    pub reward: RewardParams,
+    /// Where snapshots go; `None` keeps the buffer in memory only.
+    pub snapshot_path: Option<PathBuf>,
+    /// Seconds between snapshots while running (0: only at shutdown).
+    pub snapshot_interval_s: f64,
+    /// Restore from `snapshot_path` at start if the file exists.
+    pub resume: bool,
+}
+
+/// The replay server's Prometheus metrics.
+pub struct ReplayMetrics {
+    pub transitions: IntGauge,
+    pub memory_bytes: IntGauge,
+    pub episodes_stored: IntCounter,
+    pub env_steps_stored: IntCounter,
+    pub relabels: IntCounterVec,
+    pub look_back_hit_rate: Gauge,
+    pub ingest_seconds: Histogram,
+    pub sample_seconds: Histogram,
+    pub samples: IntCounter,
+    pub rate_limiter_waits: IntCounter,
+    pub rejected: IntCounterVec,
+    pub snapshots: IntCounter,
+}
+
+impl ReplayMetrics {
+    pub fn register(registry: &Registry) -> prometheus::Result<Arc<Self>> {
+        let seconds = |name: &str, help: &str| {
+            Histogram::with_opts(HistogramOpts::new(name, help).buckets(vec![
+                1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2,
+            ]))
+        };
+        let m = Self {
+            transitions: IntGauge::new(
+                "lalb_replay_transitions",
+                "Transitions held (original and relabelled)",
+            )?,
+            memory_bytes: IntGauge::new("lalb_replay_memory_bytes", "Bytes the buffer holds")?,
+            episodes_stored: IntCounter::new(
+                "lalb_replay_episodes_stored_total",
+                "Episodes stored",
+            )?,
+            env_steps_stored: IntCounter::new(
+                "lalb_replay_env_steps_stored_total",
+                "Env steps of the stored episodes",
+            )?,
+            relabels: IntCounterVec::new(
+                Opts::new(
+                    "lalb_replay_transitions_stored_total",
+                    "Transitions stored, by kind (original, look_ahead, look_back)",
+                ),
+                &["kind"],
+            )?,
+            look_back_hit_rate: Gauge::new(
+                "lalb_replay_look_back_hits_per_step",
+                "Look-back relabels per env step stored since the warm-up",
+            )?,
+            ingest_seconds: seconds(
+                "lalb_replay_ingest_seconds",
+                "Time to store one episode with its relabels",
+            )?,
+            sample_seconds: seconds(
+                "lalb_replay_sample_seconds",
+                "Time to answer a sample query (sampling and encoding)",
+            )?,
+            samples: IntCounter::new("lalb_replay_samples_total", "Minibatches served")?,
+            rate_limiter_waits: IntCounter::new(
+                "lalb_replay_rate_limiter_waits_total",
+                "Sample queries answered with a wait",
+            )?,
+            rejected: IntCounterVec::new(
+                Opts::new(
+                    "lalb_replay_rejected_messages_total",
+                    "Messages dropped, by reason (version, malformed, invalid, run, ...)",
+                ),
+                &["reason"],
+            )?,
+            snapshots: IntCounter::new("lalb_replay_snapshots_total", "Snapshots written")?,
+        };
+        registry.register(Box::new(m.transitions.clone()))?;
+        registry.register(Box::new(m.memory_bytes.clone()))?;
+        registry.register(Box::new(m.episodes_stored.clone()))?;
+        registry.register(Box::new(m.env_steps_stored.clone()))?;
+        registry.register(Box::new(m.relabels.clone()))?;
+        registry.register(Box::new(m.look_back_hit_rate.clone()))?;
+        registry.register(Box::new(m.ingest_seconds.clone()))?;
+        registry.register(Box::new(m.sample_seconds.clone()))?;
+        registry.register(Box::new(m.samples.clone()))?;
+        registry.register(Box::new(m.rate_limiter_waits.clone()))?;
+        registry.register(Box::new(m.rejected.clone()))?;
+        registry.register(Box::new(m.snapshots.clone()))?;
+        for kind in TransitionKind::ALL {
+            m.relabels.with_label_values(&[kind.name()]);
+        }
+        Ok(Arc::new(m))
+    }
+
+    fn buffer_changed(&self, buffer: &ReplayBuffer) {
+        self.transitions.set(buffer.len() as i64);
+        self.memory_bytes.set(buffer.memory_bytes() as i64);
+        self.look_back_hit_rate
+            .set(buffer.counters().look_back_hit_rate());
+    }
+}
+
+/// What the replay server did, returned when it stops.
+#[derive(Clone, Debug, Default)]
+pub struct ReplayReport {
+    pub episodes: u64,
+    pub env_steps: u64,
+    pub transitions: u64,
+    pub samples: u64,
+    pub snapshot: Option<PathBuf>,
+}
+
+/// Logs a rejected message once per sender and reason, counting every one.
+struct Rejections {
+    logged: HashSet<(String, &'static str)>,
+}
+
+impl Rejections {
+    fn reject(
+        &mut self,
+        metrics: &ReplayMetrics,
+        sender: &str,
+        reason: &'static str,
+        detail: &str,
+    ) {
+        metrics.rejected.with_label_values(&[reason]).inc();
+        // Bounded, so a flood of senders with made-up names cannot grow it without limit.
+        if self.logged.len() < 4096 && self.logged.insert((sender.to_owned(), reason)) {
+            tracing::warn!(
+                sender,
+                reason,
+                "dropped a message on the episodes key: {detail}"
+            );
+        }
+    }
+}
+
+fn ingest_one(
+    sample: &Sample,
+    run: &str,
+    buffer: &Mutex<ReplayBuffer>,
+    metrics: &ReplayMetrics,
+    rejections: &mut Rejections,
+) {
+    let key = sample.key_expr().as_str();
+    let sender = keys::episodes_sender(key).unwrap_or(key);
+    let bytes = sample.payload().to_bytes();
+    let episode = match decode::<Episode>(&bytes) {
+        Ok(e) => e,
+        Err(e) => return rejections.reject(metrics, sender, e.reason(), &e.to_string()),
+    };
+    if episode.run_id != run {
+        let detail = format!("episode of run {:?}, this is {run:?}", episode.run_id);
+        return rejections.reject(metrics, sender, "run", &detail);
+    }
+    let start = Instant::now();
+    let mut b = buffer.lock().unwrap();
+    match b.ingest(&episode) {
+        Ok(report) => {
+            metrics
+                .ingest_seconds
+                .observe(start.elapsed().as_secs_f64());
+            metrics.episodes_stored.inc();
+            metrics.env_steps_stored.inc_by(report.env_steps);
+            for (kind, n) in [
+                (TransitionKind::Original, report.original),
+                (TransitionKind::LookAhead, report.look_ahead),
+                (TransitionKind::LookBack, report.look_back),
+            ] {
+                metrics.relabels.with_label_values(&[kind.name()]).inc_by(n);
+            }
+            metrics.buffer_changed(&b);
+        }
+        Err(e) => {
+            drop(b);
+            rejections.reject(metrics, sender, "invalid", &e.to_string());
+        }
+    }
+}
+
+fn wait_reply(wait: LimiterWait, transitions: u64) -> SampleWait {
+    let env_steps_needed = match wait {
+        LimiterWait::BelowMinSize { env_steps, needed } => needed.saturating_sub(env_steps),
+        LimiterWait::AheadOfRatio {
+            env_steps_needed, ..
+        } => env_steps_needed,
+        LimiterWait::WarmUp { .. } | LimiterWait::InsertsAhead { .. } => 0,
+    };
+    SampleWait {
+        reason: wait.to_string(),
+        env_steps_needed,
+        transitions,
+    }
+}
+
+fn answer(query: &Query, buffer: &Mutex<ReplayBuffer>, batch: &mut Batch, metrics: &ReplayMetrics) {
+    let start = Instant::now();
+    let request = match query
+        .payload()
+        .map(|p| decode::<SampleRequest>(&p.to_bytes()))
+    {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => {
+            metrics.rejected.with_label_values(&[e.reason()]).inc();
+            let _ = query.reply_err(format!("bad sample request: {e}")).wait();
+            return;
+        }
+        None => {
+            metrics.rejected.with_label_values(&["malformed"]).inc();
+            let _ = query
+                .reply_err("a sample request needs a SampleRequest payload")
+                .wait();
+            return;
+        }
+    };
+    let result = {
+        let mut b = buffer.lock().unwrap();
+        let r = b.try_sample_into(request.batch_size as usize, batch);
+        r.map_err(|e| (e, b.len() as u64))
+    };
+    let sent = match result {
+        Ok(()) => {
+            metrics.samples.inc();
+            let bytes = encode(&*batch);
+            metrics
+                .sample_seconds
+                .observe(start.elapsed().as_secs_f64());
+            query.reply(query.key_expr().clone(), bytes).wait()
+        }
+        Err((SampleError::Wait(w), transitions)) => {
+            metrics.rate_limiter_waits.inc();
+            query.reply_err(encode(&wait_reply(w, transitions))).wait()
+        }
+        Err((SampleError::Empty, transitions)) => {
+            let wait = SampleWait {
+                reason: "the replay buffer is empty".into(),
+                env_steps_needed: 0,
+                transitions,
+            };
+            metrics.rate_limiter_waits.inc();
+            query.reply_err(encode(&wait)).wait()
+        }
+        Err((e, _)) => query.reply_err(e.to_string()).wait(),
+    };
+    if let Err(e) = sent {
+        tracing::debug!("sample reply not sent: {e}");
+    }
+}
+
+/// Runs the replay server until `shutdown` turns true; then stores the episodes already
+/// received, writes a final snapshot (if a path is set) and returns.
+pub async fn run(
+    session: Session,
+    config: ReplayServiceConfig,
+    metrics: Arc<ReplayMetrics>,
+    shutdown: Shutdown,
+) -> Result<ReplayReport> {
+    keys::check_chunk("run id", &config.run_id)?;
+    let buffer = match &config.snapshot_path {
+        Some(path) if config.resume && path.exists() => {
+            let b = ReplayBuffer::restore(path, config.replay, config.reward)
+                .with_context(|| format!("restoring the replay buffer from {}", path.display()))?;
+            tracing::info!(
+                transitions = b.len(),
+                episodes = b.counters().episodes,
+                "replay buffer restored from {}",
+                path.display()
+            );
+            b
+        }
+        _ => ReplayBuffer::new(config.replay, config.reward)?,
+    };
+    metrics.buffer_changed(&buffer);
+    let buffer = Arc::new(Mutex::new(buffer));
+    let episodes: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>> = session
+        .declare_subscriber(keys::all_episodes(&config.run_id))
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the episodes subscriber: {e}"))?;
+    let queries: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
+        .declare_queryable(keys::sample(&config.run_id))
+        .complete(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the sample queryable: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive(&config.run_id, Role::Replay, "0"))
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+    tracing::info!(run = config.run_id, "replay server started");
+
+    const POLL: Duration = Duration::from_millis(50);
+    let ingest = {
+        let (buffer, metrics, shutdown, run) = (
+            buffer.clone(),
+            metrics.clone(),
+            shutdown.clone(),
+            config.run_id.clone(),
+        );
+        std::thread::Builder::new()
+            .name("replay-ingest".into())
+            .spawn(move || {
+                let mut rejections = Rejections {
+                    logged: HashSet::new(),
+                };
+                loop {
+                    match episodes.recv_timeout(POLL) {
+                        Ok(Some(s)) => ingest_one(&s, &run, &buffer, &metrics, &mut rejections),
+                        Ok(None) if shutdown.is_set() => break,
+                        Ok(None) => {}
+                        Err(_) => break,
+                    }
+                }
+                // Store what already arrived before stopping.
+                while let Ok(Some(s)) = episodes.try_recv() {
+                    ingest_one(&s, &run, &buffer, &metrics, &mut rejections);
+                }
+            })?
+    };
+    let sampler = {
+        let (buffer, metrics, shutdown) = (buffer.clone(), metrics.clone(), shutdown.clone());
+        std::thread::Builder::new()
+            .name("replay-sample".into())
+            .spawn(move || {
+                let mut batch = Batch::with_capacity(256);
+                loop {
+                    match queries.recv_timeout(POLL) {
+                        Ok(Some(q)) => answer(&q, &buffer, &mut batch, &metrics),
+                        Ok(None) if shutdown.is_set() => break,
+                        Ok(None) => {}
+                        Err(_) => break,
+                    }
+                }
+            })?
+    };
+
+    // Periodic snapshots, until shutdown.
+    let mut shutdown_wait = shutdown.clone();
+    if config.snapshot_path.is_some() && config.snapshot_interval_s > 0.0 {
+        let interval = Duration::from_secs_f64(config.snapshot_interval_s);
+        loop {
+            tokio::select! {
+                _ = shutdown_wait.wait() => break,
+                _ = tokio::time::sleep(interval) => {
+                    let (buffer, path, metrics) =
+                        (buffer.clone(), config.snapshot_path.clone().unwrap(), metrics.clone());
+                    tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &metrics))
+                        .await??;
+                }
+            }
+        }
+    } else {
+        shutdown_wait.wait().await;
+    }
+    tokio::task::spawn_blocking(move || {
+        ingest.join().ok();
+        sampler.join().ok();
+    })
+    .await?;
+    let mut report = {
+        let b = buffer.lock().unwrap();
+        let c = b.counters();
+        ReplayReport {
+            episodes: c.episodes,
+            env_steps: c.env_steps,
+            transitions: b.len() as u64,
+            samples: c.sampled,
+            snapshot: None,
+        }
+    };
+    if let Some(path) = config.snapshot_path.clone() {
+        let m = metrics.clone();
+        tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &m)).await??;
+        report.snapshot = config.snapshot_path;
+    }
+    tracing::info!(
+        episodes = report.episodes,
+        transitions = report.transitions,
+        "replay server stopped"
+    );
+    Ok(report)
+}
+
+/// Freezes the buffer under the lock and writes it outside it.
+fn write_snapshot(
+    buffer: &Mutex<ReplayBuffer>,
+    path: &std::path::Path,
+    metrics: &ReplayMetrics,
+) -> Result<()> {
+    let snapshot = buffer.lock().unwrap().snapshot();
+    let info = snapshot
+        .write(path)
+        .with_context(|| format!("writing the replay snapshot {}", path.display()))?;
+    metrics.snapshots.inc();
+    tracing::info!(
+        transitions = info.transitions,
+        bytes = info.bytes,
+        "replay snapshot written"
+    );
+    Ok(())
+}
