@@ -3,8 +3,13 @@
 mod bench;
 mod bench_learner;
 mod bench_replay;
+mod config;
+mod net;
 mod render;
+mod roles;
+mod run_dir;
 mod sim_cmd;
+mod train;
 mod train_sync;
 
 use std::process::ExitCode;
@@ -28,8 +33,15 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Measure throughput of a component on this machine.
     Bench(bench::BenchArgs),
-    /// Train a policy: `--sync` runs the paper's Algorithm 1 on one thread.
-    Train(train_sync::TrainArgs),
+    /// Train a policy: every role in one process over one Zenoh session (`--sync`: the
+    /// paper's Algorithm 1 on one thread).
+    Train(train::TrainArgs),
+    /// Run an actor: simulate episodes with the newest policy and publish them.
+    Actor(roles::ActorArgs),
+    /// Run the replay server: store episodes with their relabels, serve minibatches.
+    Replay(roles::ReplayArgs),
+    /// Run the learner: SAC or TD3 updates on sampled minibatches, publish the policy.
+    Learner(roles::LearnerArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,7 +49,10 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(args) => sim_cmd::run(args),
         Command::Bench(args) => bench::run(args),
-        Command::Train(args) => train_sync::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Actor(args) => roles::run_actor(args),
+        Command::Replay(args) => roles::run_replay(args),
+        Command::Learner(args) => roles::run_learner(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -267,16 +267,22 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
             out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
-        std::fs::read_to_string(out.join("metrics.csv")).unwrap()
+        let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        // Every column but the wall-clock seconds is determined by the seed.
+        let rows: Vec<String> = csv
+            .lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_owned())
+            .collect();
+        (csv, rows)
     };
-    let (a, b) = (run("a"), run("b"));
-    assert_eq!(a, b, "two runs of one seed differ");
+    let ((a, rows_a), (_, rows_b)) = (run("a"), run("b"));
+    assert_eq!(rows_a, rows_b, "two runs of one seed differ");
     let rows: Vec<&str> = a.lines().collect();
     assert_eq!(rows.len(), 4, "{a}");
-    assert!(rows[0].starts_with("episode,env_steps,return"), "{a}");
+    assert!(rows[0].starts_with("episode,actor,env_steps,return"), "{a}");
     // Optimiser steps start after the warm-up episode.
     assert!(
-        rows[3].split(',').nth(6).unwrap().parse::<u64>().unwrap() > 0,
+        rows[3].split(',').nth(7).unwrap().parse::<u64>().unwrap() > 0,
         "{a}"
     );
 
@@ -291,8 +297,5 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("batch_sise"), "{}", stderr(&o));
-    let o = lalb(&["train", "--episodes", "1"]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("--sync"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,0 +1,181 @@
+//! The run config: one TOML file with `[train]`, `[service]`, `[sim]`, `[replay]` and
+//! `[learner]` sections, every one optional with the documented defaults (the paper's Tables 1
+//! and 2 where it gives a value). Unknown keys are refused by name, so a key without its unit
+//! (`checkpoint_interval` for `checkpoint_interval_s`) is an error, not a silent default.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use lalb_actor::sim::SimConfig;
+use lalb_learner::LearnerConfig;
+use lalb_replay::ReplayConfig;
+use serde::{Deserialize, Serialize};
+
+/// `[train]`: the budget and the seed of the actors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Episodes to run over all actors (the paper: 40,000).
+    pub episodes: u64,
+    /// Seed of the actors' reset seeds and exploration noise (actor i, resumed at episode e,
+    /// draws from a stream of this seed, i and e).
+    pub seed: u64,
+    /// `--sync` only: the policy the actor runs is refreshed from the learner every this many
+    /// optimiser steps (and at every episode start).
+    pub policy_refresh_opt_steps: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 40_000,
+            seed: 0,
+            policy_refresh_opt_steps: 1,
+        }
+    }
+}
+
+/// `[service]`: how the roles run and talk.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceConfig {
+    /// Every key expression lives under `lalb/<run_id>/`.
+    pub run_id: String,
+    /// Actor threads of `lalb train`. 0: fit the machine, the cores left after the learner's
+    /// `threads`, at least 1 (1 on a 2-core machine).
+    pub actors: usize,
+    /// The learner publishes its policy every this many optimiser steps. 50: an episode of up
+    /// to 500 env steps sees about ten versions appear, and actors switch between episodes, so
+    /// publishing more often only costs the learner (a 256-256 policy is 340 KB).
+    pub publish_interval_opt_steps: u64,
+    /// Sample queries the learner keeps in flight, so a minibatch is waiting when an update ends.
+    pub sample_queries_in_flight: usize,
+    /// Seconds a sample query may go unanswered before the learner sends another.
+    pub sample_timeout_s: f64,
+    /// Seconds an actor waits at start for the learner's current weights.
+    pub latest_policy_timeout_s: f64,
+    /// Seconds between learner checkpoints (one is always written at shutdown).
+    pub checkpoint_interval_s: f64,
+    /// Seconds between replay snapshots (one is always written at shutdown); 0: only then.
+    pub snapshot_interval_s: f64,
+    /// Seconds between progress lines of `lalb train`.
+    pub progress_interval_s: f64,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            run_id: "lalb".into(),
+            actors: 0,
+            publish_interval_opt_steps: 50,
+            sample_queries_in_flight: 2,
+            sample_timeout_s: 5.0,
+            latest_policy_timeout_s: 2.0,
+            checkpoint_interval_s: 600.0,
+            snapshot_interval_s: 1800.0,
+            progress_interval_s: 10.0,
+        }
+    }
+}
+
+impl ServiceConfig {
+    pub fn validate(&self) -> Result<()> {
+        lalb_proto::keys::check_chunk("service.run_id", &self.run_id)?;
+        if self.publish_interval_opt_steps == 0 {
+            bail!("service.publish_interval_opt_steps = 0: must be at least 1 optimiser step");
+        }
+        if !(1..=64).contains(&self.sample_queries_in_flight) {
+            bail!(
+                "service.sample_queries_in_flight = {}: must be in 1 ..= 64",
+                self.sample_queries_in_flight
+            );
+        }
+        if self.actors > 256 {
+            bail!("service.actors = {}: must be at most 256", self.actors);
+        }
+        for (field, value, zero_ok) in [
+            ("service.sample_timeout_s", self.sample_timeout_s, false),
+            (
+                "service.latest_policy_timeout_s",
+                self.latest_policy_timeout_s,
+                true,
+            ),
+            (
+                "service.checkpoint_interval_s",
+                self.checkpoint_interval_s,
+                false,
+            ),
+            (
+                "service.snapshot_interval_s",
+                self.snapshot_interval_s,
+                true,
+            ),
+            (
+                "service.progress_interval_s",
+                self.progress_interval_s,
+                false,
+            ),
+        ] {
+            if !value.is_finite() || value < 0.0 || (value == 0.0 && !zero_ok) || value > 1e7 {
+                bail!(
+                    "{field} = {value}: must be a {} number of seconds",
+                    if zero_ok { "non-negative" } else { "positive" }
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Actor threads for `lalb train` on this machine.
+    pub fn actor_threads(&self, learner_threads: usize) -> usize {
+        if self.actors > 0 {
+            return self.actors;
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        cores.saturating_sub(learner_threads).max(1)
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub train: TrainConfig,
+    pub service: ServiceConfig,
+    pub sim: SimConfig,
+    pub replay: ReplayConfig,
+    pub learner: LearnerConfig,
+}
+
+impl RunConfig {
+    /// Reads and checks a run config; `None` gives the defaults.
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        let Some(path) = path else {
+            return Ok(Self::default());
+        };
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config {}", path.display()))?;
+        let cfg: RunConfig =
+            toml::from_str(&text).with_context(|| format!("config {}", path.display()))?;
+        cfg.validate()
+            .with_context(|| format!("config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.sim.validate()?;
+        self.replay.validate()?;
+        self.learner.validate()?;
+        self.service.validate()?;
+        if self.train.policy_refresh_opt_steps == 0 {
+            bail!("train.policy_refresh_opt_steps = 0: must be at least 1 optimiser step");
+        }
+        if self.replay.warmup_episodes > 0 && self.replay.capacity < self.learner.batch_size {
+            bail!(
+                "replay.capacity = {} is smaller than learner.batch_size = {}",
+                self.replay.capacity,
+                self.learner.batch_size
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,230 @@
+//! Process plumbing shared by every role and by `lalb train`: opening the Zenoh session from
+//! the command line, serving Prometheus metrics over HTTP, and turning Ctrl-C and SIGTERM into
+//! a shutdown signal.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, ValueEnum};
+use lalb_proto::{Shutdown, ShutdownSender};
+use prometheus::{Encoder, Registry, TextEncoder};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpListener;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    /// A peer: connects directly to the endpoints given and to peers it learns of.
+    Peer,
+    /// A client of a router (a `zenohd`, or `lalb replay --mode router`).
+    Client,
+    /// A router that others connect to as clients.
+    Router,
+}
+
+/// How a process joins Zenoh.
+#[derive(Args, Clone, Debug)]
+pub struct ZenohArgs {
+    /// Zenoh mode.
+    #[arg(long, value_enum, default_value = "peer")]
+    pub mode: Mode,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 config file; --mode, --connect and --listen override its fields.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Seconds to wait for the --connect endpoints before giving up with an error.
+    #[arg(long, default_value_t = 10.0)]
+    pub connect_timeout_s: f64,
+}
+
+fn insert(config: &mut zenoh::Config, key: &str, json: &str) -> Result<()> {
+    config
+        .insert_json5(key, json)
+        .map_err(|e| anyhow!("zenoh config {key} = {json}: {e}"))
+}
+
+/// Opens the session. Multicast scouting is off unless a config file turns it on: endpoints
+/// are explicit, which is what works across Docker networks and keeps tests on loopback.
+pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
+    let mut config = match &args.zenoh_config {
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| anyhow!("zenoh config file {}: {e}", path.display()))?,
+        None => {
+            let mut c = zenoh::Config::default();
+            insert(&mut c, "scouting/multicast/enabled", "false")?;
+            c
+        }
+    };
+    let mode = match args.mode {
+        Mode::Peer => "peer",
+        Mode::Client => "client",
+        Mode::Router => "router",
+    };
+    insert(&mut config, "mode", &format!("\"{mode}\""))?;
+    if !(args.connect_timeout_s.is_finite() && args.connect_timeout_s > 0.0) {
+        bail!(
+            "--connect-timeout-s {}: must be a positive number of seconds",
+            args.connect_timeout_s
+        );
+    }
+    if !args.connect.is_empty() {
+        let endpoints = serde_json::to_string(&args.connect)?;
+        insert(&mut config, "connect/endpoints", &endpoints)?;
+        let ms = (args.connect_timeout_s * 1000.0) as i64;
+        insert(&mut config, "connect/timeout_ms", &ms.to_string())?;
+        insert(&mut config, "connect/exit_on_failure", "true")?;
+    }
+    if !args.listen.is_empty() {
+        insert(
+            &mut config,
+            "listen/endpoints",
+            &serde_json::to_string(&args.listen)?,
+        )?;
+    }
+    zenoh::open(config).await.map_err(|e| {
+        if args.connect.is_empty() {
+            anyhow!("opening the Zenoh session (listen {:?}): {e}", args.listen)
+        } else {
+            anyhow!(
+                "could not reach {} within {} s: {e}",
+                args.connect.join(", "),
+                args.connect_timeout_s
+            )
+        }
+    })
+}
+
+/// A session that reaches nothing outside this process: `lalb train`'s one session, where the
+/// roles talk through Zenoh's local routing.
+pub async fn open_local_session() -> Result<zenoh::Session> {
+    let mut c = zenoh::Config::default();
+    insert(&mut c, "scouting/multicast/enabled", "false")?;
+    insert(&mut c, "listen/endpoints", "[]")?;
+    insert(&mut c, "mode", "\"peer\"")?;
+    zenoh::open(c)
+        .await
+        .map_err(|e| anyhow!("opening the in-process Zenoh session: {e}"))
+}
+
+/// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` turns true.
+/// Returns the bound address (port 0 picks a free one).
+pub async fn serve_metrics(
+    addr: &str,
+    registry: Registry,
+    mut shutdown: Shutdown,
+) -> Result<SocketAddr> {
+    let socket: SocketAddr = addr.parse().with_context(|| {
+        format!("metrics address {addr:?}: expected HOST:PORT, e.g. 127.0.0.1:9464")
+    })?;
+    let listener = TcpListener::bind(socket)
+        .await
+        .with_context(|| format!("binding the metrics address {addr}"))?;
+    let bound = listener.local_addr()?;
+    tokio::spawn(async move {
+        loop {
+            let stream = tokio::select! {
+                _ = shutdown.wait() => break,
+                accepted = listener.accept() => match accepted {
+                    Ok((stream, _)) => stream,
+                    Err(e) => {
+                        tracing::warn!("metrics endpoint: {e}");
+                        continue;
+                    }
+                },
+            };
+            let registry = registry.clone();
+            tokio::spawn(async move {
+                if let Err(e) = answer_http(stream, &registry).await {
+                    tracing::debug!("metrics request: {e}");
+                }
+            });
+        }
+    });
+    tracing::info!("metrics at http://{bound}/metrics");
+    Ok(bound)
+}
+
+async fn answer_http(mut stream: tokio::net::TcpStream, registry: &Registry) -> Result<()> {
+    let mut head = Vec::with_capacity(1024);
+    let mut buf = [0u8; 1024];
+    // Read the request head, bounded in size and time.
+    tokio::time::timeout(Duration::from_secs(5), async {
+        while !head.windows(4).any(|w| w == b"\r\n\r\n") && head.len() < 16 * 1024 {
+            let n = stream.read(&mut buf).await?;
+            if n == 0 {
+                break;
+            }
+            head.extend_from_slice(&buf[..n]);
+        }
+        Ok::<_, std::io::Error>(())
+    })
+    .await??;
+    let line = String::from_utf8_lossy(&head);
+    let path = line.split_whitespace().nth(1).unwrap_or("");
+    let (status, content_type, body) = if line.starts_with("GET ") && (path == "/metrics") {
+        let mut body = Vec::new();
+        TextEncoder::new().encode(&registry.gather(), &mut body)?;
+        ("200 OK", TextEncoder::new().format_type().to_owned(), body)
+    } else {
+        (
+            "404 Not Found",
+            "text/plain".to_owned(),
+            b"lalb serves GET /metrics\n".to_vec(),
+        )
+    };
+    let header = format!(
+        "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(header.as_bytes()).await?;
+    stream.write_all(&body).await?;
+    stream.shutdown().await?;
+    Ok(())
+}
+
+/// A shutdown signal: turns true on Ctrl-C or SIGTERM (or when the sender is used directly).
+pub fn shutdown_on_signals() -> (ShutdownSender, Shutdown) {
+    let (tx, rx) = Shutdown::new();
+    let signal_tx = tx.clone();
+    tokio::spawn(async move {
+        let name = wait_for_signal().await;
+        tracing::info!("{name}: shutting down");
+        let _ = signal_tx.send(true);
+    });
+    (tx, rx)
+}
+
+async fn wait_for_signal() -> &'static str {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut term = signal(SignalKind::terminate()).expect("installing the SIGTERM handler");
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => "Ctrl-C",
+            _ = term.recv() => "SIGTERM",
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+        "Ctrl-C"
+    }
+}
+
+/// Logs to stderr through `tracing`; `RUST_LOG` filters (default: info for lalb, warn else).
+pub fn init_logging() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("warn,zenoh::api::handlers=off,lalb=info,lalb_actor=info,lalb_replay=info,lalb_learner=info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}

@@ -1,0 +1,174 @@
+//! `lalb actor`, `lalb replay`, `lalb learner`: one role per process, over Zenoh. Each serves
+//! Prometheus metrics and stops cleanly on SIGTERM or Ctrl-C with exit code 0: the actor drops
+//! an unfinished episode, the learner checkpoints, the replay server snapshots.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Args;
+use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
+use lalb_actor::sim::EnvLayout;
+use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
+use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use prometheus::Registry;
+
+use crate::config::RunConfig;
+use crate::net::{self, ZenohArgs};
+use crate::run_dir::RunDir;
+
+/// What every role takes.
+#[derive(Args, Clone, Debug)]
+pub struct CommonArgs {
+    /// Run config (the same file as `lalb train --config`; every process of a run should use
+    /// the same one).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Serve Prometheus metrics at http://ADDR/metrics (port 0: any free port).
+    #[arg(long)]
+    metrics: Option<String>,
+}
+
+#[derive(Args)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// This actor's id, unique in the run.
+    #[arg(long, default_value_t = 0)]
+    id: u32,
+    /// Stop after this many episodes (default: until SIGTERM).
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Environment: a built-in layout or a layout file.
+    #[arg(long, default_value = "train")]
+    env: String,
+}
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Directory for the replay snapshot (replay.snapshot); none: memory only.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Restore the snapshot in --run-dir at start, if there is one.
+    #[arg(long, requires = "run_dir")]
+    resume: bool,
+}
+
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Directory for checkpoints (checkpoints/learner.ckpt); none: no checkpoints.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Load the checkpoint in --run-dir at start, if there is one.
+    #[arg(long, requires = "run_dir")]
+    resume: bool,
+    /// Stop after this many optimiser steps in all.
+    #[arg(long)]
+    max_opt_steps: Option<u64>,
+}
+
+/// Opens the session and the metrics endpoint, runs `role` until it returns.
+fn serve<F, Fut, T>(common: &CommonArgs, role: F) -> Result<()>
+where
+    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
+    Fut: std::future::Future<Output = Result<T>>,
+    T: std::fmt::Debug,
+{
+    net::init_logging();
+    let cfg = RunConfig::load(common.config.as_deref())?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let (_tx, shutdown) = net::shutdown_on_signals();
+        // The session first: once /metrics answers, the process is on the network.
+        let session = net::open_session(&common.zenoh).await?;
+        let registry = Registry::new();
+        if let Some(addr) = &common.metrics {
+            net::serve_metrics(addr, registry.clone(), shutdown.clone()).await?;
+        }
+        let report = role(session.clone(), cfg, registry, shutdown).await?;
+        tracing::info!("stopped: {report:?}");
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        Ok(())
+    })
+}
+
+pub fn run_actor(args: ActorArgs) -> Result<()> {
+    let layout = EnvLayout::load(&args.env)?;
+    serve(
+        &args.common,
+        |session, cfg, registry, shutdown| async move {
+            let metrics = ActorMetrics::register(&registry)?;
+            let config = ActorServiceConfig {
+                run_id: cfg.service.run_id.clone(),
+                actor_id: args.id,
+                sim: cfg.sim.clone(),
+                layout,
+                // Each start of an actor process draws a fresh stream: it cannot know where an
+                // earlier process of the same id stopped.
+                seed: cfg.train.seed ^ (u64::from(args.id) << 32) ^ std::process::id() as u64,
+                td3_noise_std: cfg.learner.td3.exploration_noise,
+                first_episode_id: 0,
+                max_episodes: args.episodes,
+                latest_policy_timeout: Duration::from_secs_f64(cfg.service.latest_policy_timeout_s),
+            };
+            actor::run(session, config, metrics, shutdown).await
+        },
+    )
+}
+
+pub fn run_replay(args: ReplayArgs) -> Result<()> {
+    serve(
+        &args.common,
+        |session, cfg, registry, shutdown| async move {
+            let metrics = ReplayMetrics::register(&registry)?;
+            if let Some(dir) = &args.run_dir {
+                std::fs::create_dir_all(dir)?;
+            }
+            let config = ReplayServiceConfig {
+                run_id: cfg.service.run_id.clone(),
+                replay: cfg.replay,
+                reward: cfg.sim.reward,
+                snapshot_path: args.run_dir.as_deref().map(RunDir::snapshot_path),
+                snapshot_interval_s: cfg.service.snapshot_interval_s,
+                resume: args.resume,
+            };
+            replay::run(session, config, metrics, shutdown).await
+        },
+    )
+}
+
+pub fn run_learner(args: LearnerArgs) -> Result<()> {
+    serve(
+        &args.common,
+        |session, cfg, registry, shutdown| async move {
+            let metrics = LearnerMetrics::register(&registry)?;
+            if let Some(dir) = &args.run_dir {
+                std::fs::create_dir_all(dir.join("checkpoints"))?;
+            }
+            let config = LearnerServiceConfig {
+                run_id: cfg.service.run_id.clone(),
+                learner: cfg.learner.clone(),
+                publish_interval_opt_steps: cfg.service.publish_interval_opt_steps,
+                sample_queries_in_flight: cfg.service.sample_queries_in_flight,
+                sample_timeout: Duration::from_secs_f64(cfg.service.sample_timeout_s),
+                checkpoint_path: args.run_dir.as_deref().map(RunDir::checkpoint_path),
+                checkpoint_interval_s: cfg.service.checkpoint_interval_s,
+                resume: args.resume,
+                max_opt_steps: args.max_opt_steps,
+            };
+            learner::run(session, config, metrics, shutdown).await
+        },
+    )
+}

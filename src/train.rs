@@ -1,0 +1,387 @@
+//! `lalb train`: every role in one process over one Zenoh session, no router, no set-up — the
+//! README's main job. `--sync` runs the paper's Algorithm 1 on one thread instead
+//! (`train_sync.rs`).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
+use lalb_actor::sim::EnvLayout;
+use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
+use lalb_proto::{Episode, Outcome, Shutdown, decode, keys};
+use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use prometheus::Registry;
+use serde::Serialize;
+
+use crate::config::RunConfig;
+use crate::net;
+use crate::run_dir::{EpisodeRow, Progress, RunDir};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Run the paper's Algorithm 1 synchronously on one thread (deterministic for a seed).
+    #[arg(long)]
+    sync: bool,
+    /// Run config (TOML with optional [train], [service], [sim], [replay] and [learner]
+    /// sections; the documented defaults are configs/*.toml).
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Episodes to run in all (overrides [train] episodes; with --resume, the new total).
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Run directory: resolved config, metrics CSV, checkpoint, replay snapshot, report.
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the stopped run in this directory, with its config.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Environment: a built-in layout or a layout file.
+    #[arg(long, default_value = "train")]
+    env: String,
+    /// Actor threads (overrides [service] actors).
+    #[arg(long)]
+    actors: Option<usize>,
+    /// Serve Prometheus metrics at http://ADDR/metrics, e.g. 127.0.0.1:9464.
+    #[arg(long)]
+    metrics: Option<String>,
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let (mut cfg, out, resume) = match &args.resume {
+        Some(dir) => {
+            let path = RunDir::config_path(dir);
+            if !path.exists() {
+                bail!(
+                    "--resume {}: no config.toml there, so it is not a run directory",
+                    dir.display()
+                );
+            }
+            (RunConfig::load(Some(&path))?, Some(dir.clone()), true)
+        }
+        None => (
+            RunConfig::load(args.config.as_deref())?,
+            args.out.clone(),
+            false,
+        ),
+    };
+    if let Some(n) = args.episodes {
+        cfg.train.episodes = n;
+    }
+    if let Some(n) = args.actors {
+        cfg.service.actors = n;
+        cfg.service.validate()?;
+    }
+    let layout = EnvLayout::load(&args.env)?;
+    if args.sync {
+        if resume {
+            bail!("--sync runs cannot be resumed; start a new run");
+        }
+        return crate::train_sync::run(&cfg, &layout, out.as_deref());
+    }
+    net::init_logging();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(embedded(cfg, layout, out, resume, args.metrics))
+}
+
+/// The final report of a `lalb train` run (`report.json`).
+#[derive(Serialize)]
+struct Report {
+    stopped_by: &'static str,
+    actors: usize,
+    episodes: u64,
+    env_steps: u64,
+    opt_steps: u64,
+    wall_s: f64,
+    env_steps_per_s: f64,
+    updates_per_s: f64,
+    learner_busy_ratio: f64,
+    success_rate_last_100: f64,
+    replay_transitions: u64,
+    checkpoint: Option<PathBuf>,
+    replay_snapshot: Option<PathBuf>,
+}
+
+/// A seed for actor `actor` starting at episode `first_episode`: distinct streams for each
+/// actor and each resumption, all from the run's seed (SplitMix64 finaliser).
+fn actor_seed(seed: u64, actor: u32, first_episode: u64) -> u64 {
+    let mix = |mut z: u64| {
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    mix(seed ^ mix(u64::from(actor) + 1) ^ mix(first_episode.wrapping_add(0x9e37_79b9)))
+}
+
+async fn embedded(
+    cfg: RunConfig,
+    layout: EnvLayout,
+    out: Option<PathBuf>,
+    resume: bool,
+    metrics_addr: Option<String>,
+) -> Result<()> {
+    let done = match (&out, resume) {
+        (Some(dir), true) => Progress::read(dir)?,
+        _ => Progress::default(),
+    };
+    let remaining = cfg.train.episodes.saturating_sub(done.episodes);
+    if remaining == 0 {
+        eprintln!(
+            "the run has {} of its {} episodes already; nothing to do (raise --episodes to go on)",
+            done.episodes, cfg.train.episodes
+        );
+        return Ok(());
+    }
+    let mut run_dir = out
+        .as_deref()
+        .map(|dir| RunDir::open(dir, &cfg, resume))
+        .transpose()?;
+    let n_actors = cfg.service.actor_threads(cfg.learner.threads);
+    let registry = Registry::new();
+    let actor_metrics = ActorMetrics::register(&registry)?;
+    let learner_metrics = LearnerMetrics::register(&registry)?;
+    let replay_metrics = ReplayMetrics::register(&registry)?;
+    let (signal_tx, signal_rx) = net::shutdown_on_signals();
+    if let Some(addr) = &metrics_addr {
+        let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;
+        eprintln!("metrics at http://{bound}/metrics");
+    }
+    let session = net::open_local_session().await?;
+    let run_id = cfg.service.run_id.clone();
+    let (actors_tx, actors_rx) = Shutdown::new();
+    let (learner_tx, learner_rx) = Shutdown::new();
+    let (replay_tx, replay_rx) = Shutdown::new();
+
+    // The recorder: every episode published, as the replay server sees it, into the CSV.
+    let (episodes_tx, episodes_rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    let _recorder_subscriber = session
+        .declare_subscriber(keys::all_episodes(&run_id))
+        .callback(move |s| {
+            let _ = episodes_tx.send(s.payload().to_bytes().into_owned());
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the recorder: {e}"))?;
+
+    let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
+    let replay_task = tokio::spawn(replay::run(
+        session.clone(),
+        ReplayServiceConfig {
+            run_id: run_id.clone(),
+            replay: cfg.replay,
+            reward: cfg.sim.reward,
+            snapshot_path: dir_of(RunDir::snapshot_path),
+            snapshot_interval_s: cfg.service.snapshot_interval_s,
+            resume,
+        },
+        replay_metrics.clone(),
+        replay_rx,
+    ));
+    let learner_task = tokio::spawn(learner::run(
+        session.clone(),
+        LearnerServiceConfig {
+            run_id: run_id.clone(),
+            learner: cfg.learner.clone(),
+            publish_interval_opt_steps: cfg.service.publish_interval_opt_steps,
+            sample_queries_in_flight: cfg.service.sample_queries_in_flight,
+            sample_timeout: Duration::from_secs_f64(cfg.service.sample_timeout_s),
+            checkpoint_path: dir_of(RunDir::checkpoint_path),
+            checkpoint_interval_s: cfg.service.checkpoint_interval_s,
+            resume,
+            max_opt_steps: None,
+        },
+        learner_metrics.clone(),
+        learner_rx,
+    ));
+    // Give the replay server and the learner a moment to declare themselves, so the first
+    // episodes and the late-joiner query find them.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut actor_tasks = Vec::new();
+    for i in 0..n_actors as u32 {
+        let share =
+            remaining / n_actors as u64 + u64::from((i as u64) < remaining % n_actors as u64);
+        let first = done.per_actor.get(&i).copied().unwrap_or(0);
+        actor_tasks.push(tokio::spawn(actor::run(
+            session.clone(),
+            ActorServiceConfig {
+                run_id: run_id.clone(),
+                actor_id: i,
+                sim: cfg.sim.clone(),
+                layout: layout.clone(),
+                seed: actor_seed(cfg.train.seed, i, first),
+                td3_noise_std: cfg.learner.td3.exploration_noise,
+                first_episode_id: first,
+                max_episodes: Some(share),
+                latest_policy_timeout: Duration::from_secs_f64(cfg.service.latest_policy_timeout_s),
+            },
+            actor_metrics.clone(),
+            actors_rx.clone(),
+        )));
+    }
+    eprintln!(
+        "lalb train: {n_actors} actor thread(s), {remaining} episodes to run{}",
+        out.as_ref()
+            .map(|d| format!(", run directory {}", d.display()))
+            .unwrap_or_default()
+    );
+
+    // Signals stop the actors first; the rest follows in order below.
+    let mut signal_wait = signal_rx.clone();
+    let forward = {
+        let actors_tx = actors_tx.clone();
+        tokio::spawn(async move {
+            signal_wait.wait().await;
+            let _ = actors_tx.send(true);
+        })
+    };
+
+    let start = Instant::now();
+    let wall_before = done.wall_s;
+    let reward = cfg.sim.reward;
+    let stop_recorder = Arc::new(AtomicBool::new(false));
+    let recorder = {
+        let (lm, rm) = (learner_metrics.clone(), replay_metrics.clone());
+        let mut episodes = done.episodes;
+        let mut env_steps = done.env_steps;
+        let stop = stop_recorder.clone();
+        std::thread::spawn(
+            move || -> Result<(Option<RunDir>, std::collections::VecDeque<bool>)> {
+                let mut recent = std::collections::VecDeque::new();
+                loop {
+                    let bytes = match episodes_rx.recv_timeout(Duration::from_millis(100)) {
+                        Ok(b) => b,
+                        Err(RecvTimeoutError::Timeout) if !stop.load(Ordering::Acquire) => continue,
+                        Err(_) => break,
+                    };
+                    let e: Episode = match decode(&bytes) {
+                        Ok(e) => e,
+                        Err(_) => continue, // counted by the replay server
+                    };
+                    env_steps += e.steps() as u64;
+                    if recent.len() == 100 {
+                        recent.pop_front();
+                    }
+                    recent.push_back(e.outcome == Outcome::Reached);
+                    if let Some(dir) = &mut run_dir {
+                        dir.write_row(&EpisodeRow {
+                            episode: episodes,
+                            actor: e.actor_id,
+                            env_steps,
+                            episode_return: e.episode_return(&reward),
+                            length: e.steps(),
+                            outcome: e.outcome.name(),
+                            policy_version: e.policy_version,
+                            opt_steps: lm.updates.get(),
+                            replay_transitions: rm.transitions.get() as u64,
+                            wall_s: wall_before + start.elapsed().as_secs_f64(),
+                        })?;
+                    }
+                    episodes += 1;
+                }
+                Ok((run_dir.take(), recent))
+            },
+        )
+    };
+
+    let progress = {
+        let (am, lm, rm) = (
+            actor_metrics.clone(),
+            learner_metrics.clone(),
+            replay_metrics.clone(),
+        );
+        let every = Duration::from_secs_f64(cfg.service.progress_interval_s);
+        tokio::spawn(async move {
+            let (mut last_t, mut last_steps, mut last_updates) = (Instant::now(), 0u64, 0u64);
+            loop {
+                tokio::time::sleep(every).await;
+                let (steps, updates) = (am.env_steps.get(), lm.updates.get());
+                let dt = last_t.elapsed().as_secs_f64();
+                let (busy, wall) = lm.busy();
+                eprintln!(
+                    "[{:>6.0} s] {} episodes, {steps} env steps ({:.0}/s), success {:.0} % (last 100), \
+                     {updates} updates ({:.0}/s, learner busy {:.0} %), {} transitions",
+                    start.elapsed().as_secs_f64(),
+                    Outcome::ALL
+                        .iter()
+                        .map(|o| am.episodes.with_label_values(&[o.name()]).get())
+                        .sum::<u64>(),
+                    (steps - last_steps) as f64 / dt,
+                    am.success_rate.get() * 100.0,
+                    (updates - last_updates) as f64 / dt,
+                    100.0 * busy / wall.max(1e-9),
+                    rm.transitions.get()
+                );
+                (last_t, last_steps, last_updates) = (Instant::now(), steps, updates);
+            }
+        })
+    };
+
+    let mut actor_error = None;
+    let mut reports = Vec::new();
+    for t in actor_tasks {
+        match t.await? {
+            Ok(r) => reports.push(r),
+            Err(e) => {
+                let _ = actors_tx.send(true);
+                actor_error.get_or_insert(e);
+            }
+        }
+    }
+    let stopped_by = if signal_rx.is_set() {
+        "signal"
+    } else {
+        "budget"
+    };
+    forward.abort();
+    let _ = learner_tx.send(true);
+    let learner_report = learner_task.await?;
+    let _ = replay_tx.send(true);
+    let replay_report = replay_task.await?;
+    progress.abort();
+    drop(_recorder_subscriber);
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    stop_recorder.store(true, Ordering::Release);
+    let (_, recent) = recorder
+        .join()
+        .map_err(|_| anyhow::anyhow!("the recorder panicked"))??;
+    let _ = signal_tx.send(true);
+    if let Some(e) = actor_error {
+        return Err(e.context("an actor failed"));
+    }
+    let learner_report = learner_report.context("the learner failed")?;
+    let replay_report = replay_report.context("the replay server failed")?;
+    let wall_s = start.elapsed().as_secs_f64();
+    let env_steps: u64 = reports.iter().map(|r| r.env_steps).sum();
+    let report = Report {
+        stopped_by,
+        actors: n_actors,
+        episodes: done.episodes + reports.iter().map(|r| r.episodes).sum::<u64>(),
+        env_steps: done.env_steps + env_steps,
+        opt_steps: learner_report.opt_steps,
+        wall_s: done.wall_s + wall_s,
+        env_steps_per_s: env_steps as f64 / wall_s,
+        updates_per_s: learner_report.updates_this_run as f64 / wall_s,
+        learner_busy_ratio: learner_report.busy_seconds / learner_report.wall_seconds.max(1e-9),
+        success_rate_last_100: recent.iter().filter(|&&r| r).count() as f64
+            / recent.len().max(1) as f64,
+        replay_transitions: replay_report.transitions,
+        checkpoint: learner_report.checkpoint,
+        replay_snapshot: replay_report.snapshot,
+    };
+    let json = serde_json::to_string_pretty(&report)?;
+    if let Some(dir) = &out {
+        std::fs::write(dir.join("report.json"), &json)
+            .with_context(|| format!("writing {}", dir.join("report.json").display()))?;
+    }
+    println!("{json}");
+    Ok(())
+}

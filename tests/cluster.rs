@@ -1,0 +1,349 @@
+//! The real `lalb` binary as separate processes on loopback: a replay server, a learner and two
+//! actors, watched through their Prometheus endpoints and stopped with SIGTERM; and the
+//! embedded `lalb train`, stopped the same way and resumed.
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small run: 40-step episodes, 16-16 networks, minibatches of 16, one update per env step.
+fn small_config(dir: &Path, run_id: &str) -> PathBuf {
+    let path = dir.join("small.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[train]\nseed = 5\n\
+             [service]\nrun_id = \"{run_id}\"\npublish_interval_opt_steps = 10\n\
+             latest_policy_timeout_s = 0.5\nprogress_interval_s = 1\n\
+             [sim]\nmax_env_steps = 40\n\
+             [replay]\ncapacity = 20000\nwarmup_episodes = 2\n\
+             [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
+             [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// Fetches `http://127.0.0.1:PORT/metrics`; `None` while the process is not serving yet.
+fn scrape(port: u16) -> Option<String> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .ok()?;
+    let mut body = String::new();
+    s.read_to_string(&mut body).ok()?;
+    body.starts_with("HTTP/1.1 200").then_some(body)
+}
+
+/// The value of an unlabelled sample, or the sum over a labelled family's samples.
+fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter(|l| {
+            l.strip_prefix(name)
+                .is_some_and(|rest| rest.starts_with(' ') || rest.starts_with('{'))
+        })
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+struct Proc {
+    name: String,
+    child: Child,
+    log: PathBuf,
+}
+
+fn spawn(name: &str, dir: &Path, args: &[&str]) -> Proc {
+    let log = dir.join(format!("{name}.log"));
+    let child = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+    Proc {
+        name: name.into(),
+        child,
+        log,
+    }
+}
+
+impl Proc {
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn sigterm(&self) {
+        let ok = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -TERM {}", self.name);
+    }
+
+    /// Waits for the exit, bounded; kills and fails on a hang.
+    fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                panic!(
+                    "{} did not exit within {limit:?}:\n{}",
+                    self.name,
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Polls until `done` holds, at most `limit`; fails with the processes' logs.
+fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        if start.elapsed() > limit {
+            let logs: Vec<String> = procs
+                .iter()
+                .map(|p| format!("--- {}\n{}", p.name, p.log()))
+                .collect();
+            panic!("condition not met within {limit:?}\n{}", logs.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+#[test]
+fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
+    let dir = temp_dir("cluster");
+    let config = small_config(&dir, &format!("cluster-{}", std::process::id()));
+    let config = config.to_str().unwrap();
+    let zport = free_port();
+    let router = format!("tcp/127.0.0.1:{zport}");
+    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+    let run_dir = dir.join("run");
+    let run_dir_s = run_dir.to_str().unwrap();
+    let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
+    let (m0, m1, m2, m3) = (m(0), m(1), m(2), m(3));
+    let replay = spawn(
+        "replay",
+        &dir,
+        &[
+            "replay",
+            "--config",
+            config,
+            "--mode",
+            "router",
+            "--listen",
+            &router,
+            "--metrics",
+            &m0,
+            "--run-dir",
+            run_dir_s,
+        ],
+    );
+    wait_until(Duration::from_secs(60), &[&replay], || {
+        scrape(ports[0]).is_some()
+    });
+    let client = |role: &str, metrics: &str, extra: &[&str]| {
+        let mut args = vec![
+            role,
+            "--config",
+            config,
+            "--mode",
+            "client",
+            "--connect",
+            &router,
+            "--metrics",
+            metrics,
+        ];
+        args.extend_from_slice(extra);
+        args.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let largs = client("learner", &m1, &["--run-dir", run_dir_s]);
+    let learner = spawn(
+        "learner",
+        &dir,
+        &largs.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    let a0args = client("actor", &m2, &["--id", "0"]);
+    let actor0 = spawn(
+        "actor0",
+        &dir,
+        &a0args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    let a1args = client("actor", &m3, &["--id", "1"]);
+    let actor1 = spawn(
+        "actor1",
+        &dir,
+        &a1args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    let all = [&replay, &learner, &actor0, &actor1];
+
+    // The buffer grows, the learner updates, both actors run published policies.
+    let get = |i: usize, name: &str| scrape(ports[i]).map_or(0.0, |t| metric(&t, name));
+    wait_until(Duration::from_secs(240), &all, || {
+        get(0, "lalb_replay_transitions") > 0.0
+            && get(1, "lalb_learner_updates_total") >= 30.0
+            && get(2, "lalb_actor_policy_version") > 0.0
+            && get(3, "lalb_actor_policy_version") > 0.0
+    });
+    let (t0, v0, v1) = (
+        get(0, "lalb_replay_transitions"),
+        get(2, "lalb_actor_policy_version"),
+        get(3, "lalb_actor_policy_version"),
+    );
+    wait_until(Duration::from_secs(240), &all, || {
+        get(0, "lalb_replay_transitions") > t0
+            && get(2, "lalb_actor_policy_version") > v0
+            && get(3, "lalb_actor_policy_version") > v1
+    });
+    let text = scrape(ports[0]).unwrap();
+    assert!(metric(&text, "lalb_replay_samples_total") > 0.0, "{text}");
+    assert!(
+        text.contains("lalb_replay_transitions_stored_total{kind=\"look_ahead\"}"),
+        "{text}"
+    );
+
+    // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.
+    let mut procs = [actor0, actor1, learner, replay];
+    for p in &procs {
+        p.sigterm();
+    }
+    for p in &mut procs {
+        let status = p.wait(Duration::from_secs(60));
+        assert!(
+            status.success(),
+            "{} exited with {status}:\n{}",
+            p.name,
+            p.log()
+        );
+    }
+    assert!(run_dir.join("checkpoints/learner.ckpt").is_file());
+    assert!(run_dir.join("replay.snapshot").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_unreachable_endpoint_is_a_clear_error_within_its_timeout() {
+    let port = free_port(); // nothing listens there
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let start = Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args([
+            "actor",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--connect-timeout-s",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(&endpoint), "{err}");
+    assert!(
+        start.elapsed() < Duration::from_secs(30),
+        "{:?}",
+        start.elapsed()
+    );
+}
+
+#[test]
+fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
+    let dir = temp_dir("train");
+    let config = small_config(&dir, "embedded");
+    let out = dir.join("run");
+    let mut train = spawn(
+        "train",
+        &dir,
+        &[
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--episodes",
+            "100000",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let rows = || {
+        std::fs::read_to_string(out.join("metrics.csv"))
+            .map_or(0, |t| t.lines().count().saturating_sub(1))
+    };
+    // Past the warm-up, so the learner has updated and published.
+    wait_until(Duration::from_secs(240), &[&train], || rows() >= 8);
+    train.sigterm();
+    let status = train.wait(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "train exited with {status}:\n{}",
+        train.log()
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["stopped_by"], "signal", "{report}");
+    assert!(report["opt_steps"].as_u64().unwrap() > 0, "{report}");
+    assert!(out.join("checkpoints/learner.ckpt").is_file());
+    assert!(out.join("replay.snapshot").is_file());
+    assert!(out.join("config.toml").is_file());
+    let before = rows();
+    assert_eq!(
+        report["episodes"].as_u64().unwrap() as usize,
+        before,
+        "{report}"
+    );
+
+    // Resume with a budget of two more episodes.
+    let total = (before + 2).to_string();
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args([
+            "train",
+            "--resume",
+            out.to_str().unwrap(),
+            "--episodes",
+            &total,
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(rows(), before + 2);
+    let resumed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(resumed["stopped_by"], "budget", "{resumed}");
+    assert!(
+        resumed["opt_steps"].as_u64() >= report["opt_steps"].as_u64(),
+        "{resumed} after {report}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

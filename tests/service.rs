@@ -1,0 +1,200 @@
+//! The three roles in one test process, each on its own Zenoh session, talking over loopback
+//! TCP; and a rogue publisher sending garbage and messages of another format version on the
+//! episodes key.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
+use lalb_actor::sim::{EnvLayout, SimConfig};
+use lalb_learner::LearnerConfig;
+use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
+use lalb_proto::{Shutdown, keys};
+use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use lalb_replay::{RateLimiterConfig, ReplayConfig};
+use prometheus::Registry;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+async fn session(listen: &[String], connect: &[String]) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    c.insert_json5("listen/endpoints", &serde_json::to_string(listen).unwrap())
+        .unwrap();
+    c.insert_json5(
+        "connect/endpoints",
+        &serde_json::to_string(connect).unwrap(),
+    )
+    .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+async fn until(limit: Duration, what: &str, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < limit, "not within {limit:?}: {what}");
+        eprintln!("waiting: {what}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
+    let run = format!("inproc-{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("lalb-service-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let hub = format!("tcp/127.0.0.1:{}", free_port());
+    let local = vec!["tcp/127.0.0.1:0".to_string()];
+    let replay_session = session(std::slice::from_ref(&hub), &[]).await;
+    let learner_session = session(&local, std::slice::from_ref(&hub)).await;
+    let actor_session = session(&local, std::slice::from_ref(&hub)).await;
+    let rogue_session = session(&local, std::slice::from_ref(&hub)).await;
+
+    let registry = Registry::new();
+    let (rm, lm, am) = (
+        ReplayMetrics::register(&registry).unwrap(),
+        LearnerMetrics::register(&registry).unwrap(),
+        ActorMetrics::register(&registry).unwrap(),
+    );
+    let sim = SimConfig {
+        max_env_steps: 40,
+        ..SimConfig::default()
+    };
+    let reward = sim.reward;
+    let replay_config = ReplayConfig {
+        capacity: 20_000,
+        warmup_episodes: 2,
+        rate_limiter: RateLimiterConfig {
+            samples_per_env_step: 16.0,
+            min_env_steps: 17,
+            sample_lead: 1600.0,
+            max_env_steps_ahead: None,
+        },
+        ..ReplayConfig::default()
+    };
+    let learner_config = LearnerConfig {
+        hidden: vec![16, 16],
+        batch_size: 16,
+        threads: 1,
+        ..LearnerConfig::default()
+    };
+    let snapshot: PathBuf = dir.join("replay.snapshot");
+    let checkpoint: PathBuf = dir.join("learner.ckpt");
+    let (replay_tx, replay_rx) = Shutdown::new();
+    let (learner_tx, learner_rx) = Shutdown::new();
+    let (actor_tx, actor_rx) = Shutdown::new();
+    let replay_task = tokio::spawn(replay::run(
+        replay_session.clone(),
+        ReplayServiceConfig {
+            run_id: run.clone(),
+            replay: replay_config,
+            reward,
+            snapshot_path: Some(snapshot.clone()),
+            snapshot_interval_s: 0.0,
+            resume: false,
+        },
+        rm.clone(),
+        replay_rx,
+    ));
+    let learner_task = tokio::spawn(learner::run(
+        learner_session.clone(),
+        LearnerServiceConfig {
+            run_id: run.clone(),
+            learner: learner_config,
+            publish_interval_opt_steps: 10,
+            sample_queries_in_flight: 2,
+            sample_timeout: Duration::from_secs(5),
+            checkpoint_path: Some(checkpoint.clone()),
+            checkpoint_interval_s: 600.0,
+            resume: false,
+            max_opt_steps: None,
+        },
+        lm.clone(),
+        learner_rx,
+    ));
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let actor_task = tokio::spawn(actor::run(
+        actor_session.clone(),
+        ActorServiceConfig {
+            run_id: run.clone(),
+            actor_id: 0,
+            sim,
+            layout: EnvLayout::load("train").unwrap(),
+            seed: 1,
+            td3_noise_std: 0.1,
+            first_episode_id: 0,
+            max_episodes: None,
+            latest_policy_timeout: Duration::from_millis(500),
+        },
+        am.clone(),
+        actor_rx,
+    ));
+
+    let limit = Duration::from_secs(60);
+    until(limit, "episodes stored and updates taken", || {
+        rm.episodes_stored.get() >= 3 && lm.updates.get() >= 20
+    })
+    .await;
+    until(limit, "the actor runs a published policy", || {
+        am.policy_version.get() > 0
+    })
+    .await;
+    let first_version = am.policy_version.get();
+
+    // A rogue publisher: garbage, a message of another format version, an empty payload.
+    let rogue = keys::episodes(&run, 99);
+    let mut other_version = vec![0u8; 64];
+    other_version[0] = 77;
+    let mut garbage = lalb_proto::FORMAT_VERSION.to_le_bytes().to_vec();
+    garbage.extend([
+        1, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff,
+    ]);
+    for payload in [garbage, other_version, vec![]] {
+        rogue_session.put(&rogue, payload).await.unwrap();
+    }
+    let rejected = |reason: &str| rm.rejected.with_label_values(&[reason]).get();
+    until(limit, "the rogue messages are counted", || {
+        rejected("version") >= 1 && rejected("truncated") >= 1 && rejected("malformed") >= 1
+    })
+    .await;
+    // The replay server keeps serving: more episodes, more updates, a newer policy.
+    let (episodes, updates) = (rm.episodes_stored.get(), lm.updates.get());
+    until(limit, "training goes on after the garbage", || {
+        rm.episodes_stored.get() > episodes
+            && lm.updates.get() > updates
+            && am.policy_version.get() > first_version
+    })
+    .await;
+    assert!(rm.transitions.get() > 0);
+    assert!(lm.sample_latency_seconds.get_sample_count() > 0);
+
+    // Stop in order: actors (no partial episode is published), learner, replay.
+    actor_tx.send(true).unwrap();
+    let a = actor_task.await.unwrap().unwrap();
+    assert!(a.episodes >= 3 && a.last_policy_version > 0, "{a:?}");
+    learner_tx.send(true).unwrap();
+    let l = learner_task.await.unwrap().unwrap();
+    assert!(l.opt_steps >= 20, "{l:?}");
+    replay_tx.send(true).unwrap();
+    let r = replay_task.await.unwrap().unwrap();
+    // Every episode the actor published was stored, none twice, the rogue's none.
+    assert_eq!(r.episodes, a.episodes, "{r:?} vs {a:?}");
+    assert!(checkpoint.is_file() && snapshot.is_file());
+    let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();
+    assert_eq!(restored.counters().episodes, r.episodes);
+    let resumed = lalb_learner::Learner::load_checkpoint(&checkpoint).unwrap();
+    assert_eq!(resumed.opt_steps(), l.opt_steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}
