@@ -179,3 +179,35 @@ impl RunConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_documented_defaults_are_the_code_defaults() {
+        let text = include_str!("../configs/service.toml");
+        let cfg: RunConfig = toml::from_str(text).unwrap();
+        assert_eq!(cfg, RunConfig::default());
+        cfg.validate().unwrap();
+    }
+
+    #[test]
+    fn bad_service_values_and_keys_without_units_are_named() {
+        let refused = |text: &str| {
+            let r: Result<RunConfig, _> = toml::from_str(text);
+            match r {
+                Err(e) => e.to_string(),
+                Ok(cfg) => format!("{:#}", cfg.validate().unwrap_err()),
+            }
+        };
+        assert!(refused("[service]\ncheckpoint_interval = 5\n").contains("checkpoint_interval"));
+        assert!(refused("[service]\nsample_timeout_s = -1.0\n").contains("sample_timeout_s"));
+        assert!(refused("[service]\nrun_id = \"a/b\"\n").contains("a/b"));
+        assert!(
+            refused("[service]\npublish_interval_opt_steps = 0\n")
+                .contains("publish_interval_opt_steps")
+        );
+        assert!(refused("[service]\nsample_queries_in_flight = 0\n").contains("in_flight"));
+    }
+}

@@ -178,6 +178,32 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     })
     .await;
     assert!(rm.transitions.get() > 0);
+
+    // A late-joining actor gets the current weights at once, not at the next publication.
+    let late_registry = Registry::new();
+    let late = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            run_id: run.clone(),
+            actor_id: 1,
+            sim: SimConfig {
+                max_env_steps: 40,
+                ..SimConfig::default()
+            },
+            layout: EnvLayout::load("train").unwrap(),
+            seed: 2,
+            td3_noise_std: 0.1,
+            first_episode_id: 0,
+            max_episodes: Some(1),
+            latest_policy_timeout: Duration::from_secs(2),
+        },
+        ActorMetrics::register(&late_registry).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert!(late.joined_with_policy_version > 0, "{late:?}");
+    assert_eq!(late.episodes, 1);
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
 
     // Stop in order: actors (no partial episode is published), learner, replay.
@@ -190,7 +216,11 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     replay_tx.send(true).unwrap();
     let r = replay_task.await.unwrap().unwrap();
     // Every episode the actor published was stored, none twice, the rogue's none.
-    assert_eq!(r.episodes, a.episodes, "{r:?} vs {a:?}");
+    assert_eq!(
+        r.episodes,
+        a.episodes + 1,
+        "{r:?} vs {a:?} and one late episode"
+    );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();
     assert_eq!(restored.counters().episodes, r.episodes);

@@ -56,6 +56,7 @@ pub struct ActorMetrics {
     pub policy_version: IntGauge,
     pub policy_lag: IntGauge,
     pub episodes_dropped: IntCounter,
+    pub insert_waits: IntCounter,
     pub policies_rejected: IntCounterVec,
     recent: Mutex<VecDeque<bool>>,
 }
@@ -101,6 +102,10 @@ impl ActorMetrics {
                 "lalb_actor_episodes_dropped_total",
                 "Episodes cut short by shutdown and not published",
             )?,
+            insert_waits: IntCounter::new(
+                "lalb_actor_insert_waits_total",
+                "Times the replay server said to wait before an episode",
+            )?,
             policies_rejected: IntCounterVec::new(
                 Opts::new(
                     "lalb_actor_policies_rejected_total",
@@ -118,6 +123,7 @@ impl ActorMetrics {
         registry.register(Box::new(m.policy_version.clone()))?;
         registry.register(Box::new(m.policy_lag.clone()))?;
         registry.register(Box::new(m.episodes_dropped.clone()))?;
+        registry.register(Box::new(m.insert_waits.clone()))?;
         registry.register(Box::new(m.policies_rejected.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
@@ -149,6 +155,9 @@ pub struct ActorReport {
     pub reached: u64,
     pub dropped: u64,
     pub last_policy_version: u64,
+    /// The policy version held right after the start-up query for the current weights (0:
+    /// none yet, the actor starts with random actions).
+    pub joined_with_policy_version: u64,
 }
 
 /// The newest policy weights received, and their version.
@@ -193,6 +202,36 @@ fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &Actor
             }
         }
         Err(e) => reject(e.reason(), e.to_string()),
+    }
+}
+
+/// Asks the replay server whether to start an episode, waiting while it says the actors are
+/// ahead of the learner. Returns false if shutdown came first. Without an answer (no replay
+/// server yet) the episode goes ahead: the rate limiter is the replay server's to enforce.
+fn admitted(session: &Session, run: &str, shutdown: &Shutdown, metrics: &ActorMetrics) -> bool {
+    let mut told = false;
+    loop {
+        if shutdown.is_set() {
+            return false;
+        }
+        let Ok(replies) = session
+            .get(keys::admit(run))
+            .timeout(Duration::from_secs(1))
+            .wait()
+        else {
+            return true;
+        };
+        match replies.recv() {
+            Ok(reply) if reply.result().is_err() => {
+                metrics.insert_waits.inc();
+                if !told {
+                    tracing::debug!("waiting for the learner before the next episode");
+                    told = true;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            _ => return true,
+        }
     }
 }
 
@@ -241,23 +280,31 @@ pub async fn run(
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(|e| anyhow::anyhow!("declaring the episodes publisher: {e}"))?;
+    let joined_with_policy_version = newest.version.load(Ordering::Acquire);
     tracing::info!(
         actor = config.actor_id,
-        policy_version = newest.version.load(Ordering::Acquire),
+        policy_version = joined_with_policy_version,
         "actor started"
     );
 
+    let session_thread = session.clone();
     let thread = std::thread::Builder::new()
         .name(format!("actor-{}", config.actor_id))
         .spawn(move || -> Result<ActorReport> {
             let mut sim = Sim::new(config.sim.clone(), config.layout.clone())
                 .context("building the simulator")?;
             let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-            let mut report = ActorReport::default();
+            let mut report = ActorReport {
+                joined_with_policy_version,
+                ..ActorReport::default()
+            };
             let mut episode_id = config.first_episode_id;
             let goal = config.layout.target;
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
+                    break;
+                }
+                if !admitted(&session_thread, &config.run_id, &shutdown, &metrics) {
                     break;
                 }
                 // The newest weights, taken between episodes.

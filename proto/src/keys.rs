@@ -5,6 +5,7 @@
 //! |---|---|---|
 //! | `lalb/<run>/episodes/<actor>` | each actor publishes | one finished [`Episode`](crate::Episode) per message |
 //! | `lalb/<run>/sample` | the replay server's queryable | a [`SampleRequest`](crate::SampleRequest) → a [`Batch`](crate::Batch), or a [`SampleWait`](crate::SampleWait) error reply |
+//! | `lalb/<run>/admit` | the replay server's queryable | empty → start the next episode; a [`SampleWait`](crate::SampleWait) error reply → wait |
 //! | `lalb/<run>/policy` | the learner publishes | [`PolicyWeights`](crate::PolicyWeights), each with its policy version |
 //! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
 //! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
@@ -79,6 +80,13 @@ pub fn episodes_sender(key: &str) -> Option<&str> {
 /// The replay server's sample queryable.
 pub fn sample(run: &str) -> String {
     format!("lalb/{run}/sample")
+}
+
+/// The replay server's queryable that tells an actor whether to start its next episode now
+/// (an empty reply) or wait (a [`SampleWait`](crate::SampleWait) error reply): the insert side
+/// of the rate limiter.
+pub fn admit(run: &str) -> String {
+    format!("lalb/{run}/admit")
 }
 
 /// Where the learner publishes policy weights.

@@ -28,3 +28,9 @@ impl Shutdown {
         let _ = self.0.wait_for(|stop| *stop).await.map(|_| ());
     }
 }
+
+impl From<watch::Receiver<bool>> for Shutdown {
+    fn from(rx: watch::Receiver<bool>) -> Self {
+        Shutdown(rx)
+    }
+}

@@ -41,8 +41,12 @@ pub struct RateLimiterConfig {
     /// through the next episode while it is being collected, as Algorithm 1 does.
     pub sample_lead: f64,
     /// Env steps actors may store ahead of the learner (beyond what its samples so far account
-    /// for at the ratio) before an insert is told to wait. None, the default: actors never
-    /// wait, no env step is thrown away, and a slow learner simply trains at a lower ratio.
+    /// for at the ratio) before an actor is told to wait before its next episode. 1,000, the
+    /// default: two 500-step episodes, one in flight per actor of a 2-core machine. Actors
+    /// simulate 3,000+ env steps/s here against the learner's ~200 updates/s, so without the
+    /// limit they would take the learner's cores and train at a sixtieth of Algorithm 1's
+    /// one optimiser step per env step. Absent from a config file means the default; set a
+    /// very large value to let actors run free.
     pub max_env_steps_ahead: Option<u64>,
 }
 
@@ -52,7 +56,7 @@ impl Default for RateLimiterConfig {
             samples_per_env_step: 256.0,
             min_env_steps: 257,
             sample_lead: 128_000.0,
-            max_env_steps_ahead: None,
+            max_env_steps_ahead: Some(1000),
         }
     }
 }

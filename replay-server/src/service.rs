@@ -56,6 +56,7 @@ pub struct ReplayMetrics {
     pub sample_seconds: Histogram,
     pub samples: IntCounter,
     pub rate_limiter_waits: IntCounter,
+    pub insert_waits: IntCounter,
     pub rejected: IntCounterVec,
     pub snapshots: IntCounter,
 }
@@ -105,6 +106,10 @@ impl ReplayMetrics {
                 "lalb_replay_rate_limiter_waits_total",
                 "Sample queries answered with a wait",
             )?,
+            insert_waits: IntCounter::new(
+                "lalb_replay_insert_waits_total",
+                "Actors told to wait before an episode (they are ahead of the learner)",
+            )?,
             rejected: IntCounterVec::new(
                 Opts::new(
                     "lalb_replay_rejected_messages_total",
@@ -124,6 +129,7 @@ impl ReplayMetrics {
         registry.register(Box::new(m.sample_seconds.clone()))?;
         registry.register(Box::new(m.samples.clone()))?;
         registry.register(Box::new(m.rate_limiter_waits.clone()))?;
+        registry.register(Box::new(m.insert_waits.clone()))?;
         registry.register(Box::new(m.rejected.clone()))?;
         registry.register(Box::new(m.snapshots.clone()))?;
         for kind in TransitionKind::ALL {
@@ -321,6 +327,34 @@ pub async fn run(
         .complete(true)
         .await
         .map_err(|e| anyhow::anyhow!("declaring the sample queryable: {e}"))?;
+    // The insert side of the rate limiter: actors ask before each episode.
+    let _admit = {
+        let (buffer, metrics) = (buffer.clone(), metrics.clone());
+        session
+            .declare_queryable(keys::admit(&config.run_id))
+            .callback(move |query| {
+                let verdict = {
+                    let b = buffer.lock().unwrap();
+                    b.limiter()
+                        .check_insert()
+                        .map_err(|w| wait_reply(w, b.len() as u64))
+                };
+                let sent = match verdict {
+                    Ok(()) => query
+                        .reply(query.key_expr().clone(), Vec::<u8>::new())
+                        .wait(),
+                    Err(wait) => {
+                        metrics.insert_waits.inc();
+                        query.reply_err(encode(&wait)).wait()
+                    }
+                };
+                if let Err(e) = sent {
+                    tracing::debug!("admit reply not sent: {e}");
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring the admit queryable: {e}"))?
+    };
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&config.run_id, Role::Replay, "0"))

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Runs a replay server (as the Zenoh router), a learner and N actors as separate processes on
+# loopback for SECONDS, then stops them with SIGTERM and prints the learner's and the actors'
+# throughput from their /metrics endpoints.
+#   deploy/local-cluster.sh [SECONDS=60] [ACTORS=2] [CONFIG=configs/throughput.toml] [RUN_DIR]
+set -euo pipefail
+seconds=${1:-60}
+actors=${2:-2}
+config=${3:-configs/throughput.toml}
+run_dir=${4:-$(mktemp -d)}
+mkdir -p "$run_dir"
+lalb=${LALB:-target/release/lalb}
+router=tcp/127.0.0.1:${ZENOH_PORT:-17447}
+pids=()
+trap 'kill -TERM "${pids[@]}" 2>/dev/null || true' EXIT
+
+"$lalb" replay --config "$config" --mode router --listen "$router" \
+  --metrics 127.0.0.1:9462 --run-dir "$run_dir" 2>"$run_dir/replay.log" &
+pids+=($!)
+until curl -sf 127.0.0.1:9462/metrics >/dev/null; do sleep 0.2; done
+"$lalb" learner --config "$config" --mode client --connect "$router" \
+  --metrics 127.0.0.1:9463 --run-dir "$run_dir" 2>"$run_dir/learner.log" &
+pids+=($!)
+for i in $(seq 0 $((actors - 1))); do
+  "$lalb" actor --config "$config" --mode client --connect "$router" --id "$i" \
+    --metrics 127.0.0.1:$((9470 + i)) 2>"$run_dir/actor$i.log" &
+  pids+=($!)
+done
+
+metric() { curl -sf "127.0.0.1:$1/metrics" | awk -v n="$2" '$1 == n { print $2 }'; }
+sum_actors() {
+  local total=0
+  for i in $(seq 0 $((actors - 1))); do
+    total=$(echo "$total + $(metric $((9470 + i)) "$1")" | bc -l)
+  done
+  echo "$total"
+}
+# Measure after the warm-up: from the first optimiser step to the end.
+until [ "$(metric 9463 lalb_learner_updates_total)" != "0" ]; do sleep 0.5; done
+t0=$(date +%s.%N); u0=$(metric 9463 lalb_learner_updates_total); e0=$(sum_actors lalb_actor_env_steps_total)
+sleep "$seconds"
+t1=$(date +%s.%N); u1=$(metric 9463 lalb_learner_updates_total); e1=$(sum_actors lalb_actor_env_steps_total)
+busy=$(metric 9463 lalb_learner_busy_ratio)
+dt=$(echo "$t1 - $t0" | bc -l)
+printf '{"actors": %d, "seconds": %.1f, "env_steps_per_s": %.1f, "updates_per_s": %.1f, "learner_busy_ratio": %.3f}\n' \
+  "$actors" "$dt" "$(echo "($e1 - $e0) / $dt" | bc -l)" "$(echo "($u1 - $u0) / $dt" | bc -l)" "$busy"
+kill -TERM "${pids[@]}"
+status=0
+for p in "${pids[@]}"; do wait "$p" || status=$?; done
+pids=()
+exit "$status"
