@@ -3,12 +3,16 @@
 //! and 2 where it gives a value). Unknown keys are refused by name, so a key without its unit
 //! (`checkpoint_interval` for `checkpoint_interval_s`) is an error, not a silent default.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use lalb_actor::sim::SimConfig;
+use lalb_actor::service::ActorServiceConfig;
+use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
+use lalb_learner::service::LearnerServiceConfig;
 use lalb_replay::ReplayConfig;
+use lalb_replay::service::ReplayServiceConfig;
 use serde::{Deserialize, Serialize};
 
 /// `[train]`: the budget and the seed of the actors.
@@ -147,6 +151,64 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// The replay server's settings; snapshots at `snapshot_path` if given.
+    pub fn replay_service(
+        &self,
+        snapshot_path: Option<PathBuf>,
+        resume: bool,
+    ) -> ReplayServiceConfig {
+        ReplayServiceConfig {
+            run_id: self.service.run_id.clone(),
+            replay: self.replay,
+            reward: self.sim.reward,
+            snapshot_path,
+            snapshot_interval_s: self.service.snapshot_interval_s,
+            resume,
+        }
+    }
+
+    /// The learner's settings; checkpoints at `checkpoint_path` if given.
+    pub fn learner_service(
+        &self,
+        checkpoint_path: Option<PathBuf>,
+        resume: bool,
+        max_opt_steps: Option<u64>,
+    ) -> LearnerServiceConfig {
+        LearnerServiceConfig {
+            run_id: self.service.run_id.clone(),
+            learner: self.learner.clone(),
+            publish_interval_opt_steps: self.service.publish_interval_opt_steps,
+            sample_queries_in_flight: self.service.sample_queries_in_flight,
+            sample_timeout: Duration::from_secs_f64(self.service.sample_timeout_s),
+            checkpoint_path,
+            checkpoint_interval_s: self.service.checkpoint_interval_s,
+            resume,
+            max_opt_steps,
+        }
+    }
+
+    /// Actor `actor_id`'s settings, starting at `first_episode_id` with its own `seed`.
+    pub fn actor_service(
+        &self,
+        actor_id: u32,
+        layout: &EnvLayout,
+        seed: u64,
+        first_episode_id: u64,
+        max_episodes: Option<u64>,
+    ) -> ActorServiceConfig {
+        ActorServiceConfig {
+            run_id: self.service.run_id.clone(),
+            actor_id,
+            sim: self.sim.clone(),
+            layout: layout.clone(),
+            seed,
+            td3_noise_std: self.learner.td3.exploration_noise,
+            first_episode_id,
+            max_episodes,
+            latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
+        }
+    }
+
     /// Reads and checks a run config; `None` gives the defaults.
     pub fn load(path: Option<&Path>) -> Result<Self> {
         let Some(path) = path else {

@@ -3,14 +3,13 @@
 //! an unfinished episode, the learner checkpoints, the replay server snapshots.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::Result;
 use clap::Args;
-use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
+use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
-use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
-use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use lalb_learner::service::{self as learner, LearnerMetrics};
+use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
 
 use crate::config::RunConfig;
@@ -110,19 +109,10 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
         &args.common,
         |session, cfg, registry, shutdown| async move {
             let metrics = ActorMetrics::register(&registry)?;
-            let config = ActorServiceConfig {
-                run_id: cfg.service.run_id.clone(),
-                actor_id: args.id,
-                sim: cfg.sim.clone(),
-                layout,
-                // Each start of an actor process draws a fresh stream: it cannot know where an
-                // earlier process of the same id stopped.
-                seed: cfg.train.seed ^ (u64::from(args.id) << 32) ^ std::process::id() as u64,
-                td3_noise_std: cfg.learner.td3.exploration_noise,
-                first_episode_id: 0,
-                max_episodes: args.episodes,
-                latest_policy_timeout: Duration::from_secs_f64(cfg.service.latest_policy_timeout_s),
-            };
+            // Each start of an actor process draws a fresh stream: it cannot know where an
+            // earlier process of the same id stopped.
+            let seed = cfg.train.seed ^ (u64::from(args.id) << 32) ^ u64::from(std::process::id());
+            let config = cfg.actor_service(args.id, &layout, seed, 0, args.episodes);
             actor::run(session, config, metrics, shutdown).await
         },
     )
@@ -136,14 +126,8 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
             if let Some(dir) = &args.run_dir {
                 std::fs::create_dir_all(dir)?;
             }
-            let config = ReplayServiceConfig {
-                run_id: cfg.service.run_id.clone(),
-                replay: cfg.replay,
-                reward: cfg.sim.reward,
-                snapshot_path: args.run_dir.as_deref().map(RunDir::snapshot_path),
-                snapshot_interval_s: cfg.service.snapshot_interval_s,
-                resume: args.resume,
-            };
+            let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
+            let config = cfg.replay_service(snapshot, args.resume);
             replay::run(session, config, metrics, shutdown).await
         },
     )
@@ -157,17 +141,8 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             if let Some(dir) = &args.run_dir {
                 std::fs::create_dir_all(dir.join("checkpoints"))?;
             }
-            let config = LearnerServiceConfig {
-                run_id: cfg.service.run_id.clone(),
-                learner: cfg.learner.clone(),
-                publish_interval_opt_steps: cfg.service.publish_interval_opt_steps,
-                sample_queries_in_flight: cfg.service.sample_queries_in_flight,
-                sample_timeout: Duration::from_secs_f64(cfg.service.sample_timeout_s),
-                checkpoint_path: args.run_dir.as_deref().map(RunDir::checkpoint_path),
-                checkpoint_interval_s: cfg.service.checkpoint_interval_s,
-                resume: args.resume,
-                max_opt_steps: args.max_opt_steps,
-            };
+            let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
+            let config = cfg.learner_service(checkpoint, args.resume, args.max_opt_steps);
             learner::run(session, config, metrics, shutdown).await
         },
     )

@@ -10,11 +10,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
+use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
-use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
+use lalb_learner::service::{self as learner, LearnerMetrics};
 use lalb_proto::{Episode, Outcome, Shutdown, decode, keys};
-use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
 use serde::Serialize;
 
@@ -172,30 +172,13 @@ async fn embedded(
     let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
     let replay_task = tokio::spawn(replay::run(
         session.clone(),
-        ReplayServiceConfig {
-            run_id: run_id.clone(),
-            replay: cfg.replay,
-            reward: cfg.sim.reward,
-            snapshot_path: dir_of(RunDir::snapshot_path),
-            snapshot_interval_s: cfg.service.snapshot_interval_s,
-            resume,
-        },
+        cfg.replay_service(dir_of(RunDir::snapshot_path), resume),
         replay_metrics.clone(),
         replay_rx,
     ));
     let learner_task = tokio::spawn(learner::run(
         session.clone(),
-        LearnerServiceConfig {
-            run_id: run_id.clone(),
-            learner: cfg.learner.clone(),
-            publish_interval_opt_steps: cfg.service.publish_interval_opt_steps,
-            sample_queries_in_flight: cfg.service.sample_queries_in_flight,
-            sample_timeout: Duration::from_secs_f64(cfg.service.sample_timeout_s),
-            checkpoint_path: dir_of(RunDir::checkpoint_path),
-            checkpoint_interval_s: cfg.service.checkpoint_interval_s,
-            resume,
-            max_opt_steps: None,
-        },
+        cfg.learner_service(dir_of(RunDir::checkpoint_path), resume, None),
         learner_metrics.clone(),
         learner_rx,
     ));
@@ -209,17 +192,13 @@ async fn embedded(
         let first = done.per_actor.get(&i).copied().unwrap_or(0);
         actor_tasks.push(tokio::spawn(actor::run(
             session.clone(),
-            ActorServiceConfig {
-                run_id: run_id.clone(),
-                actor_id: i,
-                sim: cfg.sim.clone(),
-                layout: layout.clone(),
-                seed: actor_seed(cfg.train.seed, i, first),
-                td3_noise_std: cfg.learner.td3.exploration_noise,
-                first_episode_id: first,
-                max_episodes: Some(share),
-                latest_policy_timeout: Duration::from_secs_f64(cfg.service.latest_policy_timeout_s),
-            },
+            cfg.actor_service(
+                i,
+                &layout,
+                actor_seed(cfg.train.seed, i, first),
+                first,
+                Some(share),
+            ),
             actor_metrics.clone(),
             actors_rx.clone(),
         )));

@@ -2,6 +2,9 @@
 //! TCP; and a rogue publisher sending garbage and messages of another format version on the
 //! episodes key.
 
+mod common;
+use common::free_port;
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -13,14 +16,6 @@ use lalb_proto::{Shutdown, keys};
 use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
 use lalb_replay::{RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 async fn session(listen: &[String], connect: &[String]) -> zenoh::Session {
     let mut c = zenoh::Config::default();
