@@ -9,6 +9,7 @@ mod render;
 mod roles;
 mod run_dir;
 mod sim_cmd;
+mod targets;
 mod train;
 mod train_sync;
 
@@ -36,6 +37,8 @@ enum Command {
     /// Train a policy: every role in one process over one Zenoh session (`--sync`: the
     /// paper's Algorithm 1 on one thread).
     Train(train::TrainArgs),
+    /// Generate or check test target sets.
+    Targets(targets::TargetsArgs),
     /// Run an actor: simulate episodes with the newest policy and publish them.
     Actor(roles::ActorArgs),
     /// Run the replay server: store episodes with their relabels, serve minibatches.
@@ -50,6 +53,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim_cmd::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
+        Command::Targets(args) => targets::run(args),
         Command::Actor(args) => roles::run_actor(args),
         Command::Replay(args) => roles::run_replay(args),
         Command::Learner(args) => roles::run_learner(args),

@@ -190,7 +190,9 @@ async fn embedded(
         let share =
             remaining / n_actors as u64 + u64::from((i as u64) < remaining % n_actors as u64);
         let first = done.per_actor.get(&i).copied().unwrap_or(0);
-        actor_tasks.push(tokio::spawn(actor::run(
+        // An actor that fails stops the others, so the run ends instead of going on short.
+        let stop_all = actors_tx.clone();
+        let actor_run = actor::run(
             session.clone(),
             cfg.actor_service(
                 i,
@@ -201,7 +203,14 @@ async fn embedded(
             ),
             actor_metrics.clone(),
             actors_rx.clone(),
-        )));
+        );
+        actor_tasks.push(tokio::spawn(async move {
+            let result = actor_run.await;
+            if result.is_err() {
+                let _ = stop_all.send(true);
+            }
+            result
+        }));
     }
     eprintln!(
         "lalb train: {n_actors} actor thread(s), {remaining} episodes to run{}",
@@ -301,27 +310,58 @@ async fn embedded(
         })
     };
 
+    // Wait for the actors' budget, a signal, or the learner or the replay server stopping
+    // early (an error): then stop the rest in order.
+    let mut actors_joined = tokio::spawn(async move {
+        let mut results = Vec::new();
+        for t in actor_tasks {
+            results.push(t.await);
+        }
+        results
+    });
+    let (mut learner_task, mut replay_task) = (learner_task, replay_task);
+    let (mut learner_done, mut replay_done) = (None, None);
+    let joined = tokio::select! {
+        joined = &mut actors_joined => joined?,
+        l = &mut learner_task => {
+            learner_done = Some(l?);
+            let _ = actors_tx.send(true);
+            (&mut actors_joined).await?
+        }
+        r = &mut replay_task => {
+            replay_done = Some(r?);
+            let _ = actors_tx.send(true);
+            (&mut actors_joined).await?
+        }
+    };
     let mut actor_error = None;
     let mut reports = Vec::new();
-    for t in actor_tasks {
-        match t.await? {
+    for result in joined {
+        match result? {
             Ok(r) => reports.push(r),
             Err(e) => {
-                let _ = actors_tx.send(true);
                 actor_error.get_or_insert(e);
             }
         }
     }
     let stopped_by = if signal_rx.is_set() {
         "signal"
+    } else if learner_done.is_some() || replay_done.is_some() || actor_error.is_some() {
+        "error"
     } else {
         "budget"
     };
     forward.abort();
     let _ = learner_tx.send(true);
-    let learner_report = learner_task.await?;
+    let learner_report = match learner_done {
+        Some(r) => r,
+        None => learner_task.await?,
+    };
     let _ = replay_tx.send(true);
-    let replay_report = replay_task.await?;
+    let replay_report = match replay_done {
+        Some(r) => r,
+        None => replay_task.await?,
+    };
     progress.abort();
     drop(_recorder_subscriber);
     session

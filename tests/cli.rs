@@ -299,3 +299,58 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
     assert!(stderr(&o).contains("batch_sise"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn targets_are_generated_usable_and_bad_lines_are_named() {
+    let dir = std::env::temp_dir().join(format!("lalb-cli-targets-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, env) in [("train.csv", "train"), ("planks.json", "planks")] {
+        let file = dir.join(name);
+        let f = file.to_str().unwrap();
+        let o = lalb(&[
+            "targets", "generate", "--env", env, "--count", "200", "--seed", "4", "-o", f,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = lalb(&["targets", "check", f, "--env", env]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("200 targets"));
+    }
+    let csv = std::fs::read_to_string(dir.join("train.csv")).unwrap();
+    assert!(csv.starts_with("x,y\n"));
+    assert_eq!(csv.lines().count(), 201);
+
+    // Each bad line: its number and reason. Line 3 is outside the arena, 4 is not a number,
+    // 5 misses a column; line 6 is checked against the obstacles too.
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "x,y\n0.5,-0.5\n40,1\nabc,1\n1.0\n-1.0,2.0\n").unwrap();
+    let o = lalb(&["targets", "check", bad.to_str().unwrap(), "--env", "train"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    for (line, reason) in [
+        ("line 3", "outside the arena"),
+        ("line 4", "\"abc\" is not a number"),
+        ("line 5", "missing column y"),
+    ] {
+        assert!(
+            err.lines().any(|l| l.contains(line) && l.contains(reason)),
+            "{line}: {reason}\n{err}"
+        );
+    }
+    assert!(!err.contains("line 2:"), "{err}");
+    let empty = dir.join("empty.csv");
+    std::fs::write(&empty, "x,y\n").unwrap();
+    let o = lalb(&[
+        "targets",
+        "check",
+        empty.to_str().unwrap(),
+        "--env",
+        "train",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no targets"), "{}", stderr(&o));
+    let o = lalb(&["targets", "check", "/nonexistent/t.csv", "--env", "train"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("/nonexistent/t.csv"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

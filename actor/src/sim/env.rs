@@ -506,6 +506,27 @@ pub struct TargetSampler {
     footprints: Vec<Footprint>,
 }
 
+/// Why a point is not a usable target.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TargetProblem {
+    #[error("not a finite number")]
+    NotFinite,
+    #[error("outside the arena (x in [{}, {}], y in [{}, {}])", x[0], x[1], y[0], y[1])]
+    OutsideArena { x: [f32; 2], y: [f32; 2] },
+    #[error("{distance_m:.3} m from the arena's edge, nearer than its {margin_m} m margin")]
+    NearEdge { distance_m: f32, margin_m: f32 },
+    #[error("inside obstacle {obstacle}")]
+    InsideObstacle { obstacle: usize },
+    #[error(
+        "{distance_m:.3} m from obstacle {obstacle}, nearer than the {clearance_m} m clearance"
+    )]
+    NearObstacle {
+        obstacle: usize,
+        distance_m: f32,
+        clearance_m: f32,
+    },
+}
+
 /// Rejection sampling gave up: the layout leaves (almost) no room for targets.
 #[derive(Debug, thiserror::Error)]
 #[error("environment {env}: no obstacle-free target found in {tries} tries")]
@@ -525,12 +546,42 @@ impl TargetSampler {
     /// Whether (x, y) is a usable target: inside the arena by the edge margin and at least the
     /// clearance away from every threatening obstacle.
     pub fn usable(&self, x: f32, y: f32) -> bool {
+        self.check(x, y).is_ok()
+    }
+
+    /// Why (x, y) is not a usable target, if it is not.
+    pub fn check(&self, x: f32, y: f32) -> Result<(), TargetProblem> {
         let l = &self.layout;
-        l.arena.margin(x, y) >= l.edge_margin_m
-            && self
-                .footprints
-                .iter()
-                .all(|f| f.distance(x, y) >= l.obstacle_clearance_m)
+        if !(x.is_finite() && y.is_finite()) {
+            return Err(TargetProblem::NotFinite);
+        }
+        let margin = l.arena.margin(x, y);
+        if margin < 0.0 {
+            return Err(TargetProblem::OutsideArena {
+                x: l.arena.x,
+                y: l.arena.y,
+            });
+        }
+        if margin < l.edge_margin_m {
+            return Err(TargetProblem::NearEdge {
+                distance_m: margin,
+                margin_m: l.edge_margin_m,
+            });
+        }
+        for (obstacle, f) in self.footprints.iter().enumerate() {
+            let d = f.distance(x, y);
+            if d == 0.0 {
+                return Err(TargetProblem::InsideObstacle { obstacle });
+            }
+            if d < l.obstacle_clearance_m {
+                return Err(TargetProblem::NearObstacle {
+                    obstacle,
+                    distance_m: d,
+                    clearance_m: l.obstacle_clearance_m,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// One target, uniform over the usable area.
