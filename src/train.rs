@@ -285,7 +285,8 @@ async fn embedded(
         );
         let every = Duration::from_secs_f64(cfg.service.progress_interval_s);
         tokio::spawn(async move {
-            let (mut last_t, mut last_steps, mut last_updates) = (Instant::now(), 0u64, 0u64);
+            let (mut last_t, mut last_steps, mut last_updates) =
+                (Instant::now(), am.env_steps.get(), lm.updates.get());
             loop {
                 tokio::time::sleep(every).await;
                 let (steps, updates) = (am.env_steps.get(), lm.updates.get());

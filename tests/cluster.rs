@@ -340,5 +340,13 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         resumed["opt_steps"].as_u64() >= report["opt_steps"].as_u64(),
         "{resumed} after {report}"
     );
+    // The CSV's optimiser steps go on from the checkpoint's, never back to zero.
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let opt_steps: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(7).unwrap().parse().unwrap())
+        .collect();
+    assert!(opt_steps.windows(2).all(|w| w[0] <= w[1]), "{csv}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -74,7 +74,10 @@ impl LearnerMetrics {
             Histogram::with_opts(HistogramOpts::new(name, help).buckets(buckets))
         };
         let m = Self {
-            updates: IntCounter::new("lalb_learner_updates_total", "Optimiser steps taken")?,
+            updates: IntCounter::new(
+                "lalb_learner_updates_total",
+                "Optimiser steps of the run (a resumed learner starts at its checkpoint's)",
+            )?,
             critic_loss: Gauge::new("lalb_learner_critic_loss", "Twin critics' loss, last step")?,
             actor_loss: Gauge::new("lalb_learner_actor_loss", "Actor's loss, last actor step")?,
             alpha: Gauge::new("lalb_learner_alpha", "SAC's temperature")?,
@@ -217,6 +220,8 @@ pub async fn run(
         }
         _ => Learner::new(config.learner.clone())?,
     };
+    // The counter is the run's optimiser steps: a resumed learner starts at its checkpoint's.
+    metrics.updates.inc_by(learner.opt_steps());
     let run_id = config.run_id.clone();
     let latest: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::default();
     let _latest_queryable = {
