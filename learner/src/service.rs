@@ -63,8 +63,8 @@ pub struct LearnerMetrics {
     pub sample_waits: IntCounter,
     pub batches_rejected: IntCounterVec,
     pub checkpoints: IntCounter,
-    /// Seconds spent inside updates since the first minibatch, and since then in all; the busy
-    /// ratio is their quotient. Kept as f64 bits for lock-free reads by a progress display.
+    /// Seconds spent inside updates, and when the first minibatch arrived: the busy ratio is
+    /// the first over the wall time since the second.
     busy: Mutex<(f64, Option<Instant>)>,
 }
 
@@ -171,7 +171,6 @@ impl LearnerMetrics {
 pub struct LearnerReport {
     pub opt_steps: u64,
     pub updates_this_run: u64,
-    pub policy_version: u64,
     pub busy_seconds: f64,
     pub wall_seconds: f64,
     pub checkpoint: Option<PathBuf>,
@@ -375,7 +374,6 @@ pub async fn run(
             Ok(LearnerReport {
                 opt_steps: learner.opt_steps(),
                 updates_this_run,
-                policy_version: learner.opt_steps(),
                 busy_seconds,
                 wall_seconds,
                 checkpoint: config.checkpoint_path.clone(),
