@@ -4,6 +4,7 @@ mod bench;
 mod bench_learner;
 mod bench_replay;
 mod config;
+mod eval;
 mod net;
 mod render;
 mod roles;
@@ -37,6 +38,8 @@ enum Command {
     /// Train a policy: every role in one process over one Zenoh session (`--sync`: the
     /// paper's Algorithm 1 on one thread).
     Train(train::TrainArgs),
+    /// Evaluate a checkpoint's greedy policy on a target set (the paper's Table 4 row).
+    Eval(eval::EvalArgs),
     /// Generate or check test target sets.
     Targets(targets::TargetsArgs),
     /// Run an actor: simulate episodes with the newest policy and publish them.
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim_cmd::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Targets(args) => targets::run(args),
         Command::Actor(args) => roles::run_actor(args),
         Command::Replay(args) => roles::run_replay(args),

@@ -354,3 +354,99 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     assert!(stderr(&o).contains("/nonexistent/t.csv"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
+    let dir = std::env::temp_dir().join(format!("lalb-cli-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        "[sim]\nmax_env_steps = 30\n[replay]\nwarmup_episodes = 1\n\
+         [learner]\nhidden = [16, 16]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let o = lalb(&[
+        "train",
+        "--sync",
+        "--config",
+        config.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let targets = dir.join("t.csv");
+    let o = lalb(&[
+        "targets",
+        "generate",
+        "--env",
+        "train",
+        "--count",
+        "6",
+        "-o",
+        targets.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.join("eval");
+    let v = lalb_json(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--targets",
+        targets.to_str().unwrap(),
+        "--env",
+        "train",
+        "--max-steps",
+        "20",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(v["targets"], 6, "{v}");
+    let rate = v["success_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&rate), "{v}");
+    assert!(
+        v.get("avg_steps").is_some() && v.get("max_steps").is_some(),
+        "{v}"
+    );
+    let csv = std::fs::read_to_string(out.join("eval.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 7, "{csv}");
+    let reached = csv.lines().filter(|l| l.contains(",reached,")).count();
+    assert_eq!(reached as f64 / 6.0, rate, "{csv}");
+    for l in csv.lines().skip(1) {
+        let steps: u32 = l.split(',').nth(4).unwrap().parse().unwrap();
+        assert!((1..=20).contains(&steps), "{l}");
+    }
+    assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
+
+    // A missing checkpoint and a bad target set are named; nothing is reported as run.
+    let o = lalb(&[
+        "eval",
+        "--checkpoint",
+        "/nonexistent/run",
+        "--targets",
+        targets.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("/nonexistent/run"), "{}", stderr(&o));
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "x,y\n99,99\n").unwrap();
+    let o = lalb(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--targets",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("line 2") && stderr(&o).contains("nothing was run"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
