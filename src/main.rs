@@ -6,6 +6,7 @@ mod bench_replay;
 mod config;
 mod eval;
 mod net;
+mod plot;
 mod render;
 mod roles;
 mod run_dir;
@@ -40,6 +41,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a checkpoint's greedy policy on a target set (the paper's Table 4 row).
     Eval(eval::EvalArgs),
+    /// Draw learning curves.
+    Plot(plot::PlotArgs),
     /// Generate or check test target sets.
     Targets(targets::TargetsArgs),
     /// Run an actor: simulate episodes with the newest policy and publish them.
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Plot(args) => plot::run(args),
         Command::Targets(args) => targets::run(args),
         Command::Actor(args) => roles::run_actor(args),
         Command::Replay(args) => roles::run_replay(args),

@@ -14,9 +14,9 @@ const SCALE: f32 = 100.0;
 const MARGIN_PX: f32 = 20.0;
 
 #[derive(Clone, Copy)]
-struct Rgb(u8, u8, u8);
+pub(crate) struct Rgb(pub u8, pub u8, pub u8);
 
-enum Shape {
+pub(crate) enum Shape {
     Polygon {
         points: Vec<[f32; 2]>,
         fill: Rgb,
@@ -32,6 +32,16 @@ enum Shape {
         radius_m: f32,
         fill: Option<Rgb>,
         stroke: Option<Rgb>,
+    },
+    /// A label `size_px` high, its left end (or centre, `centred`) at `at`. SVG draws any text;
+    /// PNG draws only labels made of digits, '-', '.', '%' and spaces (a seven-segment stroke
+    /// font), so numbers on axes, not words.
+    Text {
+        at: [f32; 2],
+        text: String,
+        size_px: f32,
+        centred: bool,
+        colour: Rgb,
     },
 }
 
@@ -130,12 +140,25 @@ pub fn top_view(
     let frame = Frame {
         x0: a.x[0],
         y1: a.y[1],
+        scale: SCALE,
+        margin: MARGIN_PX,
     };
     let width = ((a.x[1] - a.x[0]) * SCALE + 2.0 * MARGIN_PX).ceil() as u32;
     let height = ((a.y[1] - a.y[0]) * SCALE + 2.0 * MARGIN_PX).ceil() as u32;
+    write_picture(&shapes, &frame, width, height, out)
+}
+
+/// Writes shapes as an .svg or .png file, by the file's extension.
+pub(crate) fn write_picture(
+    shapes: &[Shape],
+    frame: &Frame,
+    width: u32,
+    height: u32,
+    out: &Path,
+) -> Result<()> {
     match out.extension().and_then(|e| e.to_str()) {
-        Some("svg") => std::fs::write(out, svg(&shapes, &frame, width, height))?,
-        Some("png") => png(&shapes, &frame, width, height, out)?,
+        Some("svg") => std::fs::write(out, svg(shapes, frame, width, height))?,
+        Some("png") => png(shapes, frame, width, height, out)?,
         _ => bail!(
             "cannot render to {}: the file name must end in .svg or .png",
             out.display()
@@ -144,17 +167,20 @@ pub fn top_view(
     Ok(())
 }
 
-/// World metres (z up) to picture pixels (y down).
-struct Frame {
-    x0: f32,
-    y1: f32,
+/// World units (y up) to picture pixels (y down): `scale` pixels per unit, `margin` pixels
+/// around. Widths and radii are in world units too.
+pub(crate) struct Frame {
+    pub x0: f32,
+    pub y1: f32,
+    pub scale: f32,
+    pub margin: f32,
 }
 
 impl Frame {
     fn px(&self, p: [f32; 2]) -> (f32, f32) {
         (
-            MARGIN_PX + (p[0] - self.x0) * SCALE,
-            MARGIN_PX + (self.y1 - p[1]) * SCALE,
+            self.margin + (p[0] - self.x0) * self.scale,
+            self.margin + (self.y1 - p[1]) * self.scale,
         )
     }
 }
@@ -198,7 +224,7 @@ fn svg(shapes: &[Shape], f: &Frame, width: u32, height: u32) -> String {
                     "<polyline points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{:.1}\" stroke-linejoin=\"round\"/>\n",
                     pts(points),
                     hex(*stroke),
-                    width_m * SCALE
+                    width_m * f.scale
                 );
             }
             Shape::Circle {
@@ -210,14 +236,63 @@ fn svg(shapes: &[Shape], f: &Frame, width: u32, height: u32) -> String {
                 let (x, y) = f.px(*centre);
                 s += &format!(
                     "<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"{:.1}\" fill=\"{}\" stroke=\"{}\" stroke-width=\"2\"/>\n",
-                    radius_m * SCALE,
+                    radius_m * f.scale,
                     fill.map_or("none".into(), hex),
                     stroke.map_or("none".into(), hex)
+                );
+            }
+            Shape::Text {
+                at,
+                text,
+                size_px,
+                centred,
+                colour,
+            } => {
+                let (x, y) = f.px(*at);
+                let anchor = if *centred { "middle" } else { "start" };
+                let escaped = text
+                    .replace('&', "&amp;")
+                    .replace('<', "&lt;")
+                    .replace('>', "&gt;");
+                s += &format!(
+                    "<text x=\"{x:.1}\" y=\"{y:.1}\" font-family=\"sans-serif\" font-size=\"{size_px:.0}\" text-anchor=\"{anchor}\" fill=\"{}\">{escaped}</text>\n",
+                    hex(*colour)
                 );
             }
         }
     }
     s + "</svg>\n"
+}
+
+/// Strokes of a seven-segment glyph in a 1 × 2 box (y down from the top), or none.
+fn segments(c: char) -> &'static [[f32; 4]] {
+    const A: [f32; 4] = [0.0, 0.0, 1.0, 0.0];
+    const B: [f32; 4] = [1.0, 0.0, 1.0, 1.0];
+    const C: [f32; 4] = [1.0, 1.0, 1.0, 2.0];
+    const D: [f32; 4] = [0.0, 2.0, 1.0, 2.0];
+    const E: [f32; 4] = [0.0, 1.0, 0.0, 2.0];
+    const F: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
+    const G: [f32; 4] = [0.0, 1.0, 1.0, 1.0];
+    match c {
+        '0' => &[A, B, C, D, E, F],
+        '1' => &[B, C],
+        '2' => &[A, B, G, E, D],
+        '3' => &[A, B, G, C, D],
+        '4' => &[F, G, B, C],
+        '5' => &[A, F, G, C, D],
+        '6' => &[A, F, G, E, C, D],
+        '7' => &[A, B, C],
+        '8' => &[A, B, C, D, E, F, G],
+        '9' => &[A, B, C, D, F, G],
+        '-' => &[G],
+        '.' => &[[0.4, 2.0, 0.6, 2.0]],
+        '%' => &[
+            [0.0, 2.0, 1.0, 0.0],
+            [0.0, 0.2, 0.2, 0.2],
+            [0.8, 1.8, 1.0, 1.8],
+        ],
+        _ => &[],
+    }
 }
 
 fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Result<()> {
@@ -277,7 +352,7 @@ fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Resu
             } => {
                 if let Some(path) = path_of(points, false) {
                     let st = Stroke {
-                        width: width_m * SCALE,
+                        width: width_m * f.scale,
                         line_join: tiny_skia::LineJoin::Round,
                         ..Stroke::default()
                     };
@@ -291,7 +366,7 @@ fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Resu
                 stroke,
             } => {
                 let (x, y) = f.px(*centre);
-                if let Some(path) = PathBuilder::from_circle(x, y, radius_m * SCALE) {
+                if let Some(path) = PathBuilder::from_circle(x, y, radius_m * f.scale) {
                     if let Some(c) = fill {
                         pixmap.fill_path(
                             &path,
@@ -304,6 +379,46 @@ fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Resu
                     if let Some(c) = stroke {
                         pixmap.stroke_path(&path, &paint(*c), &thin, Transform::identity(), None);
                     }
+                }
+            }
+            Shape::Text {
+                at,
+                text,
+                size_px,
+                centred,
+                colour,
+            } => {
+                // Only labels the stroke font can draw whole (numbers); words are SVG's.
+                if text.chars().any(|c| c != ' ' && segments(c).is_empty()) {
+                    continue;
+                }
+                // Glyphs half as wide as high, a quarter-height gap, baseline at `at`.
+                let (h, w) = (size_px * 0.7, size_px * 0.35);
+                let advance = w * 1.5;
+                let (mut x, y) = f.px(*at);
+                if *centred {
+                    x -= advance * text.chars().count() as f32 / 2.0;
+                }
+                let st = Stroke {
+                    width: (size_px / 10.0).max(1.0),
+                    ..Stroke::default()
+                };
+                for ch in text.chars() {
+                    let mut pb = PathBuilder::new();
+                    for seg in segments(ch) {
+                        pb.move_to(x + seg[0] * w, y - h + seg[1] * h / 2.0);
+                        pb.line_to(x + seg[2] * w, y - h + seg[3] * h / 2.0);
+                    }
+                    if let Some(path) = pb.finish() {
+                        pixmap.stroke_path(
+                            &path,
+                            &paint(*colour),
+                            &st,
+                            Transform::identity(),
+                            None,
+                        );
+                    }
+                    x += advance;
                 }
             }
         }

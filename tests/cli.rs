@@ -450,3 +450,58 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
+    let dir = std::env::temp_dir().join(format!("lalb-cli-plot-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let header = "episode,actor,env_steps,return,length,outcome,policy_version,opt_steps,replay_transitions,wall_s\n";
+    for (name, slope) in [("a.csv", 1.0), ("b.csv", -2.0)] {
+        let mut csv = header.to_string();
+        for e in 0..150 {
+            csv += &format!(
+                "{e},0,{},{},500,truncated,0,0,0,0.0\n",
+                500 * (e + 1),
+                slope * e as f64
+            );
+        }
+        std::fs::write(dir.join(name), csv).unwrap();
+    }
+    let (a, b) = (dir.join("a.csv"), dir.join("b.csv"));
+    for out in ["curve.svg", "curve.png"] {
+        let out = dir.join(out);
+        let o = lalb(&[
+            "plot",
+            "curve",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(std::fs::metadata(&out).unwrap().len() > 1000);
+    }
+    let svg = std::fs::read_to_string(dir.join("curve.svg")).unwrap();
+    assert!(svg.contains(">a.csv<") && svg.contains(">b.csv<"), "legend");
+    assert_eq!(
+        svg.matches("stroke-width=\"2.0\"").count(),
+        2,
+        "one curve per run"
+    );
+    std::fs::write(&b, format!("{header}0,0,500,abc,500,truncated,0,0,0,0.0\n")).unwrap();
+    let o = lalb(&[
+        "plot",
+        "curve",
+        b.to_str().unwrap(),
+        "-o",
+        dir.join("x.png").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("line 2") && stderr(&o).contains("abc"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

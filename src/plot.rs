@@ -1,0 +1,260 @@
+//! `lalb plot curve`: the learning curve of one or more runs, the mean return of each episode
+//! and the 100 before it (the paper's Figure 8), as SVG or PNG.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+
+use crate::render::{Frame, Rgb, Shape, write_picture};
+use crate::run_dir::RunDir;
+
+#[derive(Args)]
+pub struct PlotArgs {
+    #[command(subcommand)]
+    command: PlotCommand,
+}
+
+#[derive(Subcommand)]
+enum PlotCommand {
+    /// Mean return of each episode and the 100 before it, one line per run.
+    Curve {
+        /// Run directories (their metrics.csv) or metrics CSV files.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Output picture, .svg or .png.
+        #[arg(short = 'o', long = "out")]
+        out: PathBuf,
+        /// Episodes averaged: each point is the mean of its episode and this many before it.
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+    },
+}
+
+/// The episode returns of a run's metrics CSV, in episode order.
+pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
+    let path = if run.is_dir() {
+        RunDir::csv_path(run)
+    } else {
+        run.to_owned()
+    };
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("reading the metrics CSV {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let Some(col) = header.iter().position(|h| *h == "return") else {
+        bail!("{}: no \"return\" column in its header", path.display());
+    };
+    let mut returns = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let Some(field) = line.split(',').nth(col) else {
+            bail!(
+                "{} line {}: missing the return column",
+                path.display(),
+                i + 2
+            );
+        };
+        returns.push(field.parse::<f64>().with_context(|| {
+            format!(
+                "{} line {}: return {field:?} is not a number",
+                path.display(),
+                i + 2
+            )
+        })?);
+    }
+    if returns.is_empty() {
+        bail!("{}: no episodes yet", path.display());
+    }
+    Ok(returns)
+}
+
+/// The mean of each value and the `window` before it.
+pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
+    let mut sum = 0.0;
+    (0..values.len())
+        .map(|i| {
+            sum += values[i];
+            if i > window {
+                sum -= values[i - window - 1];
+            }
+            sum / (i.min(window) + 1) as f64
+        })
+        .collect()
+}
+
+/// About five round tick values covering [lo, hi].
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let span = (hi - lo).max(1e-9);
+    let raw = span / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let mut t = (lo / step).ceil() * step;
+    let mut out = Vec::new();
+    while t <= hi + 1e-9 * span {
+        out.push(t);
+        t += step;
+    }
+    out
+}
+
+const COLOURS: [Rgb; 6] = [
+    Rgb(20, 110, 200),
+    Rgb(220, 120, 0),
+    Rgb(40, 150, 60),
+    Rgb(200, 30, 40),
+    Rgb(120, 70, 170),
+    Rgb(90, 90, 90),
+];
+
+pub fn run(args: PlotArgs) -> Result<()> {
+    let PlotCommand::Curve { runs, out, window } = args.command;
+    let curves: Vec<(String, Vec<f64>)> = runs
+        .iter()
+        .map(|r| {
+            let name = r.file_name().map_or_else(
+                || r.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            Ok((name, trailing_mean(&read_returns(r)?, window)))
+        })
+        .collect::<Result<_>>()?;
+    let (width, height) = (900u32, 520u32);
+    let (left, right, bottom, top) = (90.0f32, 20.0f32, 60.0f32, 30.0f32);
+    let episodes = curves
+        .iter()
+        .map(|(_, c)| c.len())
+        .max()
+        .unwrap_or(1)
+        .max(2);
+    let lo = curves
+        .iter()
+        .flat_map(|(_, c)| c)
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let hi = curves
+        .iter()
+        .flat_map(|(_, c)| c)
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if hi - lo < 1.0 {
+        (lo - 1.0, hi + 1.0)
+    } else {
+        (lo, hi)
+    };
+    let plot_w = width as f32 - left - right;
+    let plot_h = height as f32 - top - bottom;
+    // World = pixels from the bottom-left corner of the picture, y up.
+    let x_of = |e: f64| left + (e / (episodes - 1) as f64) as f32 * plot_w;
+    let y_of = |v: f64| bottom + ((v - lo) / (hi - lo)) as f32 * plot_h;
+    let ink = Rgb(40, 40, 40);
+    let grid = Rgb(225, 225, 225);
+    let mut shapes = Vec::new();
+    let label = |at: [f32; 2], text: String, centred: bool| Shape::Text {
+        at,
+        text,
+        size_px: 14.0,
+        centred,
+        colour: ink,
+    };
+    for t in ticks(lo, hi) {
+        let y = y_of(t);
+        shapes.push(Shape::Polyline {
+            points: vec![[left, y], [left + plot_w, y]],
+            stroke: grid,
+            width_m: 1.0,
+        });
+        shapes.push(label([8.0, y - 5.0], format!("{t:.0}"), false));
+    }
+    for t in ticks(0.0, (episodes - 1) as f64) {
+        let x = x_of(t);
+        shapes.push(Shape::Polyline {
+            points: vec![[x, bottom], [x, bottom + plot_h]],
+            stroke: grid,
+            width_m: 1.0,
+        });
+        shapes.push(label([x, bottom - 22.0], format!("{t:.0}"), true));
+    }
+    shapes.push(Shape::Polyline {
+        points: vec![
+            [left, bottom + plot_h],
+            [left, bottom],
+            [left + plot_w, bottom],
+        ],
+        stroke: ink,
+        width_m: 1.5,
+    });
+    shapes.push(label([left + plot_w / 2.0, 12.0], "episode".into(), true));
+    shapes.push(label(
+        [left, bottom + plot_h + 10.0],
+        format!("mean return of each episode and the {window} before it"),
+        false,
+    ));
+    for (i, (name, curve)) in curves.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        shapes.push(Shape::Polyline {
+            points: curve
+                .iter()
+                .enumerate()
+                .map(|(e, v)| [x_of(e as f64), y_of(*v)])
+                .collect(),
+            stroke: colour,
+            width_m: 2.0,
+        });
+        let y = bottom + plot_h - 20.0 * (i as f32 + 1.0);
+        shapes.push(Shape::Polyline {
+            points: vec![
+                [left + plot_w - 220.0, y + 5.0],
+                [left + plot_w - 190.0, y + 5.0],
+            ],
+            stroke: colour,
+            width_m: 3.0,
+        });
+        shapes.push(Shape::Text {
+            at: [left + plot_w - 182.0, y],
+            text: name.clone(),
+            size_px: 14.0,
+            centred: false,
+            colour,
+        });
+    }
+    let frame = Frame {
+        x0: 0.0,
+        y1: height as f32,
+        scale: 1.0,
+        margin: 0.0,
+    };
+    write_picture(&shapes, &frame, width, height, &out)?;
+    eprintln!(
+        "{} run(s), up to {episodes} episodes, written to {}",
+        curves.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trailing_mean_is_the_episode_and_the_window_before_it() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(trailing_mean(&v, 2), vec![1.0, 1.5, 2.0, 3.0, 4.0]);
+        assert_eq!(trailing_mean(&v, 100), vec![1.0, 1.5, 2.0, 2.5, 3.0]);
+        assert_eq!(trailing_mean(&v, 0), v.to_vec());
+    }
+
+    #[test]
+    fn ticks_are_round_and_cover_the_range() {
+        assert_eq!(ticks(0.0, 100.0), vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0]);
+        let t = ticks(-6853.0, -55.0);
+        assert!(
+            t.len() >= 3 && t.iter().all(|v| (-6853.0..=-55.0).contains(v)),
+            "{t:?}"
+        );
+    }
+}
