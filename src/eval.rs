@@ -72,7 +72,7 @@ pub struct EvalReport {
 }
 
 /// Loads the policy and the simulator settings a checkpoint was trained with.
-fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
+pub(crate) fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
     let (ckpt, sim) = if checkpoint.is_dir() {
         let cfg_path = RunDir::config_path(checkpoint);
         let sim = if cfg_path.exists() {
@@ -98,17 +98,30 @@ fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
     Ok((learner, sim, ckpt))
 }
 
-/// Runs one target greedily until it is reached, the robot leaves the arena, or the limit.
-fn run_target(sim: &mut Sim, policy: &mut Policy, goal: Goal, seed: u64) -> Result<TargetResult> {
+/// Runs one target greedily until it is reached, the robot leaves the arena, or the limit;
+/// appends the body centre after reset and after every env step to `path` if given.
+pub(crate) fn run_target(
+    sim: &mut Sim,
+    policy: &mut Policy,
+    goal: Goal,
+    seed: u64,
+    mut path: Option<&mut Vec<[f32; 3]>>,
+) -> Result<TargetResult> {
     let mut obs = sim.reset(goal, seed)?;
     let mut episode_return = 0.0;
     let mut steps = 0;
+    if let Some(p) = path.as_mut() {
+        p.push(sim.body_position());
+    }
     let outcome = loop {
         let action = policy.greedy(&obs);
         let s = sim.step(&action)?;
         steps += 1;
         episode_return += f64::from(s.reward);
         obs = s.obs;
+        if let Some(p) = path.as_mut() {
+            p.push(sim.body_position());
+        }
         if s.reached {
             break Outcome::Reached;
         }
@@ -176,6 +189,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                             &mut policy,
                             goal,
                             args.seed.wrapping_add(i as u64),
+                            None,
                         )?;
                         results.lock().unwrap()[i] = Some(r);
                         let d = done.fetch_add(1, Ordering::Relaxed) + 1;

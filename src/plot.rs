@@ -29,6 +29,26 @@ enum PlotCommand {
         #[arg(long, default_value_t = 100)]
         window: usize,
     },
+    /// One greedy evaluation episode's path over the arena (the paper's Figures 3, 4, 6, 7).
+    Episode {
+        /// A run directory or a checkpoint file.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Environment: a built-in layout or a layout file.
+        #[arg(long, default_value = "train")]
+        env: String,
+        /// The target X,Y; default: the layout's training target.
+        #[arg(long, value_parser = crate::sim_cmd::parse_goal, allow_hyphen_values = true)]
+        target: Option<[f32; 2]>,
+        /// Reset seed (the start heading).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 500)]
+        max_steps: u32,
+        /// Output picture, .svg or .png.
+        #[arg(short = 'o', long = "out")]
+        out: PathBuf,
+    },
 }
 
 /// The episode returns of a run's metrics CSV, in episode order.
@@ -111,7 +131,60 @@ const COLOURS: [Rgb; 6] = [
 ];
 
 pub fn run(args: PlotArgs) -> Result<()> {
-    let PlotCommand::Curve { runs, out, window } = args.command;
+    match args.command {
+        PlotCommand::Curve { runs, out, window } => curve(&runs, &out, window),
+        PlotCommand::Episode {
+            checkpoint,
+            env,
+            target,
+            seed,
+            max_steps,
+            out,
+        } => episode(&checkpoint, &env, target, seed, max_steps, &out),
+    }
+}
+
+fn episode(
+    checkpoint: &Path,
+    env: &str,
+    target: Option<[f32; 2]>,
+    seed: u64,
+    max_steps: u32,
+    out: &Path,
+) -> Result<()> {
+    use lalb_actor::sim::{EnvLayout, Sim, TargetSampler};
+    let layout = EnvLayout::load(env)?;
+    let goal = target.unwrap_or(layout.target);
+    if let Err(p) = TargetSampler::new(&layout).check(goal[0], goal[1]) {
+        bail!("--target {},{}: {p}", goal[0], goal[1]);
+    }
+    if max_steps == 0 {
+        bail!("--max-steps 0: must be at least 1 env step");
+    }
+    let (learner, mut sim_config, _) = crate::eval::load(checkpoint)?;
+    sim_config.max_env_steps = max_steps;
+    let mut policy = lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
+    let mut sim = Sim::new(sim_config, layout.clone())?;
+    let mut path = Vec::new();
+    let r = crate::eval::run_target(&mut sim, &mut policy, goal, seed, Some(&mut path))?;
+    let outcome = lalb_proto::Outcome::ALL
+        .into_iter()
+        .find(|o| o.name() == r.outcome)
+        .expect("an outcome name");
+    crate::render::top_view(&layout, &[(&path, goal, outcome)], out)?;
+    println!(
+        "target ({}, {}): {} after {} env steps, return {:.0}; path in {}",
+        goal[0],
+        goal[1],
+        r.outcome,
+        r.steps,
+        r.episode_return,
+        out.display()
+    );
+    Ok(())
+}
+
+fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
     let curves: Vec<(String, Vec<f64>)> = runs
         .iter()
         .map(|r| {
@@ -227,7 +300,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
         scale: 1.0,
         margin: 0.0,
     };
-    write_picture(&shapes, &frame, width, height, &out)?;
+    write_picture(&shapes, &frame, width, height, out)?;
     eprintln!(
         "{} run(s), up to {episodes} episodes, written to {}",
         curves.len(),

@@ -448,6 +448,43 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "{}",
         stderr(&o)
     );
+
+    // One greedy episode's path over the arena.
+    let picture = dir.join("episode.svg");
+    let o = lalb(&[
+        "plot",
+        "episode",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--target=0.5,-0.5",
+        "--max-steps",
+        "10",
+        "-o",
+        picture.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("after"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(
+        std::fs::read_to_string(&picture)
+            .unwrap()
+            .contains("<polyline")
+    );
+    let o = lalb(&[
+        "plot",
+        "episode",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--target",
+        "40,1",
+        "-o",
+        picture.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("outside the arena"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
