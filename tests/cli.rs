@@ -13,10 +13,16 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// Runs the binary, asserts it succeeded, and parses its one JSON object.
-fn lalb_json(args: &[&str]) -> serde_json::Value {
+/// Runs the binary and asserts it succeeded.
+fn lalb_ok(args: &[&str]) -> Output {
     let o = lalb(args);
     assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    o
+}
+
+/// Runs the binary, asserts it succeeded, and parses its one JSON object.
+fn lalb_json(args: &[&str]) -> serde_json::Value {
+    let o = lalb_ok(args);
     serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{args:?}: {e}"))
 }
 
@@ -60,7 +66,7 @@ fn sim_renders_a_top_view_in_both_formats() {
     let svg = dir.join("path.svg");
     let png = dir.join("path.png");
     for out in [&svg, &png] {
-        let o = lalb(&[
+        let o = lalb_ok(&[
             "sim",
             "--env",
             "planks",
@@ -71,7 +77,6 @@ fn sim_renders_a_top_view_in_both_formats() {
             "--render",
             out.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         assert!(String::from_utf8_lossy(&o.stdout).contains("top view written"));
     }
     let text = std::fs::read_to_string(&svg).unwrap();
@@ -256,7 +261,7 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
     .unwrap();
     let run = |name: &str| {
         let out = dir.join(name);
-        let o = lalb(&[
+        lalb_ok(&[
             "train",
             "--sync",
             "--config",
@@ -266,7 +271,6 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
             "--out",
             out.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         // Every column but the wall-clock seconds is determined by the seed.
         let rows: Vec<String> = csv
@@ -308,12 +312,10 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     for (name, env) in [("train.csv", "train"), ("planks.json", "planks")] {
         let file = dir.join(name);
         let f = file.to_str().unwrap();
-        let o = lalb(&[
+        lalb_ok(&[
             "targets", "generate", "--env", env, "--count", "200", "--seed", "4", "-o", f,
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        let o = lalb(&["targets", "check", f, "--env", env]);
-        assert!(o.status.success(), "{}", stderr(&o));
+        let o = lalb_ok(&["targets", "check", f, "--env", env]);
         assert!(String::from_utf8_lossy(&o.stdout).contains("200 targets"));
     }
     let csv = std::fs::read_to_string(dir.join("train.csv")).unwrap();
@@ -368,7 +370,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     )
     .unwrap();
     let run = dir.join("run");
-    let o = lalb(&[
+    lalb_ok(&[
         "train",
         "--sync",
         "--config",
@@ -378,9 +380,8 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "--out",
         run.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let targets = dir.join("t.csv");
-    let o = lalb(&[
+    lalb_ok(&[
         "targets",
         "generate",
         "--env",
@@ -390,7 +391,6 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "-o",
         targets.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let out = dir.join("eval");
     let v = lalb_json(&[
         "eval",
@@ -451,7 +451,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
 
     // One greedy episode's path over the arena.
     let picture = dir.join("episode.svg");
-    let o = lalb(&[
+    let o = lalb_ok(&[
         "plot",
         "episode",
         "--checkpoint",
@@ -462,7 +462,6 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "-o",
         picture.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("after"),
         "{}",
@@ -508,7 +507,7 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
     let (a, b) = (dir.join("a.csv"), dir.join("b.csv"));
     for out in ["curve.svg", "curve.png"] {
         let out = dir.join(out);
-        let o = lalb(&[
+        lalb_ok(&[
             "plot",
             "curve",
             a.to_str().unwrap(),
@@ -516,7 +515,6 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
             "-o",
             out.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
     }
     let svg = std::fs::read_to_string(dir.join("curve.svg")).unwrap();
