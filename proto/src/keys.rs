@@ -104,11 +104,6 @@ pub fn alive(run: &str, role: Role, id: &str) -> String {
     format!("lalb/{run}/alive/{}/{id}", role.as_str())
 }
 
-/// Every liveliness token of one role.
-pub fn all_alive(run: &str, role: Role) -> String {
-    format!("lalb/{run}/alive/{}/*", role.as_str())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
