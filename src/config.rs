@@ -27,6 +27,12 @@ pub struct TrainConfig {
     /// `--sync` only: the policy the actor runs is refreshed from the learner every this many
     /// optimiser steps (and at every episode start).
     pub policy_refresh_opt_steps: u64,
+    /// Share of the actors' training episodes driven by the hand-written gait
+    /// (`actor::controller::Gait`) toward a target drawn uniformly over the arena, instead of
+    /// by the policy: demonstrations in the replay buffer, relabelled like any episode, for an
+    /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
+    /// paper's method. Not in `--sync`.
+    pub gait_episodes: f64,
 }
 
 impl Default for TrainConfig {
@@ -35,6 +41,7 @@ impl Default for TrainConfig {
             episodes: 40_000,
             seed: 0,
             policy_refresh_opt_steps: 1,
+            gait_episodes: 0.0,
         }
     }
 }
@@ -203,6 +210,7 @@ impl RunConfig {
             layout: layout.clone(),
             seed,
             td3_noise_std: self.learner.td3.exploration_noise,
+            gait_episodes: self.train.gait_episodes,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -228,6 +236,12 @@ impl RunConfig {
         self.replay.validate()?;
         self.learner.validate()?;
         self.service.validate()?;
+        if !(0.0..=1.0).contains(&self.train.gait_episodes) {
+            bail!(
+                "train.gait_episodes = {}: must be a share in [0, 1]",
+                self.train.gait_episodes
+            );
+        }
         if self.train.policy_refresh_opt_steps == 0 {
             bail!("train.policy_refresh_opt_steps = 0: must be at least 1 optimiser step");
         }
@@ -271,5 +285,7 @@ mod tests {
                 .contains("publish_interval_opt_steps")
         );
         assert!(refused("[service]\nsample_queries_in_flight = 0\n").contains("in_flight"));
+        assert!(refused("[train]\ngait_episodes = 1.5\n").contains("gait_episodes = 1.5"));
+        assert!(refused("[learner]\nreward_scale = 0\n").contains("reward_scale"));
     }
 }

@@ -1,6 +1,9 @@
-//! `lalb eval`: run every target of a set with the greedy policy of a checkpoint (an episode
-//! ends when the target is reached), in parallel over the machine's cores, and report the
-//! paper's Table 4 row: targets, success rate, average steps over the successes, maximum steps.
+//! `lalb eval`: run every target of a set with a greedy policy (an episode ends when the target
+//! is reached) and report the paper's Table 4 row: targets, success rate, average steps over the
+//! successes, maximum steps. Offline, the policy is a checkpoint's and the targets run in
+//! parallel over the machine's cores; with `--cluster`, the set goes over Zenoh to the actors of
+//! a running cluster, which run it with their current policy between training episodes
+//! (`crate::eval_cluster`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -8,6 +11,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use lalb_actor::evaluate::run_greedy;
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
 use lalb_proto::{ACTION_DIM, Goal, OBS_DIM, Outcome, Policy};
@@ -19,8 +23,8 @@ use crate::run_dir::RunDir;
 #[derive(Args)]
 pub struct EvalArgs {
     /// A run directory (its checkpoints/learner.ckpt and config.toml) or a checkpoint file.
-    #[arg(long)]
-    checkpoint: PathBuf,
+    #[arg(long, required_unless_present = "cluster", conflicts_with = "cluster")]
+    checkpoint: Option<PathBuf>,
     /// Target set (CSV `x,y` or JSON), checked against the environment first.
     #[arg(long)]
     targets: PathBuf,
@@ -33,8 +37,8 @@ pub struct EvalArgs {
     /// Seed of the reset seeds (the start heading); target i uses seed + i.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Threads; default: every core.
-    #[arg(long)]
+    /// Threads; default: every core (offline only).
+    #[arg(long, conflicts_with = "cluster")]
     threads: Option<usize>,
     /// Print the report as one JSON object.
     #[arg(long)]
@@ -42,33 +46,60 @@ pub struct EvalArgs {
     /// Write eval.csv (one row per target), eval.json and targets.png here.
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    pub cluster: crate::eval_cluster::ClusterArgs,
 }
 
 /// One target's episode.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug)]
 pub struct TargetResult {
-    pub x: f32,
-    pub y: f32,
-    pub outcome: &'static str,
+    pub goal: Goal,
+    pub outcome: Outcome,
     pub steps: u32,
-    #[serde(rename = "return")]
     pub episode_return: f64,
+    /// Distance in the x–y plane from the body centre to the target at the end, m.
+    pub final_distance_m: f32,
+    /// The policy version that ran it (offline: the checkpoint's optimiser steps).
+    pub policy_version: u64,
+    /// The actor that ran it (`None` offline).
+    pub actor: Option<u32>,
 }
 
-/// The Table 4 row.
+/// The Table 4 row, and where it came from.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub env: String,
-    pub checkpoint: PathBuf,
-    pub opt_steps: u64,
+    /// `checkpoint` or `cluster`.
+    pub source: &'static str,
+    /// The checkpoint file (offline only).
+    pub checkpoint: Option<PathBuf>,
+    /// The checkpoint's optimiser steps (offline only).
+    pub opt_steps: Option<u64>,
+    /// Oldest and newest policy version that ran a target.
+    pub policy_versions: Option<[u64; 2]>,
+    /// Targets in the set.
     pub targets: usize,
+    /// Targets that ran and were answered. Below `targets`, the report is incomplete.
+    pub answered: usize,
+    /// Whether every target of the set was answered.
+    pub complete: bool,
     pub reached: usize,
+    /// Reached over answered targets.
     pub success_rate: f64,
     /// Mean env steps of the successful episodes (`null` without one).
     pub avg_steps: Option<f64>,
     /// Most env steps of a successful episode (`null` without one).
     pub max_steps: Option<u32>,
     pub max_steps_limit: u32,
+    /// Mean distance from the body centre to the target at the end over the answered targets,
+    /// m: how near the failures came.
+    pub mean_final_distance_m: Option<f64>,
+    /// Actors that took part (cluster only), by id.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub actors: Vec<u32>,
+    /// Why the report is incomplete, or what an actor refused (cluster only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub problems: Vec<String>,
 }
 
 /// Loads the policy and the simulator settings a checkpoint was trained with.
@@ -98,52 +129,27 @@ pub(crate) fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
     Ok((learner, sim, ckpt))
 }
 
-/// Runs one target greedily until it is reached, the robot leaves the arena, or the limit;
-/// appends the body centre after reset and after every env step to `path` if given.
-pub(crate) fn run_target(
-    sim: &mut Sim,
-    policy: &mut Policy,
-    goal: Goal,
-    seed: u64,
-    mut path: Option<&mut Vec<[f32; 3]>>,
-) -> Result<TargetResult> {
-    let mut obs = sim.reset(goal, seed)?;
-    let mut episode_return = 0.0;
-    let mut steps = 0;
-    if let Some(p) = path.as_mut() {
-        p.push(sim.body_position());
+/// Prints `evaluated d/n targets`: every percent on a terminal, every tenth otherwise.
+pub(crate) fn progress(done: usize, n: usize) {
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    if (tty && done % (n / 100).max(1) == 0) || done % (n / 10).max(1) == 0 || done == n {
+        eprint!(
+            "{}evaluated {done}/{n} targets",
+            if tty { "\r" } else { "" }
+        );
+        if !tty || done == n {
+            eprintln!();
+        }
     }
-    let outcome = loop {
-        let action = policy.greedy(&obs);
-        let s = sim.step(&action)?;
-        steps += 1;
-        episode_return += f64::from(s.reward);
-        obs = s.obs;
-        if let Some(p) = path.as_mut() {
-            p.push(sim.body_position());
-        }
-        if s.reached {
-            break Outcome::Reached;
-        }
-        if s.flags.out_of_bounds {
-            break Outcome::OutOfBounds;
-        }
-        if s.truncated || s.terminal {
-            break Outcome::Truncated;
-        }
-    };
-    Ok(TargetResult {
-        x: goal[0],
-        y: goal[1],
-        outcome: outcome.name(),
-        steps,
-        episode_return,
-    })
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
+    }
+    let zenoh = &args.cluster.zenoh;
+    if !args.cluster.cluster && !(zenoh.connect.is_empty() && zenoh.listen.is_empty()) {
+        bail!("--connect and --listen need --cluster: an offline evaluation uses no network");
     }
     let layout = EnvLayout::load(&args.env)?;
     let targets = match crate::targets::read(&args.targets, &layout)? {
@@ -160,9 +166,43 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
     };
-    let (learner, mut sim_config, ckpt) = load(&args.checkpoint)?;
+    let report = match &args.checkpoint {
+        Some(checkpoint) => offline(&args, checkpoint, &layout, &targets)?,
+        None => {
+            crate::eval_cluster::run(&args.cluster, &layout, &targets, args.max_steps, args.seed)?
+        }
+    };
+    let (report, results) = report;
+    if report.answered == 0 {
+        bail!(
+            "no target of {} was evaluated: {}",
+            args.targets.display(),
+            report.problems.join("; ")
+        );
+    }
+    write_report(&args, &layout, &report, &targets, &results)?;
+    if !report.complete {
+        bail!(
+            "incomplete: {} of {} targets answered ({}); the row above covers only those",
+            report.answered,
+            report.targets,
+            report.problems.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// Runs every target with a checkpoint's greedy policy over the machine's cores.
+fn offline(
+    args: &EvalArgs,
+    checkpoint: &Path,
+    layout: &EnvLayout,
+    targets: &[Goal],
+) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+    let (learner, mut sim_config, ckpt) = load(checkpoint)?;
     sim_config.max_env_steps = args.max_steps;
-    let policy = Policy::new(learner.export_policy("eval", learner.opt_steps()))?;
+    let version = learner.opt_steps();
+    let policy = Policy::new(learner.export_policy("eval", version))?;
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -170,13 +210,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<TargetResult>>> = Mutex::new(vec![None; targets.len()]);
-    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     std::thread::scope(|scope| -> Result<()> {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 let (sim_config, layout, mut policy) =
                     (sim_config.clone(), layout.clone(), policy.clone());
-                let (next, done, results, targets) = (&next, &done, &results, &targets);
+                let (next, done, results) = (&next, &done, &results);
                 scope.spawn(move || -> Result<()> {
                     let mut sim = Sim::new(sim_config, layout)?;
                     loop {
@@ -184,23 +223,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
                         let Some(&goal) = targets.get(i) else {
                             return Ok(());
                         };
-                        let r = run_target(
-                            &mut sim,
-                            &mut policy,
+                        let seed = args.seed.wrapping_add(i as u64);
+                        let e = run_greedy(&mut sim, &mut policy, goal, seed, None)?;
+                        results.lock().unwrap()[i] = Some(TargetResult {
                             goal,
-                            args.seed.wrapping_add(i as u64),
-                            None,
-                        )?;
-                        results.lock().unwrap()[i] = Some(r);
-                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                        let n = targets.len();
-                        if (tty && d % (n / 100).max(1) == 0) || d % (n / 10).max(1) == 0 || d == n
-                        {
-                            eprint!("{}evaluated {d}/{n} targets", if tty { "\r" } else { "" });
-                            if !tty || d == n {
-                                eprintln!();
-                            }
-                        }
+                            outcome: e.outcome,
+                            steps: e.steps,
+                            episode_return: e.episode_return,
+                            final_distance_m: e.final_distance_m,
+                            policy_version: version,
+                            actor: None,
+                        });
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, targets.len());
                     }
                 })
             })
@@ -211,73 +245,128 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         Ok(())
     })?;
-    // Every target has run: a missing result would be a bug, never a success.
-    let results: Vec<TargetResult> = results
-        .into_inner()
-        .unwrap()
-        .into_iter()
-        .enumerate()
-        .map(|(i, r)| r.with_context(|| format!("target {} was not run", i + 1)))
-        .collect::<Result<_>>()?;
-    let reached: Vec<u32> = results
+    let results = results.into_inner().unwrap();
+    let mut report = summarise(layout, &results, args.max_steps);
+    report.checkpoint = Some(ckpt);
+    report.opt_steps = Some(version);
+    // Every target has run here: a missing result is a bug, and never counts as a success.
+    if !report.complete {
+        bail!(
+            "{} target(s) were not run",
+            report.targets - report.answered
+        );
+    }
+    Ok((report, results))
+}
+
+/// The Table 4 row over the answered targets; unanswered ones make the report incomplete.
+pub(crate) fn summarise(
+    layout: &EnvLayout,
+    results: &[Option<TargetResult>],
+    max_steps_limit: u32,
+) -> EvalReport {
+    let answered: Vec<&TargetResult> = results.iter().flatten().collect();
+    let reached: Vec<u32> = answered
         .iter()
-        .filter(|r| r.outcome == Outcome::Reached.name())
+        .filter(|r| r.outcome == Outcome::Reached)
         .map(|r| r.steps)
         .collect();
-    let report = EvalReport {
+    let versions = answered.iter().map(|r| r.policy_version);
+    let mut actors: Vec<u32> = answered.iter().filter_map(|r| r.actor).collect();
+    actors.sort_unstable();
+    actors.dedup();
+    EvalReport {
         env: layout.name.clone(),
-        checkpoint: ckpt,
-        opt_steps: learner.opt_steps(),
+        source: "checkpoint",
+        checkpoint: None,
+        opt_steps: None,
+        policy_versions: versions
+            .clone()
+            .min()
+            .zip(versions.max())
+            .map(|(a, b)| [a, b]),
         targets: results.len(),
+        answered: answered.len(),
+        complete: answered.len() == results.len(),
         reached: reached.len(),
-        success_rate: reached.len() as f64 / results.len() as f64,
+        success_rate: if answered.is_empty() {
+            0.0
+        } else {
+            reached.len() as f64 / answered.len() as f64
+        },
         avg_steps: (!reached.is_empty())
             .then(|| reached.iter().map(|&s| f64::from(s)).sum::<f64>() / reached.len() as f64),
         max_steps: reached.iter().copied().max(),
-        max_steps_limit: args.max_steps,
-    };
+        max_steps_limit,
+        mean_final_distance_m: (!answered.is_empty()).then(|| {
+            answered
+                .iter()
+                .map(|r| f64::from(r.final_distance_m))
+                .sum::<f64>()
+                / answered.len() as f64
+        }),
+        actors,
+        problems: Vec::new(),
+    }
+}
+
+/// Prints the row (or the JSON report) and writes `--out`: eval.csv with one row per target of
+/// the set (`not_run` for an unanswered one), eval.json and targets.png.
+fn write_report(
+    args: &EvalArgs,
+    layout: &EnvLayout,
+    report: &EvalReport,
+    targets: &[Goal],
+    results: &[Option<TargetResult>],
+) -> Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let mut csv = String::from("target,x,y,outcome,steps,return\n");
-        for (i, r) in results.iter().enumerate() {
-            csv.push_str(&format!(
-                "{},{},{},{},{},{}\n",
-                i + 1,
-                r.x,
-                r.y,
-                r.outcome,
-                r.steps,
-                r.episode_return
-            ));
+        let mut csv =
+            String::from("target,x,y,outcome,steps,return,final_distance_m,policy_version,actor\n");
+        for (i, (goal, r)) in targets.iter().zip(results).enumerate() {
+            let row = match r {
+                Some(r) => format!(
+                    "{},{},{},{},{},{},{},{},{}",
+                    i + 1,
+                    goal[0],
+                    goal[1],
+                    r.outcome.name(),
+                    r.steps,
+                    r.episode_return,
+                    r.final_distance_m,
+                    r.policy_version,
+                    r.actor.map_or(String::new(), |a| a.to_string())
+                ),
+                None => format!("{},{},{},not_run,,,,,", i + 1, goal[0], goal[1]),
+            };
+            csv.push_str(&row);
+            csv.push('\n');
         }
         std::fs::write(dir.join("eval.csv"), csv)?;
-        std::fs::write(
-            dir.join("eval.json"),
-            serde_json::to_string_pretty(&report)?,
-        )?;
-        // Each target drawn at its place, ringed in its outcome's colour.
+        std::fs::write(dir.join("eval.json"), serde_json::to_string_pretty(report)?)?;
+        // Each answered target drawn at its place, ringed in its outcome's colour.
         let points: Vec<(Vec<[f32; 3]>, Goal, Outcome)> = results
             .iter()
-            .map(|r| {
-                let outcome = Outcome::ALL
-                    .into_iter()
-                    .find(|o| o.name() == r.outcome)
-                    .expect("an outcome name");
-                (vec![[r.x, r.y, 0.0]], [r.x, r.y], outcome)
-            })
+            .flatten()
+            .map(|r| (vec![[r.goal[0], r.goal[1], 0.0]], r.goal, r.outcome))
             .collect();
         let refs: Vec<_> = points.iter().map(|(p, g, o)| (p, *g, *o)).collect();
-        crate::render::top_view(&layout, &refs, &dir.join("targets.png"))?;
+        crate::render::top_view(layout, &refs, &dir.join("targets.png"))?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         let fmt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.1}"));
         println!("| targets | success | avg steps | max steps |");
         println!("|---|---|---|---|");
         println!(
-            "| {} | {:.1} % | {} | {} |",
-            report.targets,
+            "| {}{} | {:.1} % | {} | {} |",
+            report.answered,
+            if report.complete {
+                String::new()
+            } else {
+                format!(" of {} (INCOMPLETE)", report.targets)
+            },
             100.0 * report.success_rate,
             fmt(report.avg_steps),
             report.max_steps.map_or("—".into(), |m| m.to_string())

@@ -5,6 +5,7 @@ mod bench_learner;
 mod bench_replay;
 mod config;
 mod eval;
+mod eval_cluster;
 mod net;
 mod plot;
 mod render;
@@ -39,7 +40,8 @@ enum Command {
     /// Train a policy: every role in one process over one Zenoh session (`--sync`: the
     /// paper's Algorithm 1 on one thread).
     Train(train::TrainArgs),
-    /// Evaluate a checkpoint's greedy policy on a target set (the paper's Table 4 row).
+    /// Evaluate a greedy policy on a target set (the paper's Table 4 row): a checkpoint's, or
+    /// with --cluster the running actors' current one.
     Eval(eval::EvalArgs),
     /// Draw learning curves.
     Plot(plot::PlotArgs),

@@ -100,16 +100,17 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
     })
 }
 
-/// A session that reaches nothing outside this process: `lalb train`'s one session, where the
-/// roles talk through Zenoh's local routing.
-pub async fn open_local_session() -> Result<zenoh::Session> {
+/// `lalb train`'s one session, where the roles talk through Zenoh's local routing. With no
+/// `listen` endpoint it reaches nothing outside this process; with some, other sessions (`lalb
+/// eval --cluster`, more actors) can connect to it there.
+pub async fn open_local_session(listen: &[String]) -> Result<zenoh::Session> {
     let mut c = zenoh::Config::default();
     insert(&mut c, "scouting/multicast/enabled", "false")?;
-    insert(&mut c, "listen/endpoints", "[]")?;
+    insert(&mut c, "listen/endpoints", &serde_json::to_string(listen)?)?;
     insert(&mut c, "mode", "\"peer\"")?;
     zenoh::open(c)
         .await
-        .map_err(|e| anyhow!("opening the in-process Zenoh session: {e}"))
+        .map_err(|e| anyhow!("opening the in-process Zenoh session (listen {listen:?}): {e}"))
 }
 
 /// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` turns true.

@@ -166,17 +166,13 @@ fn episode(
     let mut policy = lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
     let mut sim = Sim::new(sim_config, layout.clone())?;
     let mut path = Vec::new();
-    let r = crate::eval::run_target(&mut sim, &mut policy, goal, seed, Some(&mut path))?;
-    let outcome = lalb_proto::Outcome::ALL
-        .into_iter()
-        .find(|o| o.name() == r.outcome)
-        .expect("an outcome name");
-    crate::render::top_view(&layout, &[(&path, goal, outcome)], out)?;
+    let r = lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?;
+    crate::render::top_view(&layout, &[(&path, goal, r.outcome)], out)?;
     println!(
         "target ({}, {}): {} after {} env steps, return {:.0}; path in {}",
         goal[0],
         goal[1],
-        r.outcome,
+        r.outcome.name(),
         r.steps,
         r.episode_return,
         out.display()

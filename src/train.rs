@@ -49,6 +49,11 @@ pub struct TrainArgs {
     /// Serve Prometheus metrics at http://ADDR/metrics, e.g. 127.0.0.1:9464.
     #[arg(long)]
     metrics: Option<String>,
+    /// Also accept Zenoh peers and clients on this endpoint, e.g. tcp/127.0.0.1:7447, so that
+    /// `lalb eval --cluster --connect` reaches the run's actors (repeatable; default: none, the
+    /// roles talk through local routing only).
+    #[arg(long)]
+    listen: Vec<String>,
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
@@ -88,7 +93,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
-    runtime.block_on(embedded(cfg, layout, out, resume, args.metrics))
+    runtime.block_on(embedded(
+        cfg,
+        layout,
+        out,
+        resume,
+        args.metrics,
+        args.listen,
+    ))
 }
 
 /// The final report of a `lalb train` run (`report.json`).
@@ -126,6 +138,7 @@ async fn embedded(
     out: Option<PathBuf>,
     resume: bool,
     metrics_addr: Option<String>,
+    listen: Vec<String>,
 ) -> Result<()> {
     let done = match (&out, resume) {
         (Some(dir), true) => Progress::read(dir)?,
@@ -153,7 +166,7 @@ async fn embedded(
         let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;
         eprintln!("metrics at http://{bound}/metrics");
     }
-    let session = net::open_local_session().await?;
+    let session = net::open_local_session(&listen).await?;
     let run_id = cfg.service.run_id.clone();
     let (actors_tx, actors_rx) = Shutdown::new();
     let (learner_tx, learner_rx) = Shutdown::new();

@@ -20,6 +20,12 @@ use crate::run_dir::{EpisodeRow, RunDir};
 /// Runs `cfg.train.episodes` episodes of Algorithm 1 on `layout`, writing the run directory
 /// `out` if given.
 pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()> {
+    if cfg.train.gait_episodes > 0.0 {
+        anyhow::bail!(
+            "train.gait_episodes = {}: gait demonstrations run in the actors of lalb train, not in --sync",
+            cfg.train.gait_episodes
+        );
+    }
     let mut run_dir = out.map(|dir| RunDir::open(dir, cfg, false)).transpose()?;
     let mut sim = Sim::new(cfg.sim.clone(), layout.clone())?;
     let mut replay = ReplayBuffer::new(cfg.replay, cfg.sim.reward)?;

@@ -224,6 +224,107 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     });
     let text = scrape(ports[0]).unwrap();
     assert!(metric(&text, "lalb_replay_samples_total") > 0.0, "{text}");
+
+    // A target set injected into the running cluster: both actors run a share with their
+    // current policy and every target is answered.
+    let run_id = format!("cluster-{}", std::process::id());
+    let eval_run = |run: &str, targets: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--cluster",
+            "--mode",
+            "client",
+            "--connect",
+            &router,
+            "--run-id",
+            run,
+            "--targets",
+            targets.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(&args)
+            .output()
+            .unwrap()
+    };
+    let eval = |targets: &Path, extra: &[&str]| eval_run(&run_id, targets, extra);
+    let set = |n: usize| {
+        let path = dir.join(format!("t{n}.csv"));
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args([
+                "targets",
+                "generate",
+                "--env",
+                "train",
+                "--count",
+                &n.to_string(),
+            ])
+            .args(["--seed", "4", "-o", path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        path
+    };
+    let (t8, t60) = (set(8), set(60));
+    let eval_dir = dir.join("eval");
+    let o = eval(
+        &t8,
+        &[
+            "--max-steps",
+            "10",
+            "--json",
+            "--out",
+            eval_dir.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["source"], "cluster", "{report}");
+    assert_eq!(report["complete"], true, "{report}");
+    assert_eq!(report["answered"], 8, "{report}");
+    assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
+    assert!(
+        report["policy_versions"][0].as_u64().unwrap() > 0,
+        "{report}"
+    );
+    let csv = std::fs::read_to_string(eval_dir.join("eval.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 8, "{csv}");
+    for row in &rows {
+        let cols: Vec<&str> = row.split(',').collect();
+        let steps: u32 = cols[4].parse().unwrap();
+        assert!((1..=10).contains(&steps), "{row}");
+        assert!(cols[8] == "0" || cols[8] == "1", "{row}");
+    }
+    let reached = rows.iter().filter(|r| r.contains(",reached,")).count();
+    assert_eq!(report["reached"], reached, "{report}");
+
+    // A set the actors cannot finish within the timeout is reported as incomplete, never as
+    // complete: the row covers only the answered targets and the exit code says it failed.
+    let o = eval(&t60, &["--max-steps", "40", "--timeout-s", "0.3", "--json"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("incomplete"), "{err}");
+    if let Ok(report) = serde_json::from_slice::<serde_json::Value>(&o.stdout) {
+        assert_eq!(report["complete"], false, "{report}");
+        assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
+    }
+    // Another environment is refused by the actors, by name; another run has no actors.
+    let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("\"planks\""), "{err}");
+    let start = Instant::now();
+    let o = eval_run("nobody", &t8, &["--discover-timeout-s", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no actors of run \"nobody\""),
+        "{err}"
+    );
+    assert!(
+        start.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        start.elapsed()
+    );
     assert!(
         text.contains("lalb_replay_transitions_stored_total{kind=\"look_ahead\"}"),
         "{text}"

@@ -129,6 +129,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             layout: EnvLayout::load("train").unwrap(),
             seed: 1,
             td3_noise_std: 0.1,
+            gait_episodes: 0.0,
             first_episode_id: 0,
             max_episodes: None,
             latest_policy_timeout: Duration::from_millis(500),
@@ -174,7 +175,12 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await;
     assert!(rm.transitions.get() > 0);
 
-    // A late-joining actor gets the current weights at once, not at the next publication.
+    // A late-joining actor gets the current weights at once, not at the next publication. It
+    // runs gait demonstrations only: toward a drawn target, marked as no policy's actions.
+    let late_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 1))
+        .await
+        .unwrap();
     let late_registry = Registry::new();
     let late = actor::run(
         rogue_session.clone(),
@@ -188,6 +194,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             layout: EnvLayout::load("train").unwrap(),
             seed: 2,
             td3_noise_std: 0.1,
+            gait_episodes: 1.0,
             first_episode_id: 0,
             max_episodes: Some(1),
             latest_policy_timeout: Duration::from_secs(2),
@@ -199,6 +206,13 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .unwrap();
     assert!(late.joined_with_policy_version > 0, "{late:?}");
     assert_eq!(late.episodes, 1);
+    let demo = tokio::time::timeout(Duration::from_secs(10), late_episodes.recv_async())
+        .await
+        .expect("the late actor's episode")
+        .unwrap();
+    let demo: lalb_proto::Episode = lalb_proto::decode(&demo.payload().to_bytes()).unwrap();
+    assert_eq!(demo.policy_version, 0);
+    assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
 
     // Stop in order: actors (no partial episode is published), learner, replay.

@@ -1,8 +1,9 @@
 //! The lalb actor: the robot simulator, hand-written controllers, episode recording, rollouts,
-//! and the actor role over Zenoh.
+//! greedy evaluation episodes, and the actor role over Zenoh.
 
 pub mod controller;
 pub mod episode;
+pub mod evaluate;
 pub mod rollout;
 pub mod service;
 pub mod sim;

@@ -4,16 +4,25 @@
 //!
 //! Physics runs on its own thread; the async side only declares the Zenoh entities and waits.
 //! An episode cut short by shutdown is dropped, never published.
+//!
+//! Each actor also answers evaluation requests (`lalb eval --cluster`) on
+//! `lalb/<run>/eval/<actor>`: between training episodes, and while the rate limiter holds the
+//! next one back, it runs the requested targets greedily with its newest policy and replies once
+//! per target. Evaluation episodes are not published and do not count as env steps of training.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{Episode, Outcome, Policy, PolicyWeights, decode, encode};
+use lalb_proto::{
+    Episode, EvalReply, EvalRequest, EvalTargetResult, Outcome, Policy, PolicyWeights, decode,
+    encode,
+};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -22,9 +31,12 @@ use rand_chacha::ChaCha8Rng;
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
 
+use crate::controller::Gait;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
-use crate::sim::{EnvLayout, Sim, SimConfig};
+use crate::evaluate::run_greedy;
+use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
 
 /// What one actor needs besides its Zenoh session.
 #[derive(Clone, Debug)]
@@ -38,6 +50,9 @@ pub struct ActorServiceConfig {
     pub seed: u64,
     /// Standard deviation of TD3's Gaussian exploration noise (SAC samples its own policy).
     pub td3_noise_std: f32,
+    /// Share of episodes the hand-written gait drives toward a uniformly drawn target instead
+    /// of the policy (demonstrations); 0 is the paper's method.
+    pub gait_episodes: f64,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -58,6 +73,8 @@ pub struct ActorMetrics {
     pub episodes_dropped: IntCounter,
     pub insert_waits: IntCounter,
     pub policies_rejected: IntCounterVec,
+    pub eval_targets: IntCounterVec,
+    pub eval_requests_refused: IntCounter,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -113,6 +130,17 @@ impl ActorMetrics {
                 ),
                 &["reason"],
             )?,
+            eval_targets: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_eval_targets_total",
+                    "Evaluation targets run for lalb eval --cluster, by outcome",
+                ),
+                &["outcome"],
+            )?,
+            eval_requests_refused: IntCounter::new(
+                "lalb_actor_eval_requests_refused_total",
+                "Evaluation requests refused (malformed, another run or environment, no policy yet)",
+            )?,
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
         };
         registry.register(Box::new(m.env_steps.clone()))?;
@@ -125,8 +153,11 @@ impl ActorMetrics {
         registry.register(Box::new(m.episodes_dropped.clone()))?;
         registry.register(Box::new(m.insert_waits.clone()))?;
         registry.register(Box::new(m.policies_rejected.clone()))?;
+        registry.register(Box::new(m.eval_targets.clone()))?;
+        registry.register(Box::new(m.eval_requests_refused.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
+            m.eval_targets.with_label_values(&[o.name()]);
         }
         Ok(Arc::new(m))
     }
@@ -158,6 +189,8 @@ pub struct ActorReport {
     /// The policy version held right after the start-up query for the current weights (0:
     /// none yet, the actor starts with random actions).
     pub joined_with_policy_version: u64,
+    /// Evaluation targets run for `lalb eval --cluster`.
+    pub eval_targets: u64,
 }
 
 /// The newest policy weights received, and their version.
@@ -208,9 +241,16 @@ fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &Actor
 /// Asks the replay server whether to start an episode, waiting while it says the actors are
 /// ahead of the learner. Returns false if shutdown came first. Without an answer (no replay
 /// server yet) the episode goes ahead: the rate limiter is the replay server's to enforce.
-fn admitted(session: &Session, run: &str, shutdown: &Shutdown, metrics: &ActorMetrics) -> bool {
+fn admitted(
+    session: &Session,
+    run: &str,
+    shutdown: &Shutdown,
+    metrics: &ActorMetrics,
+    mut meanwhile: impl FnMut(),
+) -> bool {
     let mut told = false;
     loop {
+        meanwhile();
         if shutdown.is_set() {
             return false;
         }
@@ -233,6 +273,136 @@ fn admitted(session: &Session, run: &str, shutdown: &Shutdown, metrics: &ActorMe
             _ => return true,
         }
     }
+}
+
+/// An evaluation request waiting for the actor thread, with the query its replies answer and
+/// when it arrived.
+type PendingEval = (Query, EvalRequest, Instant);
+
+/// Checks an evaluation query in the Zenoh callback: a malformed request, or one for another
+/// run or environment, is refused at once with the reason; a good one goes to the actor thread.
+fn accept_eval(
+    query: Query,
+    run: &str,
+    env: &str,
+    queue: &mpsc::Sender<PendingEval>,
+    metrics: &ActorMetrics,
+) {
+    let request = match query
+        .payload()
+        .map(|p| decode::<EvalRequest>(&p.to_bytes()))
+    {
+        None => Err("an evaluation query needs an EvalRequest payload".to_owned()),
+        Some(Err(e)) => Err(format!("bad evaluation request: {e}")),
+        Some(Ok(r)) if r.run_id != run => Err(format!(
+            "evaluation request for run {:?}; this actor is in run {run:?}",
+            r.run_id
+        )),
+        Some(Ok(r)) if r.env_id != env => Err(format!(
+            "evaluation request for environment {:?}; this actor runs {env:?}",
+            r.env_id
+        )),
+        Some(Ok(r)) => Ok(r),
+    };
+    match request {
+        Ok(r) => {
+            if let Err(mpsc::SendError((query, ..))) = queue.send((query, r, Instant::now())) {
+                let _ = query.reply_err("the actor is stopping").wait();
+            }
+        }
+        Err(reason) => {
+            metrics.eval_requests_refused.inc();
+            tracing::warn!("refused an evaluation request: {reason}");
+            let _ = query.reply_err(reason).wait();
+        }
+    }
+}
+
+/// Runs the waiting evaluation requests with the newest policy, one greedy episode per target,
+/// replying after each. Stops between targets at shutdown, or once the asker has stopped
+/// waiting: the request is then answered in part, and the CLI reports it so. Returns the
+/// targets run.
+fn serve_evaluations(
+    queue: &mpsc::Receiver<PendingEval>,
+    newest: &NewestPolicy,
+    config: &ActorServiceConfig,
+    shutdown: &Shutdown,
+    metrics: &ActorMetrics,
+) -> Result<u64> {
+    let mut run = 0;
+    while let Ok((query, request, arrived)) = queue.try_recv() {
+        let give_up = arrived + Duration::from_millis(request.timeout_ms);
+        let Some((version, policy)) = newest.current() else {
+            metrics.eval_requests_refused.inc();
+            let _ = query
+                .reply_err(format!(
+                    "actor {} has no policy yet: it is still in the random warm-up",
+                    config.actor_id
+                ))
+                .wait();
+            continue;
+        };
+        let mut policy = Policy::clone(&policy);
+        let sim_config = SimConfig {
+            max_env_steps: request.max_env_steps,
+            ..config.sim.clone()
+        };
+        let mut sim = Sim::new(sim_config, config.layout.clone())
+            .context("building the evaluation simulator")?;
+        let reply = |r: &EvalReply| query.reply(query.key_expr().clone(), encode(r)).wait();
+        let accepted = EvalReply::Accepted {
+            actor_id: config.actor_id,
+            policy_version: version,
+            targets: request.targets.len() as u32,
+        };
+        if reply(&accepted).is_err() {
+            continue;
+        }
+        tracing::info!(
+            targets = request.targets.len(),
+            policy_version = version,
+            "evaluating"
+        );
+        for t in &request.targets {
+            if shutdown.is_set() {
+                return Ok(run);
+            }
+            if Instant::now() >= give_up {
+                tracing::warn!(
+                    timeout_ms = request.timeout_ms,
+                    "evaluation request given up: its asker stopped waiting"
+                );
+                break;
+            }
+            let e = run_greedy(
+                &mut sim,
+                &mut policy,
+                t.goal,
+                request.seed.wrapping_add(u64::from(t.index)),
+                None,
+            )?;
+            run += 1;
+            metrics
+                .eval_targets
+                .with_label_values(&[e.outcome.name()])
+                .inc();
+            let result = EvalReply::Target(EvalTargetResult {
+                index: t.index,
+                goal: t.goal,
+                outcome: e.outcome,
+                steps: e.steps,
+                episode_return: e.episode_return,
+                final_distance_m: e.final_distance_m,
+                actor_id: config.actor_id,
+                policy_version: version,
+            });
+            if let Err(e) = reply(&result) {
+                tracing::warn!("evaluation reply not sent, request abandoned: {e}");
+                break;
+            }
+        }
+    }
+    Ok(run)
 }
 
 /// Runs one actor until `shutdown` turns true or `max_episodes` are published.
@@ -275,6 +445,15 @@ pub async fn run(
             accept_policy(&sample.payload().to_bytes(), &run_id, &newest, &metrics);
         }
     }
+    let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
+    let _eval_queryable = {
+        let (run, env, metrics) = (run_id.clone(), config.layout.name.clone(), metrics.clone());
+        session
+            .declare_queryable(keys::eval(&run_id, config.actor_id))
+            .callback(move |query| accept_eval(query, &run, &env, &eval_queue, &metrics))
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?
+    };
     let publisher = session
         .declare_publisher(keys::episodes(&run_id, config.actor_id))
         .congestion_control(CongestionControl::Block)
@@ -300,23 +479,53 @@ pub async fn run(
             };
             let mut episode_id = config.first_episode_id;
             let goal = config.layout.target;
+            let sampler = TargetSampler::new(&config.layout);
+            let gait = Gait::default();
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
                     break;
                 }
-                if !admitted(&session_thread, &config.run_id, &shutdown, &metrics) {
+                let mut eval_failure = None;
+                let go = admitted(&session_thread, &config.run_id, &shutdown, &metrics, || {
+                    if eval_failure.is_none() {
+                        match serve_evaluations(
+                            &eval_requests,
+                            &newest,
+                            &config,
+                            &shutdown,
+                            &metrics,
+                        ) {
+                            Ok(n) => report.eval_targets += n,
+                            Err(e) => eval_failure = Some(e),
+                        }
+                    }
+                });
+                if let Some(e) = eval_failure {
+                    return Err(e);
+                }
+                if !go {
                     break;
                 }
                 // The newest weights, taken between episodes.
                 // An own copy: the forward pass keeps scratch buffers.
                 let mut policy = newest.current().map(|(v, p)| (v, Policy::clone(&p)));
                 let version = policy.as_ref().map_or(0, |(v, _)| *v);
+                // A demonstration: the gait toward a target anywhere in the arena.
+                let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
+                let goal = if demo {
+                    sampler
+                        .sample(&mut rng)
+                        .context("drawing a demonstration target")?
+                } else {
+                    goal
+                };
                 let mut obs = sim.reset(goal, rng.random())?;
                 let meta = EpisodeMeta {
                     run_id: config.run_id.clone(),
                     actor_id: config.actor_id,
                     episode_id,
-                    policy_version: version,
+                    // 0: the actions were not the policy's (warm-up or demonstration).
+                    policy_version: if demo { 0 } else { version },
                     env_id: config.layout.name.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
@@ -326,8 +535,12 @@ pub async fn run(
                         metrics.episodes_dropped.inc();
                         break 'episodes;
                     }
-                    let p = policy.as_mut().map(|(_, p)| p);
-                    let action = explore_action(p, &obs, &mut rng, config.td3_noise_std);
+                    let action = if demo {
+                        gait.act(&sim, goal)
+                    } else {
+                        let p = policy.as_mut().map(|(_, p)| p);
+                        explore_action(p, &obs, &mut rng, config.td3_noise_std)
+                    };
                     let step = sim.step(&action)?;
                     metrics.env_steps.inc();
                     obs = step.obs;

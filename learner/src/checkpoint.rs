@@ -21,7 +21,8 @@ use crate::learner::{Learner, adam, thread_pool, training_device};
 use crate::nets::{Temperature, TwinCritic};
 
 /// Bump on any change to the layout.
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// 2: the learner config gained `reward_scale`.
+pub const CHECKPOINT_VERSION: u32 = 2;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",

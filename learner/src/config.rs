@@ -101,6 +101,9 @@ pub struct LearnerConfig {
     pub tau: f32,
     /// Transitions per minibatch (Table 2: 256).
     pub batch_size: usize,
+    /// Every reward is multiplied by this in the critics' targets (the stored rewards, returns
+    /// and reports keep the paper's Table 1 values). Default 1: the paper's scale.
+    pub reward_scale: f32,
     /// Observation and action sizes: the robot's 49 and 12; other values train other tasks
     /// (the learning tests' pendulum and point mass).
     pub obs_dim: usize,
@@ -126,6 +129,7 @@ impl Default for LearnerConfig {
             gamma: 0.99,
             tau: 0.005,
             batch_size: 256,
+            reward_scale: 1.0,
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,
             seed: 0,
@@ -178,6 +182,13 @@ impl LearnerConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(field, &v, "must be a positive learning rate");
             }
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return bad(
+                "reward_scale",
+                &self.reward_scale,
+                "must be a positive number",
+            );
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return bad("gamma", &self.gamma, "must be in (0, 1)");

@@ -198,11 +198,13 @@ impl Learner {
     fn inputs(&self, batch: &Batch) -> Inputs {
         let (n, od, ad) = (batch.len(), self.config.obs_dim, self.config.action_dim);
         let plain = self.device.clone().without_autodiff();
+        let scale = self.config.reward_scale;
+        let rewards: Vec<f32> = batch.rewards.iter().map(|r| r * scale).collect();
         Inputs {
             obs: self.tensor(&batch.obs, n, od, &self.device),
             actions: self.tensor(&batch.actions, n, ad, &self.device),
             next_obs: self.tensor(&batch.next_obs, n, od, &plain),
-            rewards: self.tensor(&batch.rewards, n, 1, &plain),
+            rewards: self.tensor(&rewards, n, 1, &plain),
             masks: self.tensor(&batch.masks, n, 1, &plain),
             plain,
         }

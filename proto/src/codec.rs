@@ -10,6 +10,7 @@ use serde::de::DeserializeOwned;
 
 use crate::batch::{Batch, BatchError, MAX_BATCH_TRANSITIONS};
 use crate::episode::{Episode, EpisodeError, MAX_EPISODE_STEPS};
+use crate::eval::{EvalError, EvalReply, EvalRequest, MAX_EVAL_TARGETS, MAX_NAME_LEN};
 use crate::layout::{ACTION_DIM, OBS_DIM};
 use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
 use crate::sample::{SampleError, SampleRequest, SampleWait};
@@ -28,6 +29,8 @@ pub enum MessageKind {
     Policy = 3,
     SampleRequest = 4,
     SampleWait = 5,
+    EvalRequest = 6,
+    EvalReply = 7,
 }
 
 impl MessageKind {
@@ -38,6 +41,8 @@ impl MessageKind {
             3 => Some(Self::Policy),
             4 => Some(Self::SampleRequest),
             5 => Some(Self::SampleWait),
+            6 => Some(Self::EvalRequest),
+            7 => Some(Self::EvalReply),
             _ => None,
         }
     }
@@ -107,6 +112,25 @@ impl Message for SampleWait {
     }
 }
 
+impl Message for EvalRequest {
+    const KIND: MessageKind = MessageKind::EvalRequest;
+    // Two names, the fixed fields, and every target's index and goal at their widest.
+    const MAX_BYTES: usize = HEADER_LEN + 2 * (10 + MAX_NAME_LEN) + 48 + MAX_EVAL_TARGETS * 16;
+    type Invalid = EvalError;
+    fn validate(&self) -> Result<(), EvalError> {
+        EvalRequest::validate(self)
+    }
+}
+
+impl Message for EvalReply {
+    const KIND: MessageKind = MessageKind::EvalReply;
+    const MAX_BYTES: usize = HEADER_LEN + 80;
+    type Invalid = EvalError;
+    fn validate(&self) -> Result<(), EvalError> {
+        EvalReply::validate(self)
+    }
+}
+
 /// Why bytes were not accepted as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
@@ -130,6 +154,8 @@ pub enum DecodeError {
     Policy(#[from] PolicyError),
     #[error("invalid sample message: {0}")]
     Sample(#[from] SampleError),
+    #[error("invalid evaluation message: {0}")]
+    Eval(#[from] EvalError),
 }
 
 impl DecodeError {
@@ -144,7 +170,8 @@ impl DecodeError {
             DecodeError::Episode(_)
             | DecodeError::Batch(_)
             | DecodeError::Policy(_)
-            | DecodeError::Sample(_) => "invalid",
+            | DecodeError::Sample(_)
+            | DecodeError::Eval(_) => "invalid",
         }
     }
 }

@@ -8,6 +8,7 @@
 //! | `lalb/<run>/admit` | the replay server's queryable | empty → start the next episode; a [`SampleWait`](crate::SampleWait) error reply → wait |
 //! | `lalb/<run>/policy` | the learner publishes | [`PolicyWeights`](crate::PolicyWeights), each with its policy version |
 //! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
+//! | `lalb/<run>/eval/<actor>` | each actor's queryable | an [`EvalRequest`](crate::EvalRequest) → an [`EvalReply`](crate::EvalReply) stream, or an error reply naming why not |
 //! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
 
 /// Why a name cannot be one chunk of a key expression.
@@ -99,9 +100,26 @@ pub fn latest_policy(run: &str) -> String {
     format!("lalb/{run}/policy/latest")
 }
 
+/// An actor's evaluation queryable.
+pub fn eval(run: &str, actor: u32) -> String {
+    format!("lalb/{run}/eval/{actor}")
+}
+
 /// One process's liveliness token.
 pub fn alive(run: &str, role: Role, id: &str) -> String {
     format!("lalb/{run}/alive/{}/{id}", role.as_str())
+}
+
+/// Every liveliness token of one role: what a liveliness query for present actors asks.
+pub fn all_alive(run: &str, role: Role) -> String {
+    format!("lalb/{run}/alive/{}/*", role.as_str())
+}
+
+/// The id in a liveliness key of `role`, if the key is one.
+pub fn alive_id(key: &str, role: Role) -> Option<&str> {
+    key.rsplit_once(&format!("/alive/{}/", role.as_str()))
+        .map(|(_, id)| id)
+        .filter(|id| !id.is_empty() && !id.contains('/'))
 }
 
 #[cfg(test)]
@@ -128,5 +146,12 @@ mod tests {
         assert_eq!(all_episodes("r"), "lalb/r/episodes/*");
         assert_eq!(alive("r", Role::Learner, "0"), "lalb/r/alive/learner/0");
         assert!(latest_policy("r").starts_with(&policy("r")));
+        assert_eq!(eval("r", 2), "lalb/r/eval/2");
+        assert_eq!(all_alive("r", Role::Actor), "lalb/r/alive/actor/*");
+        assert_eq!(
+            alive_id(&alive("r", Role::Actor, "7"), Role::Actor),
+            Some("7")
+        );
+        assert_eq!(alive_id(&alive("r", Role::Learner, "0"), Role::Actor), None);
     }
 }

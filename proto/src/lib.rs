@@ -8,6 +8,7 @@ pub mod batch;
 pub mod codec;
 pub mod envelope;
 pub mod episode;
+pub mod eval;
 pub mod keys;
 pub mod layout;
 pub mod policy;
@@ -18,6 +19,7 @@ pub mod shutdown;
 pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
 pub use episode::{Episode, EpisodeError, Outcome};
+pub use eval::{EvalError, EvalReply, EvalRequest, EvalTarget, EvalTargetResult};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
 };

@@ -1,0 +1,62 @@
+//! One greedy evaluation episode (the paper's section 6.3): the policy's deterministic action
+//! every env step until the target is reached, a foot leaves the arena, or the step limit.
+//! Offline `lalb eval`, `lalb plot episode` and the actors' in-cluster evaluation all run it.
+
+use anyhow::Result;
+use lalb_proto::{Goal, Outcome, Policy};
+
+use crate::sim::Sim;
+
+/// How one greedy episode ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GreedyEpisode {
+    pub outcome: Outcome,
+    /// Env steps run, 1 ..= the simulator's step limit.
+    pub steps: u32,
+    pub episode_return: f64,
+    /// Distance in the x–y plane from the body centre to the goal when the episode ended, m.
+    pub final_distance_m: f32,
+}
+
+/// Runs `goal` greedily from a reset with `seed` (the start heading). Appends the body centre
+/// after the reset and after every env step to `path` if given.
+pub fn run_greedy(
+    sim: &mut Sim,
+    policy: &mut Policy,
+    goal: Goal,
+    seed: u64,
+    mut path: Option<&mut Vec<[f32; 3]>>,
+) -> Result<GreedyEpisode> {
+    let mut obs = sim.reset(goal, seed)?;
+    let mut episode_return = 0.0;
+    let mut steps = 0;
+    if let Some(p) = path.as_mut() {
+        p.push(sim.body_position());
+    }
+    let outcome = loop {
+        let action = policy.greedy(&obs);
+        let s = sim.step(&action)?;
+        steps += 1;
+        episode_return += f64::from(s.reward);
+        obs = s.obs;
+        if let Some(p) = path.as_mut() {
+            p.push(sim.body_position());
+        }
+        if s.reached {
+            break Outcome::Reached;
+        }
+        if s.flags.out_of_bounds {
+            break Outcome::OutOfBounds;
+        }
+        if s.truncated || s.terminal {
+            break Outcome::Truncated;
+        }
+    };
+    let p = sim.body_position();
+    Ok(GreedyEpisode {
+        outcome,
+        steps,
+        episode_return,
+        final_distance_m: (p[0] - goal[0]).hypot(p[1] - goal[1]),
+    })
+}

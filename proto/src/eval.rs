@@ -1,0 +1,233 @@
+//! Evaluation inside a running cluster (`lalb eval --cluster`): the CLI sends each actor a
+//! share of a test target set on `lalb/<run>/eval/<actor>`; the actor runs it greedily with its
+//! current policy between training episodes and answers the one query with several replies:
+//! an [`EvalReply::Accepted`], then one [`EvalReply::Target`] per target, in the order run. A
+//! refusal (another environment, no policy yet) is an error reply carrying the reason as text.
+
+use serde::{Deserialize, Serialize};
+
+use crate::episode::Outcome;
+use crate::layout::Goal;
+
+/// Most targets one request may carry (the paper's largest set is 2,000).
+pub const MAX_EVAL_TARGETS: usize = 100_000;
+/// Longest environment name or run id a request may carry, in bytes.
+pub const MAX_NAME_LEN: usize = 256;
+
+/// One target of a request: its index in the CLI's set, and the goal.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalTarget {
+    pub index: u32,
+    pub goal: Goal,
+}
+
+/// A share of a target set for one actor.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRequest {
+    pub run_id: String,
+    /// The environment layout the set was checked against; an actor running another refuses.
+    pub env_id: String,
+    /// Step limit of one evaluation episode, env steps.
+    pub max_env_steps: u32,
+    /// Reset seed of target `index` is `seed + index` (the start heading), as in offline eval.
+    pub seed: u64,
+    /// The actor gives the request up this many milliseconds after it arrived: the CLI has
+    /// stopped waiting by then, and training should not wait for an answer nobody reads.
+    pub timeout_ms: u64,
+    pub targets: Vec<EvalTarget>,
+}
+
+/// One of an actor's replies to an [`EvalRequest`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum EvalReply {
+    /// The actor took the request and will run it with this policy version.
+    Accepted {
+        actor_id: u32,
+        policy_version: u64,
+        targets: u32,
+    },
+    /// One target's greedy episode.
+    Target(EvalTargetResult),
+}
+
+/// One target's greedy evaluation episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalTargetResult {
+    pub index: u32,
+    pub goal: Goal,
+    pub outcome: Outcome,
+    /// Env steps until the episode ended.
+    pub steps: u32,
+    pub episode_return: f64,
+    /// Distance in the x–y plane from the body centre to the goal at the end, m.
+    pub final_distance_m: f32,
+    pub actor_id: u32,
+    pub policy_version: u64,
+}
+
+/// Why an evaluation message is invalid.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EvalError {
+    #[error("evaluation request without targets")]
+    NoTargets,
+    #[error("evaluation request of {0} targets, over the limit of {MAX_EVAL_TARGETS}")]
+    TooManyTargets(usize),
+    #[error("evaluation request with a step limit of 0 env steps")]
+    ZeroStepLimit,
+    #[error("evaluation {what} of {len} bytes, over the limit of {MAX_NAME_LEN}")]
+    Name { what: &'static str, len: usize },
+    #[error("evaluation target {index} at ({x}, {y}) is not finite")]
+    NonFinite { index: u32, x: f32, y: f32 },
+    #[error("evaluation result for target {index}: final distance {distance} m")]
+    Distance { index: u32, distance: f32 },
+    #[error("evaluation result for target {index}: {steps} env steps")]
+    Steps { index: u32, steps: u32 },
+}
+
+fn check_goal(index: u32, goal: Goal) -> Result<(), EvalError> {
+    if goal.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EvalError::NonFinite {
+            index,
+            x: goal[0],
+            y: goal[1],
+        })
+    }
+}
+
+impl EvalRequest {
+    pub fn validate(&self) -> Result<(), EvalError> {
+        for (what, s) in [("run id", &self.run_id), ("environment name", &self.env_id)] {
+            if s.len() > MAX_NAME_LEN {
+                return Err(EvalError::Name { what, len: s.len() });
+            }
+        }
+        if self.targets.is_empty() {
+            return Err(EvalError::NoTargets);
+        }
+        if self.targets.len() > MAX_EVAL_TARGETS {
+            return Err(EvalError::TooManyTargets(self.targets.len()));
+        }
+        if self.max_env_steps == 0 {
+            return Err(EvalError::ZeroStepLimit);
+        }
+        self.targets
+            .iter()
+            .try_for_each(|t| check_goal(t.index, t.goal))
+    }
+}
+
+impl EvalReply {
+    pub fn validate(&self) -> Result<(), EvalError> {
+        match self {
+            EvalReply::Accepted { .. } => Ok(()),
+            EvalReply::Target(r) => {
+                check_goal(r.index, r.goal)?;
+                if !(r.final_distance_m.is_finite() && r.final_distance_m >= 0.0) {
+                    return Err(EvalError::Distance {
+                        index: r.index,
+                        distance: r.final_distance_m,
+                    });
+                }
+                if r.steps == 0 {
+                    return Err(EvalError::Steps {
+                        index: r.index,
+                        steps: r.steps,
+                    });
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{DecodeError, decode, encode};
+
+    fn request() -> EvalRequest {
+        EvalRequest {
+            run_id: "r".into(),
+            env_id: "train".into(),
+            max_env_steps: 500,
+            seed: 7,
+            timeout_ms: 60_000,
+            targets: vec![
+                EvalTarget {
+                    index: 0,
+                    goal: [1.0, 2.0],
+                },
+                EvalTarget {
+                    index: 5,
+                    goal: [-1.5, 0.25],
+                },
+            ],
+        }
+    }
+
+    #[test]
+    fn requests_and_replies_round_trip() {
+        let r = request();
+        assert_eq!(decode::<EvalRequest>(&encode(&r)).unwrap(), r);
+        let replies = [
+            EvalReply::Accepted {
+                actor_id: 3,
+                policy_version: 1200,
+                targets: 2,
+            },
+            EvalReply::Target(EvalTargetResult {
+                index: 5,
+                goal: [-1.5, 0.25],
+                outcome: Outcome::Reached,
+                steps: 41,
+                episode_return: 612.5,
+                final_distance_m: 0.12,
+                actor_id: 3,
+                policy_version: 1200,
+            }),
+        ];
+        for reply in replies {
+            assert_eq!(decode::<EvalReply>(&encode(&reply)).unwrap(), reply);
+        }
+        // The largest request allowed fits under its own size limit.
+        let mut big = request();
+        big.targets = (0..MAX_EVAL_TARGETS as u32)
+            .map(|index| EvalTarget {
+                index: u32::MAX - index,
+                goal: [f32::MAX, f32::MIN],
+            })
+            .collect();
+        assert!(decode::<EvalRequest>(&encode(&big)).is_ok());
+    }
+
+    #[test]
+    fn bad_requests_are_refused_by_what_is_wrong() {
+        let mut empty = request();
+        empty.targets.clear();
+        let mut zero = request();
+        zero.max_env_steps = 0;
+        let mut nan = request();
+        nan.targets[1].goal[0] = f32::NAN;
+        for (bad, says) in [
+            (empty, "without targets"),
+            (zero, "step limit of 0"),
+            (nan, "target 5"),
+        ] {
+            let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
+            assert!(matches!(err, DecodeError::Eval(_)), "{err}");
+            assert!(err.to_string().contains(says), "{err}");
+        }
+        // A reply is not a request.
+        let reply = EvalReply::Accepted {
+            actor_id: 0,
+            policy_version: 0,
+            targets: 1,
+        };
+        assert!(matches!(
+            decode::<EvalRequest>(&encode(&reply)),
+            Err(DecodeError::Kind { .. })
+        ));
+    }
+}

@@ -1,0 +1,278 @@
+//! `lalb eval --cluster`: evaluation inside a running cluster. The CLI finds the actors of the
+//! run by their liveliness tokens, splits the target set among them and sends each its share on
+//! `lalb/<run>/eval/<actor>`; each actor runs its share greedily with its current policy between
+//! training episodes and replies once per target. Shares an actor refused (no policy yet) or
+//! left unanswered (it stopped) go to the actors that answered, in rounds, until every target is
+//! answered or the deadline passes; what is still unanswered then makes the report incomplete.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow, bail};
+use clap::Args;
+use lalb_actor::sim::EnvLayout;
+use lalb_proto::keys::{self, Role};
+use lalb_proto::{EvalReply, EvalRequest, EvalTarget, Goal, decode, encode};
+use zenoh::query::ConsolidationMode;
+
+use crate::eval::{EvalReport, TargetResult, progress, summarise};
+use crate::net::{self, ZenohArgs};
+
+#[derive(Args, Clone, Debug)]
+pub struct ClusterArgs {
+    /// Send the set over Zenoh to the actors of a running cluster, which run it with their
+    /// current policy, instead of loading a checkpoint.
+    #[arg(long)]
+    pub cluster: bool,
+    /// The run whose actors evaluate: its config's `[service] run_id`.
+    #[arg(long, default_value = "lalb")]
+    pub run_id: String,
+    /// Seconds to look for actors before giving up with an error.
+    #[arg(long, default_value_t = 5.0)]
+    pub discover_timeout_s: f64,
+    /// Seconds the whole set may take; targets unanswered by then are reported as not run.
+    #[arg(long, default_value_t = 600.0)]
+    pub timeout_s: f64,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+fn seconds(flag: &str, s: f64) -> Result<Duration> {
+    if !(s.is_finite() && s > 0.0) {
+        bail!("{flag} {s}: must be a positive number of seconds");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+pub fn run(
+    args: &ClusterArgs,
+    layout: &EnvLayout,
+    targets: &[Goal],
+    max_steps: u32,
+    seed: u64,
+) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+    keys::check_chunk("--run-id", &args.run_id)?;
+    let discover = seconds("--discover-timeout-s", args.discover_timeout_s)?;
+    let timeout = seconds("--timeout-s", args.timeout_s)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let session = net::open_session(&args.zenoh).await?;
+        let round = Round {
+            session: &session,
+            run: &args.run_id,
+            layout,
+            targets,
+            max_steps,
+            seed,
+        };
+        let result = round.evaluate(discover, timeout, &args.zenoh).await;
+        let _ = session.close().await;
+        result
+    })
+}
+
+/// What one evaluation needs from the command line.
+struct Round<'a> {
+    session: &'a zenoh::Session,
+    run: &'a str,
+    layout: &'a EnvLayout,
+    targets: &'a [Goal],
+    max_steps: u32,
+    seed: u64,
+}
+
+impl Round<'_> {
+    /// The ids of the actors present, retried until one shows or `within` passes.
+    async fn discover(&self, within: Duration, zenoh: &ZenohArgs) -> Result<Vec<u32>> {
+        let key = keys::all_alive(self.run, Role::Actor);
+        let deadline = Instant::now() + within;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let replies = self
+                .session
+                .liveliness()
+                .get(&key)
+                .timeout(left.max(Duration::from_millis(100)))
+                .await
+                .map_err(|e| anyhow!("liveliness query {key}: {e}"))?;
+            let mut found = BTreeSet::new();
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result()
+                    && let Some(id) = keys::alive_id(sample.key_expr().as_str(), Role::Actor)
+                    && let Ok(id) = id.parse::<u32>()
+                {
+                    found.insert(id);
+                }
+            }
+            if !found.is_empty() {
+                return Ok(found.into_iter().collect());
+            }
+            if Instant::now() >= deadline {
+                let at = if zenoh.connect.is_empty() {
+                    "peers found by this session".to_owned()
+                } else {
+                    zenoh.connect.join(", ")
+                };
+                bail!(
+                    "no actors of run {:?} are present at {at}: no liveliness token matched {key} within {} s; start the cluster, or check --run-id and --connect",
+                    self.run,
+                    within.as_secs_f64()
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+    }
+
+    async fn evaluate(
+        &self,
+        discover: Duration,
+        timeout: Duration,
+        zenoh: &ZenohArgs,
+    ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+        let mut actors = self.discover(discover, zenoh).await?;
+        let deadline = Instant::now() + timeout;
+        let n = self.targets.len();
+        let mut results: Vec<Option<TargetResult>> = vec![None; n];
+        let mut problems = Vec::new();
+        let mut answered = 0;
+        eprintln!(
+            "sending {n} targets to {} actor(s) of run {:?}: {:?}",
+            actors.len(),
+            self.run,
+            actors
+        );
+        loop {
+            let pending: Vec<usize> = (0..n).filter(|&i| results[i].is_none()).collect();
+            if pending.is_empty() {
+                break;
+            }
+            if actors.is_empty() {
+                problems.push("no actor is left to run the rest".to_owned());
+                break;
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                problems.push(format!("timed out after {} s", timeout.as_secs_f64()));
+                break;
+            }
+            // Round robin over the actors, so each gets near and far targets alike.
+            let mut shares: Vec<(u32, Vec<EvalTarget>)> =
+                actors.iter().map(|&a| (a, Vec::new())).collect();
+            for (k, &i) in pending.iter().enumerate() {
+                shares[k % actors.len()].1.push(EvalTarget {
+                    index: i as u32,
+                    goal: self.targets[i],
+                });
+            }
+            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+            for (actor, share) in &shares {
+                if share.is_empty() {
+                    continue;
+                }
+                let request = EvalRequest {
+                    run_id: self.run.to_owned(),
+                    env_id: self.layout.name.clone(),
+                    max_env_steps: self.max_steps,
+                    seed: self.seed,
+                    timeout_ms: left.as_millis() as u64,
+                    targets: share.clone(),
+                };
+                let replies = self
+                    .session
+                    .get(keys::eval(self.run, *actor))
+                    .payload(encode(&request))
+                    // Every reply shares the key: consolidation would keep only the last.
+                    .consolidation(ConsolidationMode::None)
+                    .timeout(left)
+                    .await
+                    .map_err(|e| anyhow!("evaluation query to actor {actor}: {e}"))?;
+                let (tx, actor) = (tx.clone(), *actor);
+                tokio::spawn(async move {
+                    while let Ok(reply) = replies.recv_async().await {
+                        let r = match reply.result() {
+                            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+                            Err(e) => {
+                                Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned())
+                            }
+                        };
+                        let _ = tx.send((actor, r));
+                    }
+                });
+            }
+            drop(tx);
+            let mut keep = Vec::new();
+            let mut answers = vec![0usize; shares.len()];
+            let mut refused = vec![false; shares.len()];
+            // Each actor's replies, as they come; the channel closes when every query has
+            // ended (its actor dropped it, or the deadline passed).
+            while let Some((actor, r)) = rx.recv().await {
+                let slot = shares
+                    .iter()
+                    .position(|(a, _)| *a == actor)
+                    .expect("a share");
+                let bytes = match r {
+                    Ok(bytes) => bytes,
+                    Err(reason) => {
+                        refused[slot] = true;
+                        problems.push(format!("actor {actor} refused: {reason}"));
+                        continue;
+                    }
+                };
+                match decode::<EvalReply>(&bytes) {
+                    Ok(EvalReply::Accepted { policy_version, .. }) => {
+                        tracing::debug!(actor, policy_version, "share accepted");
+                    }
+                    Ok(EvalReply::Target(t)) => {
+                        let i = t.index as usize;
+                        let ours = shares[slot].1.iter().any(|s| s.index == t.index);
+                        if !ours || self.targets.get(i) != Some(&t.goal) {
+                            problems.push(format!(
+                                "actor {actor} answered target {} at ({}, {}), which it was not sent; ignored",
+                                i + 1,
+                                t.goal[0],
+                                t.goal[1]
+                            ));
+                            continue;
+                        }
+                        if results[i].is_none() {
+                            results[i] = Some(TargetResult {
+                                goal: t.goal,
+                                outcome: t.outcome,
+                                steps: t.steps,
+                                episode_return: t.episode_return,
+                                final_distance_m: t.final_distance_m,
+                                policy_version: t.policy_version,
+                                actor: Some(actor),
+                            });
+                            answers[slot] += 1;
+                            answered += 1;
+                            progress(answered, n);
+                        }
+                    }
+                    Err(e) => problems.push(format!("actor {actor} sent a bad reply: {e}")),
+                }
+            }
+            // An actor that ran its whole share may take more; one that refused or stopped
+            // short (it shut down, or the deadline passed) is not asked again.
+            for (slot, (actor, share)) in shares.iter().enumerate() {
+                if share.is_empty() || (!refused[slot] && answers[slot] == share.len()) {
+                    keep.push(*actor);
+                } else if !refused[slot] {
+                    problems.push(format!(
+                        "actor {actor} answered {} of its {} targets",
+                        answers[slot],
+                        share.len()
+                    ));
+                }
+            }
+            actors = keep;
+        }
+        let mut report = summarise(self.layout, &results, self.max_steps);
+        report.source = "cluster";
+        report.problems = problems;
+        Ok((report, results))
+    }
+}
