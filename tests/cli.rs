@@ -187,7 +187,12 @@ fn a_config_file_is_applied_and_a_bad_value_named() {
 fn bench_sim_reports_env_steps_per_second() {
     let v = lalb_json(&["bench", "sim", "--steps", "300", "--json"]);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
-    assert_eq!(v["env_step_s"].as_f64().unwrap() as f32, 1.0 / 24.0);
+    let interval = |v: &serde_json::Value| v["env_step_s"].as_f64().unwrap();
+    assert!((interval(&v) - 1.0 / 6.0).abs() < 1e-6, "{v}");
+    // The speed anchors' interval, from its config file.
+    let reference = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bench-reference.toml");
+    let v = lalb_json(&["bench", "sim", "--steps", "300", "--json", "--config", reference]);
+    assert!((interval(&v) - 1.0 / 24.0).abs() < 1e-6, "{v}");
 }
 
 #[test]
@@ -417,9 +422,16 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     assert_eq!(csv.lines().count(), 7, "{csv}");
     let reached = csv.lines().filter(|l| l.contains(",reached,")).count();
     assert_eq!(reached as f64 / 6.0, rate, "{csv}");
+    assert_eq!(v["complete"], true, "{v}");
+    assert_eq!(v["answered"], 6, "{v}");
+    assert_eq!(v["source"], "checkpoint", "{v}");
     for l in csv.lines().skip(1) {
-        let steps: u32 = l.split(',').nth(4).unwrap().parse().unwrap();
+        let cols: Vec<&str> = l.split(',').collect();
+        let steps: u32 = cols[4].parse().unwrap();
         assert!((1..=20).contains(&steps), "{l}");
+        // The success radius is 0.15 m: a reached target ends nearer, any other farther.
+        let distance: f32 = cols[6].parse().unwrap();
+        assert_eq!(cols[3] == "reached", distance <= 0.15, "{l}");
     }
     assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
 

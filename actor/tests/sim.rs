@@ -105,7 +105,8 @@ fn random_commands_stay_physical_in_every_environment() {
         let mut controller = Controller::new(ControllerKind::Random, 11);
         let (mut steps, mut episode) = (0, 0);
         let (mut worst_overrun, mut lowest) = (0.0f32, f32::INFINITY);
-        while steps < 20_000 {
+        // 60,000 physics steps, whatever the control interval.
+        while steps < 60_000 / sim.config().physics.substeps {
             sim.reset(sim.layout().target, episode).unwrap();
             episode += 1;
             loop {

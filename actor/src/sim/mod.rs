@@ -2,7 +2,7 @@
 //! observation (eqs. 12–19), reward terms R1..R6 (section 4) and terminal flags.
 //!
 //! One env step holds an action for `physics.substeps` physics steps of `physics.dt_s` each
-//! (default 3 × 1/72 s = 1/24 s, the reference robot's control interval).
+//! (default 12 × 1/72 s = 1/6 s; see `PhysicsConfig::substeps`).
 
 pub mod env;
 pub mod robot;
@@ -34,10 +34,20 @@ pub use robot::{Part, RobotConfig, RobotHandles};
 pub struct PhysicsConfig {
     /// Physics time step, s (default 1/72).
     pub dt_s: f32,
-    /// Physics steps per env step; the control interval is `dt_s × substeps` (default 3, so an
-    /// env step is 1/24 s, the reference robot's control interval).
+    /// Physics steps per env step; the control interval is `dt_s × substeps`. Default 12: an
+    /// env step of 1/6 s. The reference robot's 1/24 s (3 here, ROBOT.md) is the interval of
+    /// the speed anchors, kept in `configs/bench-reference.toml`. At 1/24 s a servo (about 1 m/s
+    /// free) covers only 4 cm of its 10 cm travel before the next command, and the gait needs
+    /// 100–220 env steps to the training target, twice the paper's step counts (Table 4:
+    /// 40–46 on average, at most 76–101); at 1/6 s a stroke completes within one env step and
+    /// the gait needs 31–92 (seeds 1–6), in the paper's range. A longer interval also makes each step's
+    /// progress reward (R4) large beside the per-step penalties (R2, R6), and puts the 0.99
+    /// discount's horizon of 100 env steps at 17 s instead of 4 s.
     pub substeps: u32,
-    /// Constraint-solver iterations per physics step (rapier's `num_solver_iterations`).
+    /// Constraint-solver iterations per physics step (rapier's `num_solver_iterations`). Default
+    /// 6: with 1/6 s env steps random commands complete full strokes into the joint limits, and
+    /// 5 iterations let one go 6.6 mm past its travel in 60,000 physics steps on `planks`
+    /// (`lalb bench sim --env planks`: 4.8 mm; 6 iterations: 2.7 mm, 14 % slower).
     pub solver_iterations: usize,
     /// Inner PGS sweeps per solver iteration (rapier's `num_internal_pgs_iterations`): a second
     /// sweep is cheaper than a second iteration and stiffens the leg chains as much.
@@ -56,8 +66,8 @@ impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
             dt_s: 1.0 / 72.0,
-            substeps: 3,
-            solver_iterations: 5,
+            substeps: 12,
+            solver_iterations: 6,
             pgs_iterations: 2,
             stabilization_iterations: 1,
             warmstart_joints: true,
