@@ -21,6 +21,10 @@ use serde::{Deserialize, Serialize};
 pub struct TrainConfig {
     /// Episodes to run over all actors (the paper: 40,000).
     pub episodes: u64,
+    /// A budget in env steps over all actors, demonstrations included: the run stops once they
+    /// have simulated this many (the episodes in progress are dropped). 0: no budget but
+    /// `episodes`. `lalb experiment` budgets its runs this way.
+    pub env_steps: u64,
     /// Seed of the actors' reset seeds and exploration noise (actor i, resumed at episode e,
     /// draws from a stream of this seed, i and e).
     pub seed: u64,
@@ -39,6 +43,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             episodes: 40_000,
+            env_steps: 0,
             seed: 0,
             policy_refresh_opt_steps: 1,
             gait_episodes: 0.0,

@@ -132,7 +132,10 @@ pub(crate) fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
 /// Prints `evaluated d/n targets`: every percent on a terminal, every tenth otherwise.
 pub(crate) fn progress(done: usize, n: usize) {
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    if (tty && done % (n / 100).max(1) == 0) || done % (n / 10).max(1) == 0 || done == n {
+    if (tty && done.is_multiple_of((n / 100).max(1)))
+        || done.is_multiple_of((n / 10).max(1))
+        || done == n
+    {
         eprint!(
             "{}evaluated {done}/{n} targets",
             if tty { "\r" } else { "" }
@@ -148,7 +151,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("--max-steps 0: must be at least 1 env step");
     }
     let zenoh = &args.cluster.zenoh;
-    if !args.cluster.cluster && !(zenoh.connect.is_empty() && zenoh.listen.is_empty()) {
+    let networked = !zenoh.connect.is_empty() || !zenoh.listen.is_empty();
+    if networked && !args.cluster.cluster {
         bail!("--connect and --listen need --cluster: an offline evaluation uses no network");
     }
     let layout = EnvLayout::load(&args.env)?;

@@ -6,6 +6,7 @@ mod bench_replay;
 mod config;
 mod eval;
 mod eval_cluster;
+mod experiment;
 mod net;
 mod plot;
 mod render;
@@ -43,6 +44,9 @@ enum Command {
     /// Evaluate a greedy policy on a target set (the paper's Table 4 row): a checkpoint's, or
     /// with --cluster the running actors' current one.
     Eval(eval::EvalArgs),
+    /// Run the paper's comparisons (ablation, k × k_h grid) as budgeted, resumable training
+    /// runs, and report them beside the paper's figures.
+    Experiment(experiment::ExperimentArgs),
     /// Draw learning curves.
     Plot(plot::PlotArgs),
     /// Generate or check test target sets.
@@ -62,6 +66,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Plot(args) => plot::run(args),
         Command::Targets(args) => targets::run(args),
         Command::Actor(args) => roles::run_actor(args),

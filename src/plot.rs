@@ -65,8 +65,13 @@ pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
     let Some(col) = header.iter().position(|h| *h == "return") else {
         bail!("{}: no \"return\" column in its header", path.display());
     };
+    // Demonstrations (the gait's episodes) are not the policy's: left out of its curve.
+    let demo_col = header.iter().position(|h| *h == "demonstration");
     let mut returns = Vec::new();
     for (i, line) in lines.enumerate() {
+        if demo_col.is_some_and(|c| line.split(',').nth(c) == Some("1")) {
+            continue;
+        }
         let Some(field) = line.split(',').nth(col) else {
             bail!(
                 "{} line {}: missing the return column",
@@ -168,13 +173,21 @@ fn episode(
     let mut path = Vec::new();
     let r = lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?;
     crate::render::top_view(&layout, &[(&path, goal, r.outcome)], out)?;
+    let t = r.term_sums;
     println!(
-        "target ({}, {}): {} after {} env steps, return {:.0}; path in {}",
+        "target ({}, {}): {} after {} env steps, return {:.0} (R1 {:.0}, R2 {:.0}, R3 {:.0}, R4 {:.0}, R5 {:.0}, R6 {:.0}), {:.2} m from it at the end; path in {}",
         goal[0],
         goal[1],
         r.outcome.name(),
         r.steps,
         r.episode_return,
+        t[0],
+        t[1],
+        t[2],
+        t[3],
+        t[4],
+        t[5],
+        r.final_distance_m,
         out.display()
     );
     Ok(())

@@ -4,13 +4,13 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 
 use crate::config::RunConfig;
 
 /// One CSV row per episode: the learning curve (Figure 8) and what produced it. `env_steps`,
 /// `opt_steps` and `replay_transitions` are totals when the episode was recorded.
-pub const CSV_HEADER: &str = "episode,actor,env_steps,return,length,outcome,policy_version,opt_steps,replay_transitions,wall_s";
+pub const CSV_HEADER: &str = "episode,actor,env_steps,return,length,outcome,policy_version,opt_steps,replay_transitions,wall_s,demonstration";
 
 pub struct EpisodeRow<'a> {
     pub episode: u64,
@@ -23,6 +23,8 @@ pub struct EpisodeRow<'a> {
     pub opt_steps: u64,
     pub replay_transitions: u64,
     pub wall_s: f64,
+    /// The gait's episode, not the policy's.
+    pub demonstration: bool,
 }
 
 pub struct RunDir {
@@ -54,6 +56,17 @@ impl RunDir {
         }
         let path = Self::csv_path(dir);
         let fresh = !resume || !path.exists();
+        if !fresh {
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let header = text.lines().next().unwrap_or("");
+            if header != CSV_HEADER {
+                bail!(
+                    "{}: its header {header:?} is not this build's {CSV_HEADER:?}, so rows cannot be appended; start a new run",
+                    path.display()
+                );
+            }
+        }
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(!fresh)
@@ -74,7 +87,7 @@ impl RunDir {
     pub fn write_row(&mut self, r: &EpisodeRow) -> Result<()> {
         writeln!(
             self.csv,
-            "{},{},{},{},{},{},{},{},{},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{:.3},{}",
             r.episode,
             r.actor,
             r.env_steps,
@@ -84,7 +97,8 @@ impl RunDir {
             r.policy_version,
             r.opt_steps,
             r.replay_transitions,
-            r.wall_s
+            r.wall_s,
+            u8::from(r.demonstration)
         )?;
         // A row is on disk as soon as its episode is over: a killed run keeps its curve.
         self.csv.flush()?;

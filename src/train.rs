@@ -34,6 +34,9 @@ pub struct TrainArgs {
     /// Episodes to run in all (overrides [train] episodes; with --resume, the new total).
     #[arg(long)]
     episodes: Option<u64>,
+    /// Env steps to run in all (overrides [train] env_steps; with --resume, the new total).
+    #[arg(long)]
+    env_steps: Option<u64>,
     /// Run directory: resolved config, metrics CSV, checkpoint, replay snapshot, report.
     #[arg(long, conflicts_with = "resume")]
     out: Option<PathBuf>,
@@ -77,6 +80,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(n) = args.episodes {
         cfg.train.episodes = n;
     }
+    if let Some(n) = args.env_steps {
+        cfg.train.env_steps = n;
+    }
     if let Some(n) = args.actors {
         cfg.service.actors = n;
         cfg.service.validate()?;
@@ -107,6 +113,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
 #[derive(Serialize)]
 struct Report {
     stopped_by: &'static str,
+    /// The run's budgets: `[train] episodes` and `env_steps` (0: none).
+    episodes_budget: u64,
+    env_steps_budget: u64,
     actors: usize,
     episodes: u64,
     env_steps: u64,
@@ -145,10 +154,18 @@ async fn embedded(
         _ => Progress::default(),
     };
     let remaining = cfg.train.episodes.saturating_sub(done.episodes);
-    if remaining == 0 {
+    let budget = cfg.train.env_steps;
+    if remaining == 0 || (budget > 0 && done.env_steps >= budget) {
         eprintln!(
-            "the run has {} of its {} episodes already; nothing to do (raise --episodes to go on)",
-            done.episodes, cfg.train.episodes
+            "the run has {} of its {} episodes and {} env steps (budget {}) already; nothing to do (raise --episodes or --env-steps to go on)",
+            done.episodes,
+            cfg.train.episodes,
+            done.env_steps,
+            if budget == 0 {
+                "none".to_owned()
+            } else {
+                budget.to_string()
+            }
         );
         return Ok(());
     }
@@ -232,6 +249,18 @@ async fn embedded(
             .unwrap_or_default()
     );
 
+    // The env-step budget stops the actors as the episode budget does.
+    let budget_watch = (budget > 0).then(|| {
+        let (am, actors_tx) = (actor_metrics.clone(), actors_tx.clone());
+        let left = budget - done.env_steps;
+        tokio::spawn(async move {
+            while am.env_steps.get() < left {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            let _ = actors_tx.send(true);
+        })
+    });
+
     // Signals stop the actors first; the rest follows in order below.
     let mut signal_wait = signal_rx.clone();
     let forward = {
@@ -265,10 +294,12 @@ async fn embedded(
                         Err(_) => continue, // counted by the replay server
                     };
                     env_steps += e.steps() as u64;
-                    if recent.len() == 100 {
-                        recent.pop_front();
+                    if !e.demonstration {
+                        if recent.len() == 100 {
+                            recent.pop_front();
+                        }
+                        recent.push_back(e.outcome == Outcome::Reached);
                     }
-                    recent.push_back(e.outcome == Outcome::Reached);
                     if let Some(dir) = &mut run_dir {
                         dir.write_row(&EpisodeRow {
                             episode: episodes,
@@ -281,6 +312,7 @@ async fn embedded(
                             opt_steps: lm.updates.get(),
                             replay_transitions: rm.transitions.get() as u64,
                             wall_s: wall_before + start.elapsed().as_secs_f64(),
+                            demonstration: e.demonstration,
                         })?;
                     }
                     episodes += 1;
@@ -366,6 +398,9 @@ async fn embedded(
         "budget"
     };
     forward.abort();
+    if let Some(w) = budget_watch {
+        w.abort();
+    }
     let _ = learner_tx.send(true);
     let learner_report = match learner_done {
         Some(r) => r,
@@ -396,6 +431,8 @@ async fn embedded(
     let env_steps: u64 = reports.iter().map(|r| r.env_steps).sum();
     let report = Report {
         stopped_by,
+        episodes_budget: cfg.train.episodes,
+        env_steps_budget: cfg.train.env_steps,
         actors: n_actors,
         episodes: done.episodes + reports.iter().map(|r| r.episodes).sum::<u64>(),
         env_steps: done.env_steps + env_steps,

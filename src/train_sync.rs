@@ -20,6 +20,12 @@ use crate::run_dir::{EpisodeRow, RunDir};
 /// Runs `cfg.train.episodes` episodes of Algorithm 1 on `layout`, writing the run directory
 /// `out` if given.
 pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()> {
+    if cfg.train.env_steps > 0 {
+        anyhow::bail!(
+            "train.env_steps = {}: --sync runs a budget of episodes only (--episodes)",
+            cfg.train.env_steps
+        );
+    }
     if cfg.train.gait_episodes > 0.0 {
         anyhow::bail!(
             "train.gait_episodes = {}: gait demonstrations run in the actors of lalb train, not in --sync",
@@ -49,6 +55,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
             actor_id: 0,
             episode_id,
             policy_version: if warm_up { 0 } else { policy_version },
+            demonstration: false,
             env_id: layout.name.clone(),
         };
         let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
@@ -98,6 +105,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
                 opt_steps: learner.opt_steps(),
                 replay_transitions: replay.len() as u64,
                 wall_s: start.elapsed().as_secs_f64(),
+                demonstration: false,
             })?;
         }
         let rate = successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64;

@@ -191,7 +191,9 @@ fn bench_sim_reports_env_steps_per_second() {
     assert!((interval(&v) - 1.0 / 6.0).abs() < 1e-6, "{v}");
     // The speed anchors' interval, from its config file.
     let reference = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bench-reference.toml");
-    let v = lalb_json(&["bench", "sim", "--steps", "300", "--json", "--config", reference]);
+    let v = lalb_json(&[
+        "bench", "sim", "--steps", "300", "--json", "--config", reference,
+    ]);
     assert!((interval(&v) - 1.0 / 24.0).abs() < 1e-6, "{v}");
 }
 
@@ -278,9 +280,20 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
         ]);
         let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         // Every column but the wall-clock seconds is determined by the seed.
+        let wall = csv
+            .lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .position(|c| c == "wall_s")
+            .unwrap();
         let rows: Vec<String> = csv
             .lines()
-            .map(|l| l.rsplit_once(',').unwrap().0.to_owned())
+            .map(|l| {
+                let mut cols: Vec<&str> = l.split(',').collect();
+                cols.remove(wall);
+                cols.join(",")
+            })
             .collect();
         (csv, rows)
     };
@@ -550,5 +563,74 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
         "{}",
         stderr(&o)
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
+    let dir = std::env::temp_dir().join(format!("lalb-experiment-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        "[sim]\nmax_env_steps = 30\n\
+         [replay]\nwarmup_episodes = 2\ncapacity = 20000\n\
+         [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
+         [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n",
+    )
+    .unwrap();
+    let out = dir.join("ablation");
+    let run = |budget: &str| {
+        lalb_ok(&[
+            "experiment",
+            "ablation",
+            "--out",
+            out.to_str().unwrap(),
+            "--env-steps",
+            budget,
+            "--config",
+            config.to_str().unwrap(),
+            "--eval-max-steps",
+            "5",
+        ])
+    };
+    run("150");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for (variant, paper) in [
+        ("SAC+HER", "86.1 %"),
+        ("SAC+LALB-HER", "94.2 %"),
+        ("TD3+HER", "84.9 %"),
+        ("TD3+LALB-HER", "92.7 %"),
+    ] {
+        let row = report
+            .lines()
+            .find(|l| l.starts_with(&format!("| {variant} |")))
+            .unwrap_or_else(|| panic!("no {variant} row:\n{report}"));
+        assert!(row.contains(paper), "{row}");
+    }
+    let budget_of = |name: &str| {
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(name).join("report.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(r["stopped_by"], "budget", "{r}");
+        r["env_steps"].as_u64().unwrap()
+    };
+    assert!(budget_of("sac-lalb-seed0") >= 120);
+    // Again with the same budget: every run is done and skipped.
+    let o = run("150");
+    assert_eq!(
+        stderr(&o).matches("done, skipped").count(),
+        4,
+        "{}",
+        stderr(&o)
+    );
+    // A larger budget resumes every run, from its checkpoint, and evaluates it again.
+    let o = run("300");
+    assert_eq!(stderr(&o).matches("resuming").count(), 4, "{}", stderr(&o));
+    assert!(budget_of("td3-her-seed0") >= 270);
+    let csv = std::fs::read_to_string(out.join("td3-her-seed0/metrics.csv")).unwrap();
+    assert!(csv.lines().next().unwrap().ends_with(",demonstration"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -14,6 +14,8 @@ pub struct EpisodeMeta {
     pub actor_id: u32,
     pub episode_id: u64,
     pub policy_version: u64,
+    /// The actions are the gait's (a demonstration), not a policy's.
+    pub demonstration: bool,
     pub env_id: String,
 }
 
@@ -33,6 +35,7 @@ impl EpisodeRecorder {
                 actor_id: meta.actor_id,
                 episode_id: meta.episode_id,
                 policy_version: meta.policy_version,
+                demonstration: meta.demonstration,
                 env_id: meta.env_id,
                 goal,
                 obs: first_obs.to_vec(),

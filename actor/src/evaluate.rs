@@ -16,6 +16,8 @@ pub struct GreedyEpisode {
     pub episode_return: f64,
     /// Distance in the x–y plane from the body centre to the goal when the episode ended, m.
     pub final_distance_m: f32,
+    /// Sums of R1 … R6 over the episode: which terms made the return.
+    pub term_sums: [f64; 6],
 }
 
 /// Runs `goal` greedily from a reset with `seed` (the start heading). Appends the body centre
@@ -29,6 +31,7 @@ pub fn run_greedy(
 ) -> Result<GreedyEpisode> {
     let mut obs = sim.reset(goal, seed)?;
     let mut episode_return = 0.0;
+    let mut term_sums = [0.0f64; 6];
     let mut steps = 0;
     if let Some(p) = path.as_mut() {
         p.push(sim.body_position());
@@ -38,6 +41,13 @@ pub fn run_greedy(
         let s = sim.step(&action)?;
         steps += 1;
         episode_return += f64::from(s.reward);
+        let t = s.terms;
+        for (sum, r) in term_sums
+            .iter_mut()
+            .zip([t.r1, t.r2, t.r3, t.r4, t.r5, t.r6])
+        {
+            *sum += f64::from(r);
+        }
         obs = s.obs;
         if let Some(p) = path.as_mut() {
             p.push(sim.body_position());
@@ -58,5 +68,6 @@ pub fn run_greedy(
         steps,
         episode_return,
         final_distance_m: (p[0] - goal[0]).hypot(p[1] - goal[1]),
+        term_sums,
     })
 }

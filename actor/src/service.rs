@@ -75,6 +75,7 @@ pub struct ActorMetrics {
     pub policies_rejected: IntCounterVec,
     pub eval_targets: IntCounterVec,
     pub eval_requests_refused: IntCounter,
+    pub demonstrations: IntCounter,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -141,6 +142,10 @@ impl ActorMetrics {
                 "lalb_actor_eval_requests_refused_total",
                 "Evaluation requests refused (malformed, another run or environment, no policy yet)",
             )?,
+            demonstrations: IntCounter::new(
+                "lalb_actor_demonstrations_total",
+                "Episodes the gait drove (train.gait_episodes), counted in episodes_total too",
+            )?,
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
         };
         registry.register(Box::new(m.env_steps.clone()))?;
@@ -155,6 +160,7 @@ impl ActorMetrics {
         registry.register(Box::new(m.policies_rejected.clone()))?;
         registry.register(Box::new(m.eval_targets.clone()))?;
         registry.register(Box::new(m.eval_requests_refused.clone()))?;
+        registry.register(Box::new(m.demonstrations.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
             m.eval_targets.with_label_values(&[o.name()]);
@@ -164,6 +170,11 @@ impl ActorMetrics {
 
     fn episode_published(&self, e: &Episode, episode_return: f64, lag: u64) {
         self.episodes.with_label_values(&[e.outcome.name()]).inc();
+        if e.demonstration {
+            // The gait's, not the policy's: kept out of the return, length and success figures.
+            self.demonstrations.inc();
+            return;
+        }
         self.episode_return.observe(episode_return);
         self.episode_length.observe(e.steps() as f64);
         self.policy_version.set(e.policy_version as i64);
@@ -526,6 +537,7 @@ pub async fn run(
                     episode_id,
                     // 0: the actions were not the policy's (warm-up or demonstration).
                     policy_version: if demo { 0 } else { version },
+                    demonstration: demo,
                     env_id: config.layout.name.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);

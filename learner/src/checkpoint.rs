@@ -21,7 +21,7 @@ use crate::learner::{Learner, adam, thread_pool, training_device};
 use crate::nets::{Temperature, TwinCritic};
 
 /// Bump on any change to the layout.
-/// 2: the learner config gained `reward_scale`.
+/// 2: the learner config gained `reward_scale` and `bc_weight`.
 pub const CHECKPOINT_VERSION: u32 = 2;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",

@@ -104,6 +104,11 @@ pub struct LearnerConfig {
     /// Every reward is multiplied by this in the critics' targets (the stored rewards, returns
     /// and reports keep the paper's Table 1 values). Default 1: the paper's scale.
     pub reward_scale: f32,
+    /// Weight of the behaviour-cloning term added to the actor's loss on the minibatch's
+    /// demonstration transitions (Nair et al. 2018, "Overcoming exploration in RL with
+    /// demonstrations", with their Q filter: a demonstrated action is imitated only where the
+    /// critics rate it above the policy's). 0 (the default) adds nothing: the paper's method.
+    pub bc_weight: f32,
     /// Observation and action sizes: the robot's 49 and 12; other values train other tasks
     /// (the learning tests' pendulum and point mass).
     pub obs_dim: usize,
@@ -130,6 +135,7 @@ impl Default for LearnerConfig {
             tau: 0.005,
             batch_size: 256,
             reward_scale: 1.0,
+            bc_weight: 0.0,
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,
             seed: 0,
@@ -188,6 +194,13 @@ impl LearnerConfig {
                 "reward_scale",
                 &self.reward_scale,
                 "must be a positive number",
+            );
+        }
+        if !(self.bc_weight.is_finite() && self.bc_weight >= 0.0) {
+            return bad(
+                "bc_weight",
+                &self.bc_weight,
+                "must be 0 or a positive number",
             );
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {

@@ -200,9 +200,12 @@ impl Learner {
         let plain = self.device.clone().without_autodiff();
         let scale = self.config.reward_scale;
         let rewards: Vec<f32> = batch.rewards.iter().map(|r| r * scale).collect();
+        let n_demos: f32 = batch.demos.iter().sum();
         Inputs {
             obs: self.tensor(&batch.obs, n, od, &self.device),
             actions: self.tensor(&batch.actions, n, ad, &self.device),
+            demos: (self.config.bc_weight > 0.0 && n_demos > 0.0)
+                .then(|| (self.tensor(&batch.demos, n, 1, &self.device), n_demos)),
             next_obs: self.tensor(&batch.next_obs, n, od, &plain),
             rewards: self.tensor(&rewards, n, 1, &plain),
             masks: self.tensor(&batch.masks, n, 1, &plain),
@@ -264,6 +267,8 @@ impl Learner {
         let critic_opts = &mut self.critic_opts;
         let actor_opt = &mut self.actor_opt;
         let (obs, actions) = (x.obs.clone(), x.actions);
+        let bc = x.demos.map(|(demos, n)| (actions.clone(), demos, n));
+        let bc_weight = self.config.bc_weight;
         let critic_side = move || {
             // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
             let (mean, log_std) = actor_plain.forward(x.next_obs.clone());
@@ -283,10 +288,21 @@ impl Learner {
             // Actor (eq. 9): E[α log π(a|s) − min Q(s, a)], a = tanh(mean + std·ε), through
             // critics whose parameters this loss must not move.
             let (mean, log_std) = actor.forward(obs.clone());
-            let (action, log_pi) =
-                squashed_gaussian(mean, log_std.expect("SAC actor").clamp(lo, hi), actor_noise);
-            let (q1, q2) = frozen.forward(Tensor::cat(vec![obs, action], 1));
-            let loss = (log_pi.clone() * alpha - q1.min_pair(q2)).mean();
+            let (action, log_pi) = squashed_gaussian(
+                mean.clone(),
+                log_std.expect("SAC actor").clamp(lo, hi),
+                actor_noise,
+            );
+            let (q1, q2) = frozen.forward(Tensor::cat(vec![obs.clone(), action], 1));
+            let q_pi = q1.min_pair(q2);
+            let mut loss = (log_pi.clone() * alpha - q_pi.clone()).mean();
+            if let Some((demo_actions, demos, n)) = bc {
+                let (d1, d2) = frozen.forward(Tensor::cat(vec![obs, demo_actions.clone()], 1));
+                let q_demo = d1.min_pair(d2);
+                loss = loss
+                    + behaviour_cloning(mean.tanh(), demo_actions, demos, n, q_demo, q_pi)
+                        * bc_weight;
+            }
             let value = loss.clone().into_scalar::<f32>();
             let log_pi = log_pi.without_autodiff();
             if !value.is_finite() {
@@ -348,14 +364,25 @@ impl Learner {
             .target_critics
             .forward(Tensor::cat(vec![x.next_obs, next_action], 1));
         let target = x.rewards + x.masks * q1.min_pair(q2) * gamma;
-        let (critic_loss, mean_q) = self.critic_step(x.obs.clone(), x.actions, target)?;
+        let (critic_loss, mean_q) = self.critic_step(x.obs.clone(), x.actions.clone(), target)?;
 
         let mut actor_loss = None;
         if (self.opt_steps + 1).is_multiple_of(u64::from(td3.policy_delay)) {
             let (mean, _) = self.actor.forward(x.obs.clone());
             let frozen = self.critics.clone().no_grad();
-            let q1 = frozen.q1.forward(Tensor::cat(vec![x.obs, mean.tanh()], 1));
-            let loss = q1.mean() * -1.0;
+            let action = mean.tanh();
+            let q1 = frozen
+                .q1
+                .forward(Tensor::cat(vec![x.obs.clone(), action.clone()], 1));
+            let mut loss = q1.clone().mean() * -1.0;
+            if let Some((demos, n)) = x.demos {
+                let q_demo = frozen
+                    .q1
+                    .forward(Tensor::cat(vec![x.obs, x.actions.clone()], 1));
+                loss = loss
+                    + behaviour_cloning(action, x.actions, demos, n, q_demo, q1)
+                        * self.config.bc_weight;
+            }
             actor_loss = Some(self.check("actor loss", loss.clone().into_scalar::<f32>())?);
             let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
             self.step_actor(grads);
@@ -457,9 +484,29 @@ fn regress_critics(
     (TwinCritic { q1, q2 }, loss1 + loss2, mean_q)
 }
 
+/// The behaviour-cloning term of Nair et al. (2018): the squared distance of the policy's
+/// deterministic action from a demonstrated one, summed over the minibatch's demonstration
+/// transitions where the critics rate the demonstrated action above the policy's (the Q
+/// filter), over the demonstration count.
+fn behaviour_cloning(
+    policy_action: Tensor<2>,
+    demo_actions: Tensor<2>,
+    demos: Tensor<2>,
+    n_demos: f32,
+    q_demo: Tensor<2>,
+    q_policy: Tensor<2>,
+) -> Tensor<1> {
+    let better = q_demo.detach().greater(q_policy.detach()).float();
+    let error = (policy_action - demo_actions).powi_scalar(2).sum_dim(1);
+    (error * demos * better).sum() / n_demos
+}
+
 struct Inputs {
     obs: Tensor<2>,
     actions: Tensor<2>,
+    /// The demonstration flags on the training device and their count, when the behaviour
+    /// cloning term applies to this minibatch.
+    demos: Option<(Tensor<2>, f32)>,
     next_obs: Tensor<2>,
     rewards: Tensor<2>,
     masks: Tensor<2>,

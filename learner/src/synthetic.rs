@@ -18,5 +18,6 @@ pub fn batch(n: usize, rng: &mut impl Rng) -> Batch {
             .map(|_| rng.random_range(-1.0..1.0))
             .collect(),
         masks: (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 }).collect(),
+        demos: (0..n).map(|i| if i % 5 == 0 { 1.0 } else { 0.0 }).collect(),
     }
 }

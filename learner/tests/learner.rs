@@ -243,3 +243,53 @@ fn the_documented_default_file_is_the_default() {
     assert_eq!(c, LearnerConfig::default());
     c.validate().unwrap();
 }
+
+/// Minibatches where half the transitions are demonstrations of one action that pays +1, the
+/// rest random actions that pay −1.
+fn demo_batch(n: usize, demo_action: f32, rng: &mut impl Rng) -> lalb_proto::Batch {
+    let mut b = batch(n, rng);
+    for i in 0..n {
+        let demo = i % 2 == 0;
+        b.demos[i] = if demo { 1.0 } else { 0.0 };
+        b.rewards[i] = if demo { 1.0 } else { -1.0 };
+        b.masks[i] = 0.0;
+        if demo {
+            b.actions[i * ACTION_DIM..(i + 1) * ACTION_DIM].fill(demo_action);
+        }
+    }
+    b
+}
+
+#[test]
+fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
+    let demo_action = 0.6;
+    for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+        let distance = |bc_weight: f32| {
+            let mut learner = Learner::new(LearnerConfig {
+                bc_weight,
+                lr: 1e-3,
+                ..config(algorithm)
+            })
+            .unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            for _ in 0..150 {
+                learner
+                    .update(&demo_batch(32, demo_action, &mut rng))
+                    .unwrap();
+            }
+            let obs: Vec<f32> = (0..32 * OBS_DIM)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let (mean, _) = learner.actor_output(&obs);
+            mean.iter()
+                .map(|m| (m.tanh() - demo_action).abs())
+                .sum::<f32>()
+                / mean.len() as f32
+        };
+        let (plain, cloned) = (distance(0.0), distance(10.0));
+        assert!(
+            cloned < 0.5 * plain && cloned < 0.15,
+            "{algorithm:?}: mean distance to the demonstrated action {cloned} with cloning, {plain} without"
+        );
+    }
+}

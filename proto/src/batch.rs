@@ -18,6 +18,8 @@ pub struct Batch {
     pub next_obs: Vec<f32>,
     /// 0 where the transition ends in a true terminal (goal reached, out of bounds), else 1.
     pub masks: Vec<f32>,
+    /// 1 where the action is a demonstration's (the gait's), else 0.
+    pub demos: Vec<f32>,
 }
 
 /// Why a batch cannot be trained on.
@@ -40,8 +42,12 @@ pub enum BatchError {
         index: usize,
         value: f32,
     },
-    #[error("batch mask {index} is {value}, expected 0 or 1")]
-    Mask { index: usize, value: f32 },
+    #[error("batch {field} {index} is {value}, expected 0 or 1")]
+    Flag {
+        field: &'static str,
+        index: usize,
+        value: f32,
+    },
 }
 
 impl Batch {
@@ -53,6 +59,7 @@ impl Batch {
             rewards: Vec::with_capacity(n),
             next_obs: Vec::with_capacity(n * OBS_DIM),
             masks: Vec::with_capacity(n),
+            demos: Vec::with_capacity(n),
         }
     }
 
@@ -72,6 +79,7 @@ impl Batch {
         self.rewards.clear();
         self.next_obs.clear();
         self.masks.clear();
+        self.demos.clear();
     }
 
     /// Checks shapes, finiteness and that every mask is 0 or 1, for the robot's observation
@@ -95,6 +103,7 @@ impl Batch {
             ("actions", len * action_dim, self.actions.len()),
             ("next_obs", len * obs_dim, self.next_obs.len()),
             ("masks", len, self.masks.len()),
+            ("demos", len, self.demos.len()),
         ];
         for (field, expected, found) in shapes {
             if expected != found {
@@ -121,13 +130,18 @@ impl Batch {
                 });
             }
         }
-        if let Some((index, &value)) = self
-            .masks
-            .iter()
-            .enumerate()
-            .find(|(_, m)| **m != 0.0 && **m != 1.0)
-        {
-            return Err(BatchError::Mask { index, value });
+        for (field, values) in [("mask", &self.masks), ("demo", &self.demos)] {
+            if let Some((index, &value)) = values
+                .iter()
+                .enumerate()
+                .find(|(_, m)| **m != 0.0 && **m != 1.0)
+            {
+                return Err(BatchError::Flag {
+                    field,
+                    index,
+                    value,
+                });
+            }
         }
         Ok(())
     }
@@ -144,6 +158,7 @@ mod tests {
             rewards: vec![1.0; n],
             next_obs: vec![0.25; n * OBS_DIM],
             masks: vec![1.0; n],
+            demos: vec![0.0; n],
         }
     }
 

@@ -16,7 +16,8 @@ use crate::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, PolicyError, PolicyWeights};
 use crate::sample::{SampleError, SampleRequest, SampleWait};
 
 /// The wire format version this build speaks. Bump it on any change to a message's layout.
-pub const FORMAT_VERSION: u16 = 1;
+/// 2: episodes say whether they are demonstrations; batches carry which transitions are.
+pub const FORMAT_VERSION: u16 = 2;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 
@@ -73,7 +74,7 @@ impl Message for Batch {
     const KIND: MessageKind = MessageKind::Batch;
     // Length prefixes are at most 10 bytes each under bincode's varint encoding.
     const MAX_BYTES: usize =
-        HEADER_LEN + 5 * 10 + MAX_BATCH_TRANSITIONS * 4 * (2 * OBS_DIM + ACTION_DIM + 2);
+        HEADER_LEN + 6 * 10 + MAX_BATCH_TRANSITIONS * 4 * (2 * OBS_DIM + ACTION_DIM + 3);
     type Invalid = BatchError;
     fn validate(&self) -> Result<(), BatchError> {
         Batch::validate(self)
@@ -350,6 +351,7 @@ mod tests {
             rewards: vec![1.0, -20.0],
             next_obs: vec![0.25; 2 * OBS_DIM],
             masks: vec![1.0, 0.0],
+            demos: vec![0.0, 1.0],
         };
         let bytes = encode(&b);
         assert_eq!(decode::<Batch>(&bytes).unwrap(), b);
@@ -359,6 +361,7 @@ mod tests {
             rewards: vec![0.0; MAX_BATCH_TRANSITIONS],
             next_obs: vec![0.0; MAX_BATCH_TRANSITIONS * OBS_DIM],
             masks: vec![0.0; MAX_BATCH_TRANSITIONS],
+            demos: vec![1.0; MAX_BATCH_TRANSITIONS],
         };
         assert!(encode(&full).len() <= Batch::MAX_BYTES);
         assert!(matches!(
@@ -369,7 +372,21 @@ mod tests {
         bad.masks[0] = 2.0;
         assert!(matches!(
             decode::<Batch>(&encode(&bad)),
-            Err(DecodeError::Batch(BatchError::Mask { index: 0, .. }))
+            Err(DecodeError::Batch(BatchError::Flag {
+                field: "mask",
+                index: 0,
+                ..
+            }))
+        ));
+        let mut bad = b.clone();
+        bad.demos[1] = 0.5;
+        assert!(matches!(
+            decode::<Batch>(&encode(&bad)),
+            Err(DecodeError::Batch(BatchError::Flag {
+                field: "demo",
+                index: 1,
+                ..
+            }))
         ));
     }
 

@@ -40,8 +40,12 @@ pub struct Episode {
     pub run_id: String,
     pub actor_id: u32,
     pub episode_id: u64,
-    /// Version of the policy that chose the actions (0: random actions of the warm-up).
+    /// Version of the policy that chose the actions (0: random actions of the warm-up, or a
+    /// demonstration).
     pub policy_version: u64,
+    /// The actions came from the hand-written gait, not a policy: a demonstration, which the
+    /// learner may imitate (`learner.bc_weight`).
+    pub demonstration: bool,
     /// Name of the environment layout, e.g. `train`.
     pub env_id: String,
     /// The goal the episode was run for.
@@ -215,6 +219,7 @@ pub(crate) mod tests {
             actor_id: 3,
             episode_id: 42,
             policy_version: 7,
+            demonstration: false,
             env_id: "train".into(),
             goal: [-1.02, 3.5],
             obs: (0..(t + 1) * OBS_DIM).map(|i| i as f32 * 1e-3).collect(),

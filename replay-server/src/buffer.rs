@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{ConfigError, LookBackMode, ReplayConfig};
 use crate::index::SpatialIndex;
 use crate::limiter::{RateLimiter, Wait};
-use crate::store::{Rows, Slot, Slots, TransitionKind, meta_kind, meta_mask, pack_meta};
+use crate::store::{Rows, Slot, Slots, TransitionKind, meta_demo, meta_kind, meta_mask, pack_meta};
 
 /// Counters over the buffer's life; kept in snapshots.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -380,7 +380,7 @@ impl ReplayBuffer {
                     row,
                     goal: p.goal,
                     reward: r.reward,
-                    meta: pack_meta(r.mask, p.kind),
+                    meta: pack_meta(r.mask, p.kind, episode.demonstration),
                 });
                 match p.kind {
                     TransitionKind::Original => report.original += 1,
@@ -526,6 +526,7 @@ impl ReplayBuffer {
             batch.rewards.push(s.reward);
             batch.next_obs.extend_from_slice(&r.next_obs);
             batch.masks.push(meta_mask(s.meta));
+            batch.demos.push(meta_demo(s.meta));
         }
         self.counters.sampled += n as u64;
         self.limiter.sampled(n);

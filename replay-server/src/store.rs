@@ -70,10 +70,16 @@ impl TransitionKind {
     }
 }
 
-/// Packs a mask (0 or 1) and a kind into one byte: bit 0 the mask, bits 1–2 the kind.
+/// Packs a mask (0 or 1), a kind and whether the action is a demonstration's into one byte:
+/// bit 0 the mask, bits 1–2 the kind, bit 3 the demonstration.
 #[inline]
-pub(crate) fn pack_meta(mask: f32, kind: TransitionKind) -> u8 {
-    u8::from(mask != 0.0) | (kind.bits() << 1)
+pub(crate) fn pack_meta(mask: f32, kind: TransitionKind, demo: bool) -> u8 {
+    u8::from(mask != 0.0) | (kind.bits() << 1) | (u8::from(demo) << 3)
+}
+
+#[inline]
+pub(crate) fn meta_demo(meta: u8) -> f32 {
+    f32::from((meta >> 3) & 1)
 }
 
 #[inline]
@@ -83,10 +89,10 @@ pub(crate) fn meta_mask(meta: u8) -> f32 {
 
 #[inline]
 pub(crate) fn meta_kind(meta: u8) -> Option<TransitionKind> {
-    if meta >> 3 != 0 {
+    if meta >> 4 != 0 {
         return None;
     }
-    TransitionKind::from_bits(meta >> 1)
+    TransitionKind::from_bits((meta >> 1) & 3)
 }
 
 #[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -395,8 +401,11 @@ mod tests {
     fn meta_round_trips() {
         for kind in TransitionKind::ALL {
             for mask in [0.0, 1.0] {
-                let m = pack_meta(mask, kind);
-                assert_eq!((meta_mask(m), meta_kind(m)), (mask, Some(kind)));
+                for demo in [false, true] {
+                    let m = pack_meta(mask, kind, demo);
+                    assert_eq!((meta_mask(m), meta_kind(m)), (mask, Some(kind)));
+                    assert_eq!(meta_demo(m), f32::from(u8::from(demo)));
+                }
             }
         }
         assert_eq!(meta_kind(3 << 1), None);

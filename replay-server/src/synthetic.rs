@@ -53,6 +53,7 @@ pub fn episode(rng: &mut impl Rng, episode_id: u64, steps: usize) -> Episode {
         actor_id: 0,
         episode_id,
         policy_version: 0,
+        demonstration: false,
         env_id: "train".into(),
         goal: TRAINING_TARGET,
         obs,

@@ -196,6 +196,7 @@ impl Replay {
             b.rewards.push(self.rewards[i]);
             b.next_obs.extend(&self.next_obs[i]);
             b.masks.push(self.masks[i]);
+            b.demos.push(0.0);
         }
         b
     }

@@ -1,0 +1,558 @@
+//! `lalb experiment ablation|grid`: the paper's comparisons as sets of `lalb train` runs, each
+//! evaluated on one target set, with a Markdown report that puts the paper's figures beside ours.
+//!
+//! - `ablation` (Table 5): SAC+HER, SAC+LALB-HER, TD3+HER, TD3+LALB-HER, each for every seed.
+//! - `grid` (Table 3): k in {5, 10, 15} × k_h in {30, 40, 50} with SAC+LALB-HER: the time until
+//!   the training episodes' success over the last 100 reaches a threshold, and the final success.
+//!
+//! Every run gets the same budget in env steps. The runs go one after another, each a child
+//! `lalb train` process with the machine to itself, in `OUT/<run>/`. Running the command again
+//! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
+//! an interrupted one is resumed with `lalb train --resume`. Ctrl-C or SIGTERM stops the current
+//! run (it checkpoints) and the command, which says how to go on.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use lalb_proto::Algorithm;
+use lalb_replay::LookBackMode;
+
+use crate::config::RunConfig;
+use crate::net;
+use crate::run_dir::RunDir;
+
+#[derive(Args)]
+pub struct ExperimentArgs {
+    #[command(subcommand)]
+    kind: Kind,
+}
+
+#[derive(Subcommand)]
+enum Kind {
+    /// SAC/TD3 × HER/LALB-HER (the paper's Table 5).
+    Ablation(Common),
+    /// k in {5, 10, 15} × k_h in {30, 40, 50} with SAC+LALB-HER (the paper's Table 3).
+    Grid {
+        #[command(flatten)]
+        common: Common,
+        /// Success over the last 100 training episodes that counts as learned, in [0, 1].
+        #[arg(long, default_value_t = 0.9)]
+        threshold: f64,
+    },
+}
+
+#[derive(Args)]
+struct Common {
+    /// Directory of the runs and the report; run again with the same one to resume.
+    #[arg(long)]
+    out: PathBuf,
+    /// Env steps each run trains for.
+    #[arg(long)]
+    env_steps: u64,
+    /// Seeds, comma-separated: each variant runs once per seed.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    seeds: Vec<u64>,
+    /// Base run config; each variant changes only its own settings and the seeds.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Environment: a built-in layout or a layout file.
+    #[arg(long, default_value = "train")]
+    env: String,
+    /// Target set every run is evaluated on; default: 100 targets drawn with seed 1, written to
+    /// OUT/targets.csv.
+    #[arg(long)]
+    targets: Option<PathBuf>,
+    /// Step limit of an evaluation episode.
+    #[arg(long, default_value_t = 500)]
+    eval_max_steps: u32,
+}
+
+/// One run of an experiment: a name and what it changes in the base config.
+struct Variant {
+    name: String,
+    label: String,
+    /// The paper's figure for this variant, as printed in the report.
+    paper: String,
+    apply: Box<dyn Fn(&mut RunConfig)>,
+}
+
+fn ablation() -> Vec<Variant> {
+    let paper = |a: Algorithm, lb: LookBackMode| match (a, lb) {
+        (Algorithm::Sac, LookBackMode::Off) => "86.1 %",
+        (Algorithm::Sac, _) => "94.2 %",
+        (Algorithm::Td3, LookBackMode::Off) => "84.9 %",
+        (Algorithm::Td3, _) => "92.7 %",
+    };
+    let mut v = Vec::new();
+    for (algorithm, a) in [(Algorithm::Sac, "sac"), (Algorithm::Td3, "td3")] {
+        for (look_back, h) in [(LookBackMode::Off, "her"), (LookBackMode::Sampled, "lalb")] {
+            v.push(Variant {
+                name: format!("{a}-{h}"),
+                label: format!(
+                    "{}+{}",
+                    a.to_uppercase(),
+                    if h == "her" { "HER" } else { "LALB-HER" }
+                ),
+                paper: paper(algorithm, look_back).to_owned(),
+                apply: Box::new(move |c: &mut RunConfig| {
+                    c.learner.algorithm = algorithm;
+                    c.replay.look_back = look_back;
+                }),
+            });
+        }
+    }
+    v
+}
+
+fn grid() -> Vec<Variant> {
+    // Table 3: training time in hours, mean ± sd.
+    let paper = |k: usize, kh: usize| match (k, kh) {
+        (5, 30) => "35.37 ± 0.55 h",
+        (10, 30) => "32.67 ± 1.24 h",
+        (15, 30) => "42.13 ± 1.06 h",
+        (5, 40) => "43.07 ± 1.29 h",
+        (10, 40) => "38.31 ± 0.61 h",
+        (15, 40) => "49.66 ± 0.59 h",
+        (5, 50) => "52.93 ± 1.63 h",
+        (10, 50) => "46.77 ± 1.15 h",
+        _ => "61.33 ± 1.16 h",
+    };
+    let mut v = Vec::new();
+    for kh in [30, 40, 50] {
+        for k in [5, 10, 15] {
+            v.push(Variant {
+                name: format!("k{k}-kh{kh}"),
+                label: format!("({k}, {kh})"),
+                paper: paper(k, kh).to_owned(),
+                apply: Box::new(move |c: &mut RunConfig| {
+                    c.learner.algorithm = Algorithm::Sac;
+                    c.replay.look_back = LookBackMode::Sampled;
+                    c.replay.look_ahead_goals = k;
+                    c.replay.look_back_goals = k;
+                    c.replay.look_back_probes = kh;
+                }),
+            });
+        }
+    }
+    v
+}
+
+/// What one finished run measured.
+struct Measured {
+    env_steps: u64,
+    opt_steps: u64,
+    wall_s: f64,
+    /// Wall seconds until the training episodes' success over the last 100 first reached the
+    /// threshold (grid only).
+    time_to_threshold_s: Option<f64>,
+    success_rate: f64,
+    avg_steps: Option<f64>,
+    max_steps: Option<u64>,
+}
+
+pub fn run(args: ExperimentArgs) -> Result<()> {
+    let (common, variants, threshold, title) = match args.kind {
+        Kind::Ablation(c) => (c, ablation(), None, "Ablation: SAC/TD3 × HER/LALB-HER"),
+        Kind::Grid { common, threshold } => {
+            if !(0.0..=1.0).contains(&threshold) || threshold.is_nan() {
+                bail!("--threshold {threshold}: must be a success rate in [0, 1]");
+            }
+            (common, grid(), Some(threshold), "Grid: k × k_h")
+        }
+    };
+    if common.env_steps == 0 {
+        bail!("--env-steps 0: each run needs a budget of at least 1 env step");
+    }
+    if common.seeds.is_empty() {
+        bail!("--seeds: give at least one seed");
+    }
+    let base = RunConfig::load(common.config.as_deref())?;
+    std::fs::create_dir_all(&common.out)
+        .with_context(|| format!("creating {}", common.out.display()))?;
+    let targets = match &common.targets {
+        Some(t) => t.clone(),
+        None => {
+            let t = common.out.join("targets.csv");
+            if !t.exists() {
+                lalb(&[
+                    "targets",
+                    "generate",
+                    "--env",
+                    &common.env,
+                    "--count",
+                    "100",
+                    "--seed",
+                    "1",
+                    "-o",
+                    path_str(&t)?,
+                ])?;
+            }
+            t
+        }
+    };
+    // Signals reach the child `lalb train` through the process group (Ctrl-C) or are passed on
+    // to it (SIGTERM to this process); this process outlives them to say how to resume.
+    // A worker thread keeps watching for signals while this thread waits on the runs.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let (_signals, stop) = runtime.block_on(async { net::shutdown_on_signals() });
+
+    let mut rows = Vec::new();
+    for v in &variants {
+        for &seed in &common.seeds {
+            if stop.is_set() {
+                bail!("stopped; run the same command again to resume");
+            }
+            let dir = common.out.join(format!("{}-seed{seed}", v.name));
+            let m = run_one(&common, &base, v, seed, &dir, &targets, threshold, &stop)?;
+            rows.push((v, seed, m));
+            write_report(&common, title, threshold, &variants, &rows, &targets)?;
+        }
+    }
+    eprintln!("report in {}", common.out.join("report.md").display());
+    Ok(())
+}
+
+fn path_str(p: &Path) -> Result<&str> {
+    p.to_str()
+        .with_context(|| format!("{} is not valid UTF-8", p.display()))
+}
+
+/// Runs this executable with `args` and waits; an error names the command.
+fn lalb(args: &[&str]) -> Result<()> {
+    let exe = std::env::current_exe().context("finding the lalb executable")?;
+    let status = Command::new(&exe)
+        .args(args)
+        .status()
+        .with_context(|| format!("starting lalb {}", args.join(" ")))?;
+    if !status.success() {
+        bail!("lalb {} failed ({status})", args.join(" "));
+    }
+    Ok(())
+}
+
+/// Runs `lalb train` with `args` until it exits, passing a stop request on as SIGTERM.
+fn train(args: &[&str], stop: &lalb_proto::Shutdown) -> Result<()> {
+    let exe = std::env::current_exe().context("finding the lalb executable")?;
+    let mut child = Command::new(&exe)
+        .arg("train")
+        .args(args)
+        .spawn()
+        .with_context(|| format!("starting lalb train {}", args.join(" ")))?;
+    let mut told = false;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if stop.is_set() && !told {
+            // Ignore a failure: the child may have got the signal itself and be gone.
+            let _ = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+            told = true;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    if !status.success() {
+        bail!("lalb train {} failed ({status})", args.join(" "));
+    }
+    Ok(())
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_one(
+    common: &Common,
+    base: &RunConfig,
+    v: &Variant,
+    seed: u64,
+    dir: &Path,
+    targets: &Path,
+    threshold: Option<f64>,
+    stop: &lalb_proto::Shutdown,
+) -> Result<Measured> {
+    let report_path = dir.join("report.json");
+    let eval_dir = dir.join("eval");
+    let eval_path = eval_dir.join("eval.json");
+    // Trained: stopped by a budget at least this one. Evaluated: on that final checkpoint.
+    let trained = || -> Result<bool> {
+        Ok(report_path.exists() && {
+            let r = read_json(&report_path)?;
+            r["stopped_by"] == "budget"
+                && r["env_steps_budget"].as_u64().unwrap_or(0) >= common.env_steps
+        })
+    };
+    let evaluated = || -> Result<bool> {
+        Ok(eval_path.exists()
+            && read_json(&eval_path)?["opt_steps"] == read_json(&report_path)?["opt_steps"])
+    };
+    if trained()? && evaluated()? {
+        eprintln!("{}, seed {seed}: done, skipped", v.label);
+    } else {
+        if !trained()? {
+            let budget = common.env_steps.to_string();
+            if RunDir::config_path(dir).exists() {
+                eprintln!("{}, seed {seed}: resuming {}", v.label, dir.display());
+                train(&["--resume", path_str(dir)?, "--env-steps", &budget], stop)?;
+            } else {
+                eprintln!("{}, seed {seed}: training in {}", v.label, dir.display());
+                let mut cfg = base.clone();
+                (v.apply)(&mut cfg);
+                cfg.train.seed = seed;
+                cfg.learner.seed = seed;
+                cfg.replay.seed = seed;
+                cfg.train.env_steps = common.env_steps;
+                cfg.validate()?;
+                let cfg_path = dir.with_extension("toml");
+                std::fs::write(&cfg_path, toml::to_string(&cfg)?)
+                    .with_context(|| format!("writing {}", cfg_path.display()))?;
+                train(
+                    &[
+                        "--config",
+                        path_str(&cfg_path)?,
+                        "--env",
+                        &common.env,
+                        "--out",
+                        path_str(dir)?,
+                    ],
+                    stop,
+                )?;
+            }
+            if !trained()? {
+                bail!(
+                    "{}, seed {seed}: stopped before its budget; run the same command again to resume",
+                    v.label
+                );
+            }
+        }
+        lalb(&[
+            "eval",
+            "--checkpoint",
+            path_str(dir)?,
+            "--targets",
+            path_str(targets)?,
+            "--env",
+            &common.env,
+            "--max-steps",
+            &common.eval_max_steps.to_string(),
+            "--out",
+            path_str(&eval_dir)?,
+        ])?;
+    }
+    let report = read_json(&report_path)?;
+    let eval = read_json(&eval_path)?;
+    Ok(Measured {
+        env_steps: report["env_steps"].as_u64().unwrap_or(0),
+        opt_steps: report["opt_steps"].as_u64().unwrap_or(0),
+        wall_s: report["wall_s"].as_f64().unwrap_or(0.0),
+        time_to_threshold_s: match threshold {
+            Some(t) => time_to_threshold(dir, t)?,
+            None => None,
+        },
+        success_rate: eval["success_rate"].as_f64().unwrap_or(0.0),
+        avg_steps: eval["avg_steps"].as_f64(),
+        max_steps: eval["max_steps"].as_u64(),
+    })
+}
+
+/// Wall seconds until the success over the last 100 training episodes (demonstrations left
+/// out) first reached `threshold`, from the run's metrics CSV.
+fn time_to_threshold(dir: &Path, threshold: f64) -> Result<Option<f64>> {
+    let path = RunDir::csv_path(dir);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{}: no {name:?} column", path.display()))
+    };
+    let (outcome, wall, demo) = (col("outcome")?, col("wall_s")?, col("demonstration")?);
+    let mut recent = std::collections::VecDeque::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.get(demo) == Some(&"1") {
+            continue;
+        }
+        if recent.len() == 100 {
+            recent.pop_front();
+        }
+        recent.push_back(f.get(outcome) == Some(&"reached"));
+        let rate = recent.iter().filter(|&&r| r).count() as f64 / 100.0;
+        if recent.len() == 100 && rate >= threshold {
+            let t = f.get(wall).and_then(|w| w.parse().ok());
+            return Ok(t);
+        }
+    }
+    Ok(None)
+}
+
+fn write_report(
+    common: &Common,
+    title: &str,
+    threshold: Option<f64>,
+    variants: &[Variant],
+    rows: &[(&Variant, u64, Measured)],
+    targets: &Path,
+) -> Result<()> {
+    let mut md = String::new();
+    writeln!(md, "# {title}\n")?;
+    writeln!(
+        md,
+        "Each run: {} env steps on `{}`, seeds {:?}, evaluated greedily on `{}` (episodes of at most {} env steps). \
+         Runs in `{}`; run the same `lalb experiment` command again to resume or extend.\n",
+        common.env_steps,
+        common.env,
+        common.seeds,
+        targets.display(),
+        common.eval_max_steps,
+        common.out.display()
+    )?;
+    let pct = |v: f64| format!("{:.1} %", 100.0 * v);
+    let hours = |s: f64| {
+        if s < 3600.0 {
+            format!("{:.1} min", s / 60.0)
+        } else {
+            format!("{:.2} h", s / 3600.0)
+        }
+    };
+    let mean_sd = |xs: &[f64]| {
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+        (mean, sd)
+    };
+    match threshold {
+        None => {
+            writeln!(
+                md,
+                "| variant | paper (Table 5, 2000 targets) | runs | success | avg steps | max steps | env steps | optimiser steps | wall |"
+            )?;
+            writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+        }
+        Some(t) => {
+            writeln!(
+                md,
+                "Time to learn: wall time until the success of the last 100 training episodes reached {:.0} %.\n",
+                100.0 * t
+            )?;
+            writeln!(
+                md,
+                "| (k, k_h) | paper training time (Table 3) | runs | time to learn | success | avg steps | max steps | env steps | optimiser steps | wall |"
+            )?;
+            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+        }
+    }
+    for v in variants {
+        let mine: Vec<&Measured> = rows
+            .iter()
+            .filter(|(rv, _, _)| std::ptr::eq(*rv, v))
+            .map(|(_, _, m)| m)
+            .collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let rates: Vec<f64> = mine.iter().map(|m| m.success_rate).collect();
+        let (mean, sd) = mean_sd(&rates);
+        let success = if mine.len() > 1 {
+            format!("{} ± {:.1}", pct(mean), 100.0 * sd)
+        } else {
+            pct(mean)
+        };
+        let avg: Vec<f64> = mine.iter().filter_map(|m| m.avg_steps).collect();
+        let avg = if avg.is_empty() {
+            "—".to_owned()
+        } else {
+            format!("{:.1}", mean_sd(&avg).0)
+        };
+        let max = mine
+            .iter()
+            .filter_map(|m| m.max_steps)
+            .max()
+            .map_or("—".to_owned(), |m| m.to_string());
+        let sum =
+            |f: fn(&Measured) -> f64| mine.iter().map(|m| f(m)).sum::<f64>() / mine.len() as f64;
+        let tail = format!(
+            "{:.0} | {:.0} | {}",
+            sum(|m| m.env_steps as f64),
+            sum(|m| m.opt_steps as f64),
+            hours(sum(|m| m.wall_s))
+        );
+        match threshold {
+            None => writeln!(
+                md,
+                "| {} | {} | {} | {success} | {avg} | {max} | {tail} |",
+                v.label,
+                v.paper,
+                mine.len()
+            )?,
+            Some(_) => {
+                let reached: Vec<f64> = mine.iter().filter_map(|m| m.time_to_threshold_s).collect();
+                let time = if reached.len() == mine.len() {
+                    hours(mean_sd(&reached).0)
+                } else {
+                    format!(
+                        "not reached in {} of {}",
+                        mine.len() - reached.len(),
+                        mine.len()
+                    )
+                };
+                writeln!(
+                    md,
+                    "| {} | {} | {} | {time} | {success} | {avg} | {max} | {tail} |",
+                    v.label,
+                    v.paper,
+                    mine.len()
+                )?
+            }
+        }
+    }
+    let path = common.out.join("report.md");
+    std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_to_threshold_skips_demonstrations_and_needs_a_full_window() {
+        let dir = std::env::temp_dir().join(format!("lalb-ttt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut csv = format!("{}\n", crate::run_dir::CSV_HEADER);
+        // 100 policy episodes, every other one reached, each followed by a reached
+        // demonstration that must not count; then 100 reached ones.
+        let mut wall = 0.0;
+        for i in 0..300 {
+            wall += 1.0;
+            let (outcome, demo) = match i {
+                0..200 if i % 2 == 1 => ("reached", 1),
+                0..200 if i % 4 == 0 => ("reached", 0),
+                0..200 => ("truncated", 0),
+                _ => ("reached", 0),
+            };
+            csv.push_str(&format!("{i},0,{i},1.0,10,{outcome},1,1,1,{wall},{demo}\n"));
+        }
+        std::fs::write(RunDir::csv_path(&dir), csv).unwrap();
+        // The 100th policy episode (wall 199) completes a window that reached half; 75 % needs
+        // 50 more reached ones.
+        assert_eq!(time_to_threshold(&dir, 0.5).unwrap(), Some(199.0));
+        assert_eq!(time_to_threshold(&dir, 0.75).unwrap(), Some(250.0));
+        assert_eq!(time_to_threshold(&dir, 1.01).unwrap(), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
