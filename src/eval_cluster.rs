@@ -38,8 +38,9 @@ pub struct ClusterArgs {
 }
 
 fn seconds(flag: &str, s: f64) -> Result<Duration> {
-    if !(s.is_finite() && s > 0.0) {
-        bail!("{flag} {s}: must be a positive number of seconds");
+    const WEEK_S: f64 = 7.0 * 24.0 * 3600.0;
+    if !(s.is_finite() && s > 0.0 && s <= WEEK_S) {
+        bail!("{flag} {s}: must be a positive number of seconds, at most a week ({WEEK_S})");
     }
     Ok(Duration::from_secs_f64(s))
 }
@@ -52,6 +53,10 @@ pub fn run(
     seed: u64,
 ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
     keys::check_chunk("--run-id", &args.run_id)?;
+    let limit = lalb_proto::episode::MAX_EPISODE_STEPS;
+    if max_steps as usize > limit {
+        bail!("--max-steps {max_steps}: an actor runs at most {limit} env steps per target");
+    }
     let discover = seconds("--discover-timeout-s", args.discover_timeout_s)?;
     let timeout = seconds("--timeout-s", args.timeout_s)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -206,6 +211,7 @@ impl Round<'_> {
             let mut keep = Vec::new();
             let mut answers = vec![0usize; shares.len()];
             let mut refused = vec![false; shares.len()];
+            let mut accepted = vec![false; shares.len()];
             // Each actor's replies, as they come; the channel closes when every query has
             // ended (its actor dropped it, or the deadline passed).
             while let Some((actor, r)) = rx.recv().await {
@@ -215,6 +221,12 @@ impl Round<'_> {
                     .expect("a share");
                 let bytes = match r {
                     Ok(bytes) => bytes,
+                    // After its acceptance an error ends the share (the deadline, or the actor
+                    // stopping): counted below as answered short, not as a refusal.
+                    Err(reason) if accepted[slot] => {
+                        problems.push(format!("actor {actor}: {reason}"));
+                        continue;
+                    }
                     Err(reason) => {
                         refused[slot] = true;
                         problems.push(format!("actor {actor} refused: {reason}"));
@@ -223,6 +235,7 @@ impl Round<'_> {
                 };
                 match decode::<EvalReply>(&bytes) {
                     Ok(EvalReply::Accepted { policy_version, .. }) => {
+                        accepted[slot] = true;
                         tracing::debug!(actor, policy_version, "share accepted");
                     }
                     Ok(EvalReply::Target(t)) => {

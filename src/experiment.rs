@@ -282,20 +282,29 @@ fn run_one(
     threshold: Option<f64>,
     stop: &lalb_proto::Shutdown,
 ) -> Result<Measured> {
-    let report_path = dir.join("report.json");
     let eval_dir = dir.join("eval");
     let eval_path = eval_dir.join("eval.json");
-    // Trained: stopped by a budget at least this one. Evaluated: on that final checkpoint.
+    // Trained: its metrics CSV has the budget's env steps (the budget counts published
+    // episodes, so a run stopped by it has them on record however it was stopped after).
+    // Evaluated: on the checkpoint written since, with this target set and these settings.
     let trained = || -> Result<bool> {
-        Ok(report_path.exists() && {
-            let r = read_json(&report_path)?;
-            r["stopped_by"] == "budget"
-                && r["env_steps_budget"].as_u64().unwrap_or(0) >= common.env_steps
-        })
+        Ok(RunDir::csv_path(dir).exists()
+            && crate::run_dir::Progress::read(dir)?.env_steps >= common.env_steps)
     };
+    let n_targets = crate::targets::read(targets, &lalb_actor::sim::EnvLayout::load(&common.env)?)?
+        .map_err(|p| anyhow::anyhow!("{}: {} bad target(s)", targets.display(), p.len()))?
+        .len();
     let evaluated = || -> Result<bool> {
-        Ok(eval_path.exists()
-            && read_json(&eval_path)?["opt_steps"] == read_json(&report_path)?["opt_steps"])
+        if !eval_path.exists() {
+            return Ok(false);
+        }
+        let e = read_json(&eval_path)?;
+        let ckpt = lalb_learner::Learner::load_checkpoint(&RunDir::checkpoint_path(dir))?;
+        Ok(e["opt_steps"].as_u64() == Some(ckpt.opt_steps())
+            && e["targets"].as_u64() == Some(n_targets as u64)
+            && e["max_steps_limit"].as_u64() == Some(u64::from(common.eval_max_steps))
+            && e["env"].as_str()
+                == Some(lalb_actor::sim::EnvLayout::load(&common.env)?.name.as_str()))
     };
     if trained()? && evaluated()? {
         eprintln!("{}, seed {seed}: done, skipped", v.label);
@@ -304,7 +313,20 @@ fn run_one(
             let budget = common.env_steps.to_string();
             if RunDir::config_path(dir).exists() {
                 eprintln!("{}, seed {seed}: resuming {}", v.label, dir.display());
-                train(&["--resume", path_str(dir)?, "--env-steps", &budget], stop)?;
+                let episodes = u64::MAX.to_string();
+                train(
+                    &[
+                        "--resume",
+                        path_str(dir)?,
+                        "--env",
+                        &common.env,
+                        "--env-steps",
+                        &budget,
+                        "--episodes",
+                        &episodes,
+                    ],
+                    stop,
+                )?;
             } else {
                 eprintln!("{}, seed {seed}: training in {}", v.label, dir.display());
                 let mut cfg = base.clone();
@@ -313,6 +335,8 @@ fn run_one(
                 cfg.learner.seed = seed;
                 cfg.replay.seed = seed;
                 cfg.train.env_steps = common.env_steps;
+                // The env-step budget alone ends the run.
+                cfg.train.episodes = u64::MAX;
                 cfg.validate()?;
                 let cfg_path = dir.with_extension("toml");
                 std::fs::write(&cfg_path, toml::to_string(&cfg)?)
@@ -350,12 +374,12 @@ fn run_one(
             path_str(&eval_dir)?,
         ])?;
     }
-    let report = read_json(&report_path)?;
+    let progress = crate::run_dir::Progress::read(dir)?;
     let eval = read_json(&eval_path)?;
     Ok(Measured {
-        env_steps: report["env_steps"].as_u64().unwrap_or(0),
-        opt_steps: report["opt_steps"].as_u64().unwrap_or(0),
-        wall_s: report["wall_s"].as_f64().unwrap_or(0.0),
+        env_steps: progress.env_steps,
+        opt_steps: eval["opt_steps"].as_u64().unwrap_or(0),
+        wall_s: progress.wall_s,
         time_to_threshold_s: match threshold {
             Some(t) => time_to_threshold(dir, t)?,
             None => None,

@@ -249,12 +249,14 @@ async fn embedded(
             .unwrap_or_default()
     );
 
-    // The env-step budget stops the actors as the episode budget does.
+    // The env-step budget stops the actors as the episode budget does, counted on published
+    // episodes (the recorder's count), so a stopped run has its budget on record and a
+    // resumed one always makes progress; the episodes in progress then are dropped.
+    let published = Arc::new(std::sync::atomic::AtomicU64::new(done.env_steps));
     let budget_watch = (budget > 0).then(|| {
-        let (am, actors_tx) = (actor_metrics.clone(), actors_tx.clone());
-        let left = budget - done.env_steps;
+        let (published, actors_tx) = (published.clone(), actors_tx.clone());
         tokio::spawn(async move {
-            while am.env_steps.get() < left {
+            while published.load(Ordering::Acquire) < budget {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
             let _ = actors_tx.send(true);
@@ -280,6 +282,7 @@ async fn embedded(
         let mut episodes = done.episodes;
         let mut env_steps = done.env_steps;
         let stop = stop_recorder.clone();
+        let published = published.clone();
         std::thread::spawn(
             move || -> Result<(Option<RunDir>, std::collections::VecDeque<bool>)> {
                 let mut recent = std::collections::VecDeque::new();
@@ -294,6 +297,7 @@ async fn embedded(
                         Err(_) => continue, // counted by the replay server
                     };
                     env_steps += e.steps() as u64;
+                    published.store(env_steps, Ordering::Release);
                     if !e.demonstration {
                         if recent.len() == 100 {
                             recent.pop_front();

@@ -295,13 +295,17 @@ impl Learner {
             );
             let (q1, q2) = frozen.forward(Tensor::cat(vec![obs.clone(), action], 1));
             let q_pi = q1.min_pair(q2);
-            let mut loss = (log_pi.clone() * alpha - q_pi.clone()).mean();
+            let mut loss = (log_pi.clone() * alpha - q_pi).mean();
             if let Some((demo_actions, demos, n)) = bc {
-                let (d1, d2) = frozen.forward(Tensor::cat(vec![obs, demo_actions.clone()], 1));
-                let q_demo = d1.min_pair(d2);
+                // The Q filter compares the demonstrated action with the one cloning moves,
+                // the policy's deterministic tanh(mean), not the sampled action.
+                let action = mean.tanh();
+                let (d1, d2) =
+                    frozen.forward(Tensor::cat(vec![obs.clone(), demo_actions.clone()], 1));
+                let (p1, p2) = frozen.forward(Tensor::cat(vec![obs, action.clone().detach()], 1));
+                let (q_demo, q_mean) = (d1.min_pair(d2), p1.min_pair(p2));
                 loss = loss
-                    + behaviour_cloning(mean.tanh(), demo_actions, demos, n, q_demo, q_pi)
-                        * bc_weight;
+                    + behaviour_cloning(action, demo_actions, demos, n, q_demo, q_mean) * bc_weight;
             }
             let value = loss.clone().into_scalar::<f32>();
             let log_pi = log_pi.without_autodiff();

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::episode::Outcome;
+use crate::episode::{MAX_EPISODE_STEPS, Outcome};
 use crate::layout::Goal;
 
 /// Most targets one request may carry (the paper's largest set is 2,000).
@@ -72,8 +72,10 @@ pub enum EvalError {
     NoTargets,
     #[error("evaluation request of {0} targets, over the limit of {MAX_EVAL_TARGETS}")]
     TooManyTargets(usize),
-    #[error("evaluation request with a step limit of 0 env steps")]
-    ZeroStepLimit,
+    #[error(
+        "evaluation request with a step limit of {0} env steps; it must be 1 ..= {MAX_EPISODE_STEPS}"
+    )]
+    StepLimit(u32),
     #[error("evaluation {what} of {len} bytes, over the limit of {MAX_NAME_LEN}")]
     Name { what: &'static str, len: usize },
     #[error("evaluation target {index} at ({x}, {y}) is not finite")]
@@ -109,8 +111,8 @@ impl EvalRequest {
         if self.targets.len() > MAX_EVAL_TARGETS {
             return Err(EvalError::TooManyTargets(self.targets.len()));
         }
-        if self.max_env_steps == 0 {
-            return Err(EvalError::ZeroStepLimit);
+        if self.max_env_steps == 0 || self.max_env_steps as usize > MAX_EPISODE_STEPS {
+            return Err(EvalError::StepLimit(self.max_env_steps));
         }
         self.targets
             .iter()
