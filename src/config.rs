@@ -274,6 +274,19 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_run_configs_load() {
+        for name in ["throughput.toml", "demonstrations.toml"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("configs")
+                .join(name);
+            RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        }
+        let demos = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demonstrations.toml");
+        let cfg = RunConfig::load(Some(&demos)).unwrap();
+        assert!(cfg.train.gait_episodes > 0.0 && cfg.learner.bc_weight > 0.0);
+    }
+
+    #[test]
     fn bad_service_values_and_keys_without_units_are_named() {
         let refused = |text: &str| {
             let r: Result<RunConfig, _> = toml::from_str(text);
