@@ -20,6 +20,14 @@ fn lalb_ok(args: &[&str]) -> Output {
     o
 }
 
+/// An empty directory of this test process named after `name`.
+fn fresh_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 /// Runs the binary, asserts it succeeded, and parses its one JSON object.
 fn lalb_json(args: &[&str]) -> serde_json::Value {
     let o = lalb_ok(args);
@@ -256,9 +264,7 @@ fn bench_learner_reports_updates_per_second_and_inference() {
 
 #[test]
 fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
-    let dir = std::env::temp_dir().join(format!("lalb-cli-train-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("cli-train");
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -324,9 +330,7 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
 
 #[test]
 fn targets_are_generated_usable_and_bad_lines_are_named() {
-    let dir = std::env::temp_dir().join(format!("lalb-cli-targets-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("cli-targets");
     for (name, env) in [("train.csv", "train"), ("planks.json", "planks")] {
         let file = dir.join(name);
         let f = file.to_str().unwrap();
@@ -377,9 +381,7 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
 
 #[test]
 fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
-    let dir = std::env::temp_dir().join(format!("lalb-cli-eval-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("cli-eval");
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -514,9 +516,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
 
 #[test]
 fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
-    let dir = std::env::temp_dir().join(format!("lalb-cli-plot-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("cli-plot");
     let header = "episode,actor,env_steps,return,length,outcome,policy_version,opt_steps,replay_transitions,wall_s\n";
     for (name, slope) in [("a.csv", 1.0), ("b.csv", -2.0)] {
         let mut csv = header.to_string();
@@ -568,9 +568,7 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
 
 #[test]
 fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
-    let dir = std::env::temp_dir().join(format!("lalb-experiment-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("experiment");
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
