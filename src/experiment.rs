@@ -141,6 +141,13 @@ fn grid() -> Vec<Variant> {
     v
 }
 
+/// The target set every run is evaluated on: its file, its size and its environment's name.
+struct EvalSet {
+    path: PathBuf,
+    targets: usize,
+    env: String,
+}
+
 /// What one finished run measured.
 struct Measured {
     env_steps: u64,
@@ -194,6 +201,15 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
             t
         }
     };
+    // Read once: what a run's evaluation must have been made on to count.
+    let layout = lalb_actor::sim::EnvLayout::load(&common.env)?;
+    let set = EvalSet {
+        targets: crate::targets::read(&targets, &layout)?
+            .map_err(|p| anyhow::anyhow!("{}: {} bad target(s)", targets.display(), p.len()))?
+            .len(),
+        env: layout.name,
+        path: targets.clone(),
+    };
     // Signals reach the child `lalb train` through the process group (Ctrl-C) or are passed on
     // to it (SIGTERM to this process); this process outlives them to say how to resume.
     // A worker thread keeps watching for signals while this thread waits on the runs.
@@ -210,7 +226,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                 bail!("stopped; run the same command again to resume");
             }
             let dir = common.out.join(format!("{}-seed{seed}", v.name));
-            let m = run_one(&common, &base, v, seed, &dir, &targets, threshold, &stop)?;
+            let m = run_one(&common, &base, v, seed, &dir, &set, threshold, &stop)?;
             rows.push((v, seed, m));
             write_report(&common, title, threshold, &variants, &rows, &targets)?;
         }
@@ -278,7 +294,7 @@ fn run_one(
     v: &Variant,
     seed: u64,
     dir: &Path,
-    targets: &Path,
+    set: &EvalSet,
     threshold: Option<f64>,
     stop: &lalb_proto::Shutdown,
 ) -> Result<Measured> {
@@ -291,9 +307,6 @@ fn run_one(
         Ok(RunDir::csv_path(dir).exists()
             && crate::run_dir::Progress::read(dir)?.env_steps >= common.env_steps)
     };
-    let n_targets = crate::targets::read(targets, &lalb_actor::sim::EnvLayout::load(&common.env)?)?
-        .map_err(|p| anyhow::anyhow!("{}: {} bad target(s)", targets.display(), p.len()))?
-        .len();
     let evaluated = || -> Result<bool> {
         if !eval_path.exists() {
             return Ok(false);
@@ -301,10 +314,9 @@ fn run_one(
         let e = read_json(&eval_path)?;
         let ckpt = lalb_learner::Learner::load_checkpoint(&RunDir::checkpoint_path(dir))?;
         Ok(e["opt_steps"].as_u64() == Some(ckpt.opt_steps())
-            && e["targets"].as_u64() == Some(n_targets as u64)
+            && e["targets"].as_u64() == Some(set.targets as u64)
             && e["max_steps_limit"].as_u64() == Some(u64::from(common.eval_max_steps))
-            && e["env"].as_str()
-                == Some(lalb_actor::sim::EnvLayout::load(&common.env)?.name.as_str()))
+            && e["env"].as_str() == Some(set.env.as_str()))
     };
     if trained()? && evaluated()? {
         eprintln!("{}, seed {seed}: done, skipped", v.label);
@@ -365,7 +377,7 @@ fn run_one(
             "--checkpoint",
             path_str(dir)?,
             "--targets",
-            path_str(targets)?,
+            path_str(&set.path)?,
             "--env",
             &common.env,
             "--max-steps",

@@ -249,20 +249,6 @@ async fn embedded(
             .unwrap_or_default()
     );
 
-    // The env-step budget stops the actors as the episode budget does, counted on published
-    // episodes (the recorder's count), so a stopped run has its budget on record and a
-    // resumed one always makes progress; the episodes in progress then are dropped.
-    let published = Arc::new(std::sync::atomic::AtomicU64::new(done.env_steps));
-    let budget_watch = (budget > 0).then(|| {
-        let (published, actors_tx) = (published.clone(), actors_tx.clone());
-        tokio::spawn(async move {
-            while published.load(Ordering::Acquire) < budget {
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-            let _ = actors_tx.send(true);
-        })
-    });
-
     // Signals stop the actors first; the rest follows in order below.
     let mut signal_wait = signal_rx.clone();
     let forward = {
@@ -282,7 +268,7 @@ async fn embedded(
         let mut episodes = done.episodes;
         let mut env_steps = done.env_steps;
         let stop = stop_recorder.clone();
-        let published = published.clone();
+        let stop_actors = actors_tx.clone();
         std::thread::spawn(
             move || -> Result<(Option<RunDir>, std::collections::VecDeque<bool>)> {
                 let mut recent = std::collections::VecDeque::new();
@@ -297,7 +283,12 @@ async fn embedded(
                         Err(_) => continue, // counted by the replay server
                     };
                     env_steps += e.steps() as u64;
-                    published.store(env_steps, Ordering::Release);
+                    // The env-step budget stops the actors as the episode budget does, counted
+                    // on published episodes, so a stopped run has its budget on record and a
+                    // resumed one always makes progress; the episodes in progress are dropped.
+                    if budget > 0 && env_steps >= budget {
+                        let _ = stop_actors.send(true);
+                    }
                     if !e.demonstration {
                         if recent.len() == 100 {
                             recent.pop_front();
@@ -402,9 +393,6 @@ async fn embedded(
         "budget"
     };
     forward.abort();
-    if let Some(w) = budget_watch {
-        w.abort();
-    }
     let _ = learner_tx.send(true);
     let learner_report = match learner_done {
         Some(r) => r,
