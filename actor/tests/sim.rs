@@ -389,3 +389,28 @@ fn the_gait_reaches_the_training_target_around_the_block() {
         }
     }
 }
+
+/// The network features (`lalb_proto::features`) rebuild each leg's world axis from the
+/// observation's yaw, pitch and roll: they must agree with the simulator's own, in every
+/// orientation a random roll passes through (which is what pins the Euler convention).
+#[test]
+fn the_features_leg_axes_are_the_simulators() {
+    use lalb_proto::NetworkInput;
+    let mut sim = sim("train");
+    let mut controller = Controller::new(ControllerKind::Random, 5);
+    sim.reset(sim.layout().target, 0).unwrap();
+    let mut worst = 0.0f32;
+    for _ in 0..200 {
+        let a = controller.act(&sim);
+        let s = sim.step(&a).unwrap();
+        let f = NetworkInput::Features.encode_rows(sim.obs(), lalb_proto::OBS_DIM);
+        let axes = sim.leg_axes_world();
+        for leg in 0..LEGS {
+            worst = worst.max((f[58 + leg] - axes[leg][2]).abs());
+        }
+        if s.terminal || s.truncated {
+            sim.reset(sim.layout().target, 1).unwrap();
+        }
+    }
+    assert!(worst < 1e-4, "a leg's vertical axis differs by {worst}");
+}

@@ -22,7 +22,8 @@ use crate::nets::{Temperature, TwinCritic};
 
 /// Bump on any change to the layout.
 /// 2: the learner config gained `reward_scale` and `bc_weight`.
-pub const CHECKPOINT_VERSION: u32 = 2;
+/// 3: the learner config gained `network_input`.
+pub const CHECKPOINT_VERSION: u32 = 3;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",

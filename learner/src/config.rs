@@ -1,6 +1,6 @@
 //! The learner's configuration: the `[learner]` section of a run config.
 
-use lalb_proto::{ACTION_DIM, Algorithm, OBS_DIM};
+use lalb_proto::{ACTION_DIM, Algorithm, NetworkInput, OBS_DIM};
 use serde::{Deserialize, Serialize};
 
 /// The burn CPU backend the learner trains on.
@@ -109,8 +109,14 @@ pub struct LearnerConfig {
     /// demonstrations", with their Q filter: a demonstrated action is imitated only where the
     /// critics rate it above the policy's). 0 (the default) adds nothing: the paper's method.
     pub bc_weight: f32,
+    /// What the actor and the critics read (`lalb_proto::features`): `"features"` (the
+    /// default), 82 values computed from each observation — the orientation as a rotation
+    /// matrix instead of Euler angles, which jump by 2π as the robot rolls, and each leg's world
+    /// axis, down and along the goal's direction — or `"observation"`, the 49 values as they
+    /// are. The paper does not say how its state is fed to the networks.
+    pub network_input: NetworkInput,
     /// Observation and action sizes: the robot's 49 and 12; other values train other tasks
-    /// (the learning tests' pendulum and point mass).
+    /// (the learning tests' pendulum and point mass, with `network_input = "observation"`).
     pub obs_dim: usize,
     pub action_dim: usize,
     /// Seed of the network initialisation and of every noise draw in the updates.
@@ -136,6 +142,7 @@ impl Default for LearnerConfig {
             batch_size: 256,
             reward_scale: 1.0,
             bc_weight: 0.0,
+            network_input: NetworkInput::Features,
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,
             seed: 0,
@@ -220,6 +227,13 @@ impl LearnerConfig {
                 "obs_dim",
                 &self.obs_dim,
                 "observation and action sizes must be positive",
+            );
+        }
+        if self.network_input == NetworkInput::Features && self.obs_dim != OBS_DIM {
+            return bad(
+                "network_input",
+                &self.network_input.name(),
+                "needs the robot's 49-value observations (set learner.obs_dim = 49 or network_input = \"observation\")",
             );
         }
         if !(self.sac.initial_alpha.is_finite() && self.sac.initial_alpha > 0.0) {

@@ -196,17 +196,19 @@ impl Learner {
     /// The minibatch as tensors: (obs, action) on the training device, next obs, reward and
     /// mask on the plain device (the TD target is a constant).
     fn inputs(&self, batch: &Batch) -> Inputs {
-        let (n, od, ad) = (batch.len(), self.config.obs_dim, self.config.action_dim);
+        let (n, ad) = (batch.len(), self.config.action_dim);
+        let (encode, od) = (self.config.network_input, self.config.input_dim());
+        let rows = |obs: &[f32]| encode.encode_rows(obs, self.config.obs_dim);
         let plain = self.device.clone().without_autodiff();
         let scale = self.config.reward_scale;
         let rewards: Vec<f32> = batch.rewards.iter().map(|r| r * scale).collect();
         let n_demos: f32 = batch.demos.iter().sum();
         Inputs {
-            obs: self.tensor(&batch.obs, n, od, &self.device),
+            obs: self.tensor(&rows(&batch.obs), n, od, &self.device),
             actions: self.tensor(&batch.actions, n, ad, &self.device),
             demos: (self.config.bc_weight > 0.0 && n_demos > 0.0)
                 .then(|| (self.tensor(&batch.demos, n, 1, &self.device), n_demos)),
-            next_obs: self.tensor(&batch.next_obs, n, od, &plain),
+            next_obs: self.tensor(&rows(&batch.next_obs), n, od, &plain),
             rewards: self.tensor(&rewards, n, 1, &plain),
             masks: self.tensor(&batch.masks, n, 1, &plain),
             plain,
@@ -411,12 +413,14 @@ impl Learner {
     /// The actor's mean and clamped log-std (SAC) for `n` observations, computed by burn:
     /// the reference an exported policy must agree with.
     pub fn actor_output(&self, obs: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
-        let n = obs.len() / self.config.obs_dim;
+        let c = &self.config;
+        let n = obs.len() / c.obs_dim;
         let plain = self.device.clone().without_autodiff();
+        let input = c.network_input.encode_rows(obs, c.obs_dim);
         let (mean, log_std) =
             self.actor
                 .valid()
-                .forward(self.tensor(obs, n, self.config.obs_dim, &plain));
+                .forward(self.tensor(&input, n, c.input_dim(), &plain));
         let read = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().expect("f32 tensor");
         let (lo, hi) = (self.config.sac.log_std_min, self.config.sac.log_std_max);
         (read(mean), log_std.map(|t| read(t.clamp(lo, hi))))
@@ -448,6 +452,7 @@ impl Learner {
             policy_version,
             opt_steps: self.opt_steps,
             algorithm: self.config.algorithm,
+            input: self.config.network_input,
             hidden: actor.hidden.iter().map(dense).collect(),
             mean: dense(&actor.mean),
             log_std: actor.log_std.as_ref().map(dense),
@@ -525,9 +530,14 @@ pub fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
 }
 
 impl LearnerConfig {
+    /// Values the networks read per observation.
+    pub fn input_dim(&self) -> usize {
+        self.network_input.dim(self.obs_dim)
+    }
+
     pub(crate) fn actor_config(&self) -> ActorConfig {
         ActorConfig::new(
-            self.obs_dim,
+            self.input_dim(),
             self.action_dim,
             self.hidden.clone(),
             self.algorithm == Algorithm::Sac,
@@ -535,6 +545,6 @@ impl LearnerConfig {
     }
 
     pub(crate) fn critic_config(&self) -> CriticConfig {
-        CriticConfig::new(self.obs_dim, self.action_dim, self.hidden.clone())
+        CriticConfig::new(self.input_dim(), self.action_dim, self.hidden.clone())
     }
 }

@@ -265,9 +265,12 @@ fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
     let demo_action = 0.6;
     for algorithm in [Algorithm::Sac, Algorithm::Td3] {
         let distance = |bc_weight: f32| {
+            // The observation as it is: the random observations here are no robot's states,
+            // and what is tested is the loss term, whatever the encoding.
             let mut learner = Learner::new(LearnerConfig {
                 bc_weight,
                 lr: 1e-3,
+                network_input: lalb_proto::NetworkInput::Observation,
                 ..config(algorithm)
             })
             .unwrap();
@@ -277,9 +280,7 @@ fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
                     .update(&demo_batch(32, demo_action, &mut rng))
                     .unwrap();
             }
-            let obs: Vec<f32> = (0..32 * OBS_DIM)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
+            let obs = lalb_learner::synthetic::observations(32, &mut rng);
             let (mean, _) = learner.actor_output(&obs);
             mean.iter()
                 .map(|m| (m.tanh() - demo_action).abs())

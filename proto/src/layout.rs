@@ -92,6 +92,26 @@ pub fn extension_to_action(extension_m: f32, travel_m: f32) -> f32 {
     extension_m / travel_m * 2.0 - 1.0
 }
 
+/// Unit vectors from the body centre to the 12 vertices of an icosahedron: the cyclic
+/// permutations of (0, ±1, ±φ), normalised. Leg `i` points along `leg_directions()[i]` in the
+/// body frame (the robot's geometry, ROBOT.md; the network input `features` needs it too).
+pub fn leg_directions() -> [[f32; 3]; LEGS] {
+    let phi = (1.0 + 5f32.sqrt()) / 2.0;
+    let n = (1.0 + phi * phi).sqrt();
+    let mut dirs = [[0.0; 3]; LEGS];
+    let mut k = 0;
+    for s1 in [1.0, -1.0] {
+        for s2 in [1.0, -1.0] {
+            let (a, b) = (s1 / n, s2 * phi / n);
+            dirs[k] = [0.0, a, b];
+            dirs[k + 1] = [a, b, 0.0];
+            dirs[k + 2] = [b, 0.0, a];
+            k += 3;
+        }
+    }
+    dirs
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

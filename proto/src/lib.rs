@@ -9,6 +9,7 @@ pub mod codec;
 pub mod envelope;
 pub mod episode;
 pub mod eval;
+pub mod features;
 pub mod keys;
 pub mod layout;
 pub mod policy;
@@ -20,6 +21,7 @@ pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
 pub use episode::{Episode, EpisodeError, Outcome};
 pub use eval::{EvalError, EvalReply, EvalRequest, EvalTarget, EvalTargetResult};
+pub use features::{FEATURE_DIM, NetworkInput};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
 };

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::features::NetworkInput;
 use crate::layout::{ACTION_DIM, OBS_DIM, Obs};
 
 /// Largest hidden width a message may carry.
@@ -48,6 +49,8 @@ pub struct PolicyWeights {
     /// Optimiser steps the learner had taken when it exported these weights.
     pub opt_steps: u64,
     pub algorithm: Algorithm,
+    /// What the first layer reads: the observation, or the features computed from it.
+    pub input: NetworkInput,
     pub hidden: Vec<Dense>,
     pub mean: Dense,
     /// SAC's log-std head; absent for TD3.
@@ -171,7 +174,7 @@ impl PolicyWeights {
                 found: self.hidden.len(),
             });
         }
-        let mut inputs = OBS_DIM as u32;
+        let mut inputs = self.input.dim(OBS_DIM) as u32;
         for (i, layer) in self.hidden.iter().enumerate() {
             layer.check(format!("hidden.{i}"), inputs)?;
             inputs = layer.outputs;
@@ -244,7 +247,7 @@ impl Policy {
             .map(|l| l.outputs as usize)
             .max()
             .unwrap_or(0)
-            .max(OBS_DIM);
+            .max(weights.input.dim(OBS_DIM));
         Ok(Self {
             weights,
             a: vec![0.0; width],
@@ -267,8 +270,8 @@ impl Policy {
     /// The network's mean and log-std for one observation.
     pub fn forward(&mut self, obs: &Obs) -> PolicyOutput {
         let w = &self.weights;
-        self.a[..OBS_DIM].copy_from_slice(obs);
-        let mut width = OBS_DIM;
+        w.input.encode_into(obs, &mut self.a);
+        let mut width = w.input.dim(OBS_DIM);
         for layer in &w.hidden {
             layer.forward(&self.a[..width], &mut self.b);
             width = layer.outputs as usize;
@@ -359,6 +362,7 @@ pub(crate) mod tests {
             policy_version: 3,
             opt_steps: 1000,
             algorithm,
+            input: NetworkInput::Observation,
             hidden: vec![dense(OBS_DIM, width, 1), dense(width, width, 2)],
             mean: dense(width, ACTION_DIM, 3),
             log_std: (algorithm == Algorithm::Sac).then(|| dense(width, ACTION_DIM, 4)),
@@ -381,7 +385,8 @@ pub(crate) mod tests {
                 })
                 .collect()
         };
-        let mut x: Vec<f64> = obs.iter().map(|&v| v as f64).collect();
+        let input = w.input.encode_rows(obs, OBS_DIM);
+        let mut x: Vec<f64> = input.iter().map(|&v| v as f64).collect();
         for l in &w.hidden {
             x = layer(l, &x, true);
         }
@@ -404,6 +409,22 @@ pub(crate) mod tests {
         let mut td3 = Policy::new(sample_weights(Algorithm::Td3, 64)).unwrap();
         let a = td3.explore(&obs, &[30.0; ACTION_DIM], 0.1);
         assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+    }
+
+    #[test]
+    fn a_policy_on_features_reads_them() {
+        let mut w = sample_weights(Algorithm::Sac, 32);
+        w.input = NetworkInput::Features;
+        // A first layer sized for the observation does not fit the features.
+        let e = Policy::new(w.clone()).unwrap_err();
+        assert!(e.to_string().contains("expected 82 inputs"), "{e}");
+        w.hidden[0] = dense(crate::FEATURE_DIM, 32, 1);
+        let mut policy = Policy::new(w.clone()).unwrap();
+        let obs: Obs = std::array::from_fn(|i| (i as f32 * 0.37).sin());
+        let out = policy.forward(&obs);
+        for (a, b) in out.mean.iter().zip(reference(&w, &obs)) {
+            assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 
     #[test]

@@ -125,25 +125,7 @@ impl RobotConfig {
     }
 }
 
-/// Unit vectors from the body centre to the 12 vertices of an icosahedron: the cyclic
-/// permutations of (0, ±1, ±φ), normalised. Leg `i` points along `leg_directions()[i]` in the
-/// body frame.
-pub fn leg_directions() -> [[f32; 3]; LEGS] {
-    let phi = (1.0 + 5f32.sqrt()) / 2.0;
-    let n = (1.0 + phi * phi).sqrt();
-    let mut dirs = [[0.0; 3]; LEGS];
-    let mut k = 0;
-    for s1 in [1.0, -1.0] {
-        for s2 in [1.0, -1.0] {
-            let (a, b) = (s1 / n, s2 * phi / n);
-            dirs[k] = [0.0, a, b];
-            dirs[k + 1] = [a, b, 0.0];
-            dirs[k + 2] = [b, 0.0, a];
-            k += 3;
-        }
-    }
-    dirs
-}
+pub use lalb_proto::layout::leg_directions;
 
 /// The body orientation that puts the face spanned by legs 9, 10, 11 (directions near
 /// (−1, −1, −1)) flat at the bottom, then turns the robot by `yaw` about the vertical.

@@ -117,6 +117,7 @@ pub fn small_config<T: Task>(algorithm: Algorithm, seed: u64) -> LearnerConfig {
         hidden: vec![64, 64],
         lr: 1e-3,
         batch_size: 128,
+        network_input: lalb_proto::NetworkInput::Observation,
         obs_dim: T::OBS,
         action_dim: T::ACT,
         seed,
