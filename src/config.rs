@@ -37,6 +37,11 @@ pub struct TrainConfig {
     /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
     /// paper's method. Not in `--sync`.
     pub gait_episodes: f64,
+    /// Share of the policy's training episodes aimed at a target drawn uniformly over the arena
+    /// (`TargetSampler`, the test sets' distribution) instead of the layout's training target.
+    /// 0 (the default) is the paper's single training target, from which HER's relabelling
+    /// alone must generalise. Not in `--sync`.
+    pub random_goal_episodes: f64,
 }
 
 impl Default for TrainConfig {
@@ -47,6 +52,7 @@ impl Default for TrainConfig {
             seed: 0,
             policy_refresh_opt_steps: 1,
             gait_episodes: 0.0,
+            random_goal_episodes: 0.0,
         }
     }
 }
@@ -216,6 +222,7 @@ impl RunConfig {
             seed,
             td3_noise_std: self.learner.td3.exploration_noise,
             gait_episodes: self.train.gait_episodes,
+            random_goal_episodes: self.train.random_goal_episodes,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -241,11 +248,13 @@ impl RunConfig {
         self.replay.validate()?;
         self.learner.validate()?;
         self.service.validate()?;
-        if !(0.0..=1.0).contains(&self.train.gait_episodes) {
-            bail!(
-                "train.gait_episodes = {}: must be a share in [0, 1]",
-                self.train.gait_episodes
-            );
+        for (field, share) in [
+            ("gait_episodes", self.train.gait_episodes),
+            ("random_goal_episodes", self.train.random_goal_episodes),
+        ] {
+            if !(0.0..=1.0).contains(&share) {
+                bail!("train.{field} = {share}: must be a share in [0, 1]");
+            }
         }
         if self.train.policy_refresh_opt_steps == 0 {
             bail!("train.policy_refresh_opt_steps = 0: must be at least 1 optimiser step");
@@ -304,6 +313,11 @@ mod tests {
         );
         assert!(refused("[service]\nsample_queries_in_flight = 0\n").contains("in_flight"));
         assert!(refused("[train]\ngait_episodes = 1.5\n").contains("gait_episodes = 1.5"));
+        assert!(
+            refused("[train]\nrandom_goal_episodes = -0.1\n")
+                .contains("random_goal_episodes = -0.1")
+        );
+        assert!(refused("[learner]\nnetwork_input = \"euler\"\n").contains("euler"));
         assert!(refused("[learner]\nreward_scale = 0\n").contains("reward_scale"));
     }
 }

@@ -1,7 +1,7 @@
 //! `lalb eval`: run every target of a set with a greedy policy (an episode ends when the target
 //! is reached) and report the paper's Table 4 row: targets, success rate, average steps over the
-//! successes, maximum steps. Offline, the policy is a checkpoint's and the targets run in
-//! parallel over the machine's cores; with `--cluster`, the set goes over Zenoh to the actors of
+//! successes, maximum steps. Offline, the policy is a checkpoint's (or, as a reference, a
+//! hand-written controller drives) and the targets run in parallel over the machine's cores; with `--cluster`, the set goes over Zenoh to the actors of
 //! a running cluster, which run it with their current policy between training episodes
 //! (`crate::eval_cluster`).
 
@@ -11,10 +11,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use lalb_actor::evaluate::run_greedy;
+use lalb_actor::controller::{Controller, ControllerKind};
+use lalb_actor::evaluate::{run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
-use lalb_proto::{ACTION_DIM, Goal, OBS_DIM, Outcome, Policy};
+use lalb_proto::{ACTION_DIM, Goal, OBS_DIM, Obs, Outcome, Policy};
 use serde::Serialize;
 
 use crate::config::RunConfig;
@@ -23,8 +24,15 @@ use crate::run_dir::RunDir;
 #[derive(Args)]
 pub struct EvalArgs {
     /// A run directory (its checkpoints/learner.ckpt and config.toml) or a checkpoint file.
-    #[arg(long, required_unless_present = "cluster", conflicts_with = "cluster")]
+    #[arg(long, required_unless_present_any = ["cluster", "controller"], conflicts_with_all = ["cluster", "controller"])]
     checkpoint: Option<PathBuf>,
+    /// Run the set with a hand-written controller instead of a policy: `gait`, the reference
+    /// of what rolling toward the target with obstacle avoidance reaches (`random` too).
+    #[arg(long, conflicts_with = "cluster")]
+    controller: Option<ControllerKind>,
+    /// Simulator settings for `--controller` (a run config; default: the built-in ones).
+    #[arg(long, requires = "controller")]
+    config: Option<PathBuf>,
     /// Target set (CSV `x,y` or JSON), checked against the environment first.
     #[arg(long)]
     targets: PathBuf,
@@ -69,7 +77,7 @@ pub struct TargetResult {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub env: String,
-    /// `checkpoint` or `cluster`.
+    /// `checkpoint`, `cluster`, or the controller's name (`gait`, `random`).
     pub source: &'static str,
     /// The checkpoint file (offline only).
     pub checkpoint: Option<PathBuf>,
@@ -170,9 +178,35 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
     };
-    let report = match &args.checkpoint {
-        Some(checkpoint) => offline(&args, checkpoint, &layout, &targets)?,
-        None => {
+    let report = match (&args.checkpoint, args.controller) {
+        (Some(checkpoint), _) => {
+            let (learner, sim_config, ckpt) = load(checkpoint)?;
+            let version = learner.opt_steps();
+            let policy = Policy::new(learner.export_policy("eval", version))?;
+            let (mut report, results) = offline(
+                &args,
+                Driver::Policy(policy, version),
+                sim_config,
+                &layout,
+                &targets,
+            )?;
+            report.checkpoint = Some(ckpt);
+            report.opt_steps = Some(version);
+            (report, results)
+        }
+        (None, Some(kind)) => {
+            let sim_config = RunConfig::load(args.config.as_deref())?.sim;
+            let (mut report, results) = offline(
+                &args,
+                Driver::Controller(kind),
+                sim_config,
+                &layout,
+                &targets,
+            )?;
+            report.source = kind.name();
+            (report, results)
+        }
+        (None, None) => {
             crate::eval_cluster::run(&args.cluster, &layout, &targets, args.max_steps, args.seed)?
         }
     };
@@ -196,17 +230,27 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// Runs every target with a checkpoint's greedy policy over the machine's cores.
+/// What drives an offline evaluation: a checkpoint's greedy policy (with its optimiser steps)
+/// or a hand-written controller.
+#[derive(Clone)]
+enum Driver {
+    Policy(Policy, u64),
+    Controller(ControllerKind),
+}
+
+/// Runs every target with `driver` over the machine's cores.
 fn offline(
     args: &EvalArgs,
-    checkpoint: &Path,
+    driver: Driver,
+    mut sim_config: SimConfig,
     layout: &EnvLayout,
     targets: &[Goal],
 ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
-    let (learner, mut sim_config, ckpt) = load(checkpoint)?;
     sim_config.max_env_steps = args.max_steps;
-    let version = learner.opt_steps();
-    let policy = Policy::new(learner.export_policy("eval", version))?;
+    let version = match &driver {
+        Driver::Policy(_, version) => *version,
+        Driver::Controller(_) => 0,
+    };
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -217,8 +261,8 @@ fn offline(
     std::thread::scope(|scope| -> Result<()> {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
-                let (sim_config, layout, mut policy) =
-                    (sim_config.clone(), layout.clone(), policy.clone());
+                let (sim_config, layout, mut driver) =
+                    (sim_config.clone(), layout.clone(), driver.clone());
                 let (next, done, results) = (&next, &done, &results);
                 scope.spawn(move || -> Result<()> {
                     let mut sim = Sim::new(sim_config, layout)?;
@@ -228,7 +272,16 @@ fn offline(
                             return Ok(());
                         };
                         let seed = args.seed.wrapping_add(i as u64);
-                        let e = run_greedy(&mut sim, &mut policy, goal, seed, None)?;
+                        let e = match &mut driver {
+                            Driver::Policy(policy, _) => {
+                                run_greedy(&mut sim, policy, goal, seed, None)?
+                            }
+                            Driver::Controller(kind) => {
+                                let mut c = Controller::new(*kind, seed);
+                                let mut act = |sim: &Sim, _: &Obs| c.act(sim);
+                                run_episode(&mut sim, &mut act, goal, seed, None)?
+                            }
+                        };
                         results.lock().unwrap()[i] = Some(TargetResult {
                             goal,
                             outcome: e.outcome,
@@ -250,9 +303,7 @@ fn offline(
         Ok(())
     })?;
     let results = results.into_inner().unwrap();
-    let mut report = summarise(layout, &results, args.max_steps);
-    report.checkpoint = Some(ckpt);
-    report.opt_steps = Some(version);
+    let report = summarise(layout, &results, args.max_steps);
     // Every target has run here: a missing result is a bug, and never counts as a success.
     if !report.complete {
         bail!(

@@ -32,6 +32,12 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
             cfg.train.gait_episodes
         );
     }
+    if cfg.train.random_goal_episodes > 0.0 {
+        anyhow::bail!(
+            "train.random_goal_episodes = {}: random training goals are drawn by the actors of lalb train, not in --sync",
+            cfg.train.random_goal_episodes
+        );
+    }
     let mut run_dir = out.map(|dir| RunDir::open(dir, cfg, false)).transpose()?;
     let mut sim = Sim::new(cfg.sim.clone(), layout.clone())?;
     let mut replay = ReplayBuffer::new(cfg.replay, cfg.sim.reward)?;

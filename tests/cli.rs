@@ -450,6 +450,38 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     }
     assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
 
+    // The hand-written gait as the reference row: targets 0.67-0.72 m from the start, clear of
+    // the obstacles, take it 5-20 env steps (measured).
+    let near = dir.join("near.csv");
+    std::fs::write(&near, "x,y\n0.6,-0.4\n-0.6,-0.3\n0.7,0.0\n").unwrap();
+    let v = lalb_json(&[
+        "eval",
+        "--controller",
+        "gait",
+        "--targets",
+        near.to_str().unwrap(),
+        "--max-steps",
+        "40",
+        "--json",
+    ]);
+    assert_eq!(
+        (&v["source"], &v["targets"]),
+        (&"gait".into(), &3.into()),
+        "{v}"
+    );
+    assert!(v["reached"].as_u64().unwrap() >= 2, "{v}");
+    let o = lalb(&[
+        "eval",
+        "--controller",
+        "gait",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--targets",
+        near.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--checkpoint"), "{}", stderr(&o));
+
     // A missing checkpoint and a bad target set are named; nothing is reported as run.
     let o = lalb(&[
         "eval",

@@ -130,6 +130,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             seed: 1,
             td3_noise_std: 0.1,
             gait_episodes: 0.0,
+            random_goal_episodes: 0.0,
             first_episode_id: 0,
             max_episodes: None,
             latest_policy_timeout: Duration::from_millis(500),
@@ -195,6 +196,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             seed: 2,
             td3_noise_std: 0.1,
             gait_episodes: 1.0,
+            random_goal_episodes: 0.0,
             first_episode_id: 0,
             max_episodes: Some(1),
             latest_policy_timeout: Duration::from_secs(2),
@@ -215,6 +217,43 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
 
+    // An actor whose policy episodes all aim at drawn targets (train.random_goal_episodes).
+    let drawn_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 2))
+        .await
+        .unwrap();
+    let drawn = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            run_id: run.clone(),
+            actor_id: 2,
+            sim: SimConfig {
+                max_env_steps: 20,
+                ..SimConfig::default()
+            },
+            layout: EnvLayout::load("train").unwrap(),
+            seed: 3,
+            td3_noise_std: 0.1,
+            gait_episodes: 0.0,
+            random_goal_episodes: 1.0,
+            first_episode_id: 0,
+            max_episodes: Some(1),
+            latest_policy_timeout: Duration::from_secs(2),
+        },
+        ActorMetrics::register(&Registry::new()).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(drawn.episodes, 1);
+    let e = tokio::time::timeout(Duration::from_secs(10), drawn_episodes.recv_async())
+        .await
+        .expect("the drawn-goal actor's episode")
+        .unwrap();
+    let e: lalb_proto::Episode = lalb_proto::decode(&e.payload().to_bytes()).unwrap();
+    assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
+    assert_ne!(e.goal, EnvLayout::load("train").unwrap().target);
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -227,8 +266,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // Every episode the actor published was stored, none twice, the rogue's none.
     assert_eq!(
         r.episodes,
-        a.episodes + 1,
-        "{r:?} vs {a:?} and one late episode"
+        a.episodes + 2,
+        "{r:?} vs {a:?} and two late episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

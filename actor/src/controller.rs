@@ -14,6 +14,15 @@ pub enum ControllerKind {
     Gait,
 }
 
+impl ControllerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Random => "random",
+            Self::Gait => "gait",
+        }
+    }
+}
+
 impl std::str::FromStr for ControllerKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

@@ -3,7 +3,7 @@
 //! Offline `lalb eval`, `lalb plot episode` and the actors' in-cluster evaluation all run it.
 
 use anyhow::Result;
-use lalb_proto::{Goal, Outcome, Policy};
+use lalb_proto::{Action, Goal, Obs, Outcome, Policy};
 
 use crate::sim::Sim;
 
@@ -27,6 +27,18 @@ pub fn run_greedy(
     policy: &mut Policy,
     goal: Goal,
     seed: u64,
+    path: Option<&mut Vec<[f32; 3]>>,
+) -> Result<GreedyEpisode> {
+    run_episode(sim, &mut |_, obs| policy.greedy(obs), goal, seed, path)
+}
+
+/// Runs `goal` as [`run_greedy`] does, with `act` choosing every action from the simulator and
+/// the observation (a policy, or a hand-written controller as a reference).
+pub fn run_episode(
+    sim: &mut Sim,
+    act: &mut dyn FnMut(&Sim, &Obs) -> Action,
+    goal: Goal,
+    seed: u64,
     mut path: Option<&mut Vec<[f32; 3]>>,
 ) -> Result<GreedyEpisode> {
     let mut obs = sim.reset(goal, seed)?;
@@ -37,7 +49,7 @@ pub fn run_greedy(
         p.push(sim.body_position());
     }
     let outcome = loop {
-        let action = policy.greedy(&obs);
+        let action = act(sim, &obs);
         let s = sim.step(&action)?;
         steps += 1;
         episode_return += f64::from(s.reward);

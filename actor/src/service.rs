@@ -53,6 +53,9 @@ pub struct ActorServiceConfig {
     /// Share of episodes the hand-written gait drives toward a uniformly drawn target instead
     /// of the policy (demonstrations); 0 is the paper's method.
     pub gait_episodes: f64,
+    /// Share of the policy's episodes aimed at a uniformly drawn target instead of the
+    /// layout's training target; 0 is the paper's method.
+    pub random_goal_episodes: f64,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -523,10 +526,15 @@ pub async fn run(
                 let version = policy.as_ref().map_or(0, |(v, _)| *v);
                 // A demonstration: the gait toward a target anywhere in the arena.
                 let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
-                let goal = if demo {
+                // A share of the policy's episodes toward a target anywhere in the arena. (No
+                // draw at a share of 0, so the paper's runs keep their random stream.)
+                let random_goal = !demo
+                    && config.random_goal_episodes > 0.0
+                    && rng.random::<f64>() < config.random_goal_episodes;
+                let goal = if demo || random_goal {
                     sampler
                         .sample(&mut rng)
-                        .context("drawing a demonstration target")?
+                        .context("drawing a training target")?
                 } else {
                     goal
                 };
