@@ -185,7 +185,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             let policy = Policy::new(learner.export_policy("eval", version))?;
             let (mut report, results) = offline(
                 &args,
-                Driver::Policy(policy, version),
+                Driver::Policy(Box::new(policy), version),
                 sim_config,
                 &layout,
                 &targets,
@@ -234,7 +234,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
 /// or a hand-written controller.
 #[derive(Clone)]
 enum Driver {
-    Policy(Policy, u64),
+    Policy(Box<Policy>, u64),
     Controller(ControllerKind),
 }
 
