@@ -242,8 +242,14 @@ async fn embedded(
             result
         }));
     }
+    let limits = match (remaining, cfg.train.env_steps) {
+        (u64::MAX, 0) => "no episode or env-step limit".to_string(),
+        (u64::MAX, steps) => format!("until {steps} env steps in all"),
+        (n, 0) => format!("{n} episodes to run"),
+        (n, steps) => format!("{n} episodes to run or {steps} env steps in all"),
+    };
     eprintln!(
-        "lalb train: {n_actors} actor thread(s), {remaining} episodes to run{}",
+        "lalb train: {n_actors} actor thread(s), {limits}{}",
         out.as_ref()
             .map(|d| format!(", run directory {}", d.display()))
             .unwrap_or_default()

@@ -23,7 +23,8 @@ use crate::nets::{Temperature, TwinCritic};
 /// Bump on any change to the layout.
 /// 2: the learner config gained `reward_scale` and `bc_weight`.
 /// 3: the learner config gained `network_input`.
-pub const CHECKPOINT_VERSION: u32 = 3;
+/// 4: the learner config gained `bc_q_filter`.
+pub const CHECKPOINT_VERSION: u32 = 4;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",

@@ -109,6 +109,10 @@ pub struct LearnerConfig {
     /// demonstrations", with their Q filter: a demonstrated action is imitated only where the
     /// critics rate it above the policy's). 0 (the default) adds nothing: the paper's method.
     pub bc_weight: f32,
+    /// Whether the behaviour-cloning term keeps Nair et al.'s Q filter (true, the default).
+    /// Without it every demonstration transition is imitated, whatever the critics think of
+    /// the policy's own action there.
+    pub bc_q_filter: bool,
     /// What the actor and the critics read (`lalb_proto::features`): `"features"` (the
     /// default), 82 values computed from each observation — the orientation as a rotation
     /// matrix instead of Euler angles, which jump by 2π as the robot rolls, and each leg's world
@@ -142,6 +146,7 @@ impl Default for LearnerConfig {
             batch_size: 256,
             reward_scale: 1.0,
             bc_weight: 0.0,
+            bc_q_filter: true,
             network_input: NetworkInput::Features,
             obs_dim: OBS_DIM,
             action_dim: ACTION_DIM,

@@ -270,7 +270,7 @@ impl Learner {
         let actor_opt = &mut self.actor_opt;
         let (obs, actions) = (x.obs.clone(), x.actions);
         let bc = x.demos.map(|(demos, n)| (actions.clone(), demos, n));
-        let bc_weight = self.config.bc_weight;
+        let (bc_weight, bc_q_filter) = (self.config.bc_weight, self.config.bc_q_filter);
         let critic_side = move || {
             // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
             let (mean, log_std) = actor_plain.forward(x.next_obs.clone());
@@ -302,12 +302,14 @@ impl Learner {
                 // The Q filter compares the demonstrated action with the one cloning moves,
                 // the policy's deterministic tanh(mean), not the sampled action.
                 let action = mean.tanh();
-                let (d1, d2) =
-                    frozen.forward(Tensor::cat(vec![obs.clone(), demo_actions.clone()], 1));
-                let (p1, p2) = frozen.forward(Tensor::cat(vec![obs, action.clone().detach()], 1));
-                let (q_demo, q_mean) = (d1.min_pair(d2), p1.min_pair(p2));
-                loss = loss
-                    + behaviour_cloning(action, demo_actions, demos, n, q_demo, q_mean) * bc_weight;
+                let filter = bc_q_filter.then(|| {
+                    let (d1, d2) =
+                        frozen.forward(Tensor::cat(vec![obs.clone(), demo_actions.clone()], 1));
+                    let (p1, p2) =
+                        frozen.forward(Tensor::cat(vec![obs, action.clone().detach()], 1));
+                    (d1.min_pair(d2), p1.min_pair(p2))
+                });
+                loss = loss + behaviour_cloning(action, demo_actions, demos, n, filter) * bc_weight;
             }
             let value = loss.clone().into_scalar::<f32>();
             let log_pi = log_pi.without_autodiff();
@@ -382,11 +384,14 @@ impl Learner {
                 .forward(Tensor::cat(vec![x.obs.clone(), action.clone()], 1));
             let mut loss = q1.clone().mean() * -1.0;
             if let Some((demos, n)) = x.demos {
-                let q_demo = frozen
-                    .q1
-                    .forward(Tensor::cat(vec![x.obs, x.actions.clone()], 1));
+                let filter = self.config.bc_q_filter.then(|| {
+                    let q_demo = frozen
+                        .q1
+                        .forward(Tensor::cat(vec![x.obs, x.actions.clone()], 1));
+                    (q_demo, q1)
+                });
                 loss = loss
-                    + behaviour_cloning(action, x.actions, demos, n, q_demo, q1)
+                    + behaviour_cloning(action, x.actions, demos, n, filter)
                         * self.config.bc_weight;
             }
             actor_loss = Some(self.check("actor loss", loss.clone().into_scalar::<f32>())?);
@@ -495,19 +500,21 @@ fn regress_critics(
 
 /// The behaviour-cloning term of Nair et al. (2018): the squared distance of the policy's
 /// deterministic action from a demonstrated one, summed over the minibatch's demonstration
-/// transitions where the critics rate the demonstrated action above the policy's (the Q
-/// filter), over the demonstration count.
+/// transitions — with the Q filter `(q_demo, q_policy)`, only where the critics rate the
+/// demonstrated action above the policy's — over the demonstration count.
 fn behaviour_cloning(
     policy_action: Tensor<2>,
     demo_actions: Tensor<2>,
     demos: Tensor<2>,
     n_demos: f32,
-    q_demo: Tensor<2>,
-    q_policy: Tensor<2>,
+    q_filter: Option<(Tensor<2>, Tensor<2>)>,
 ) -> Tensor<1> {
-    let better = q_demo.detach().greater(q_policy.detach()).float();
     let error = (policy_action - demo_actions).powi_scalar(2).sum_dim(1);
-    (error * demos * better).sum() / n_demos
+    let cloned = match q_filter {
+        Some((q_demo, q_policy)) => demos * q_demo.detach().greater(q_policy.detach()).float(),
+        None => demos,
+    };
+    (error * cloned).sum() / n_demos
 }
 
 struct Inputs {

@@ -264,11 +264,12 @@ fn demo_batch(n: usize, demo_action: f32, rng: &mut impl Rng) -> lalb_proto::Bat
 fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
     let demo_action = 0.6;
     for algorithm in [Algorithm::Sac, Algorithm::Td3] {
-        let distance = |bc_weight: f32| {
+        let distance = |bc_weight: f32, bc_q_filter: bool| {
             // The observation as it is: the random observations here are no robot's states,
             // and what is tested is the loss term, whatever the encoding.
             let mut learner = Learner::new(LearnerConfig {
                 bc_weight,
+                bc_q_filter,
                 lr: 1e-3,
                 network_input: lalb_proto::NetworkInput::Observation,
                 ..config(algorithm)
@@ -287,10 +288,13 @@ fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
                 .sum::<f32>()
                 / mean.len() as f32
         };
-        let (plain, cloned) = (distance(0.0), distance(10.0));
-        assert!(
-            cloned < 0.5 * plain && cloned < 0.15,
-            "{algorithm:?}: mean distance to the demonstrated action {cloned} with cloning, {plain} without"
-        );
+        let plain = distance(0.0, true);
+        for filter in [true, false] {
+            let cloned = distance(10.0, filter);
+            assert!(
+                cloned < 0.5 * plain && cloned < 0.15,
+                "{algorithm:?}, Q filter {filter}: mean distance to the demonstrated action {cloned} with cloning, {plain} without"
+            );
+        }
     }
 }
