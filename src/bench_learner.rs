@@ -1,5 +1,5 @@
 //! `lalb bench learner`: SAC and TD3 optimiser steps per second and batch-1 policy inference,
-//! at the paper's shapes (batch 256, hidden 256-256, 49 → 12).
+//! at the paper's shapes (batch 256, hidden 256-256, the 82 features → 12).
 
 use std::time::Instant;
 

@@ -37,7 +37,8 @@ pub struct TrainConfig {
     /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
     /// paper's method. Not in `--sync`.
     pub gait_episodes: f64,
-    /// Share of the policy's training episodes aimed at a target drawn uniformly over the arena
+    /// Share of the training episodes that are not demonstrations (the random warm-up's
+    /// included) aimed at a target drawn uniformly over the arena
     /// (`TargetSampler`, the test sets' distribution) instead of the layout's training target.
     /// 0 (the default) is the paper's single training target, from which HER's relabelling
     /// alone must generalise. Not in `--sync`.
@@ -68,7 +69,7 @@ pub struct ServiceConfig {
     pub actors: usize,
     /// The learner publishes its policy every this many optimiser steps. 50: an episode of up
     /// to 500 env steps sees about ten versions appear, and actors switch between episodes, so
-    /// publishing more often only costs the learner (a 256-256 policy is 340 KB).
+    /// publishing more often only costs the learner (a 256-256 policy is 373 KB).
     pub publish_interval_opt_steps: u64,
     /// Sample queries the learner keeps in flight, so a minibatch is waiting when an update ends.
     pub sample_queries_in_flight: usize,

@@ -30,7 +30,9 @@ pub struct EvalArgs {
     /// of what rolling toward the target with obstacle avoidance reaches (`random` too).
     #[arg(long, conflicts_with = "cluster")]
     controller: Option<ControllerKind>,
-    /// Simulator settings for `--controller` (a run config; default: the built-in ones).
+    /// Simulator settings for `--controller` (a run config; default: the built-in ones). A
+    /// checkpoint runs with its run directory's config.toml, or, given as a file, the built-in
+    /// settings.
     #[arg(long, requires = "controller")]
     config: Option<PathBuf>,
     /// Target set (CSV `x,y` or JSON), checked against the environment first.
@@ -249,6 +251,7 @@ fn offline(
     sim_config.max_env_steps = args.max_steps;
     let version = match &driver {
         Driver::Policy(_, version) => *version,
+        // 0: no policy's actions (as in the episodes' own policy_version).
         Driver::Controller(_) => 0,
     };
     let threads = args

@@ -242,11 +242,13 @@ async fn embedded(
             result
         }));
     }
-    let limits = match (remaining, cfg.train.env_steps) {
-        (u64::MAX, 0) => "no episode or env-step limit".to_string(),
-        (u64::MAX, steps) => format!("until {steps} env steps in all"),
-        (n, 0) => format!("{n} episodes to run"),
-        (n, steps) => format!("{n} episodes to run or {steps} env steps in all"),
+    // `lalb experiment` runs to an env-step budget with `--episodes u64::MAX`.
+    let unlimited = cfg.train.episodes == u64::MAX;
+    let limits = match (unlimited, cfg.train.env_steps) {
+        (true, 0) => "no episode or env-step limit".to_string(),
+        (true, steps) => format!("until {steps} env steps in all"),
+        (false, 0) => format!("{remaining} episodes to run"),
+        (false, steps) => format!("{remaining} episodes to run or {steps} env steps in all"),
     };
     eprintln!(
         "lalb train: {n_actors} actor thread(s), {limits}{}",

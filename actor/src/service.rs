@@ -53,8 +53,8 @@ pub struct ActorServiceConfig {
     /// Share of episodes the hand-written gait drives toward a uniformly drawn target instead
     /// of the policy (demonstrations); 0 is the paper's method.
     pub gait_episodes: f64,
-    /// Share of the policy's episodes aimed at a uniformly drawn target instead of the
-    /// layout's training target; 0 is the paper's method.
+    /// Share of the episodes that are not demonstrations (warm-up included) aimed at a
+    /// uniformly drawn target instead of the layout's training target; 0 is the paper's method.
     pub random_goal_episodes: f64,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,

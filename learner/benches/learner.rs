@@ -1,4 +1,4 @@
-//! Criterion benches of the learner at the paper's shapes (batch 256, hidden 256-256, 49 → 12):
+//! Criterion benches of the learner at the paper's shapes (batch 256, hidden 256-256, the 82 features → 12):
 //! one SAC and one TD3 optimiser step, and one observation through the exported policy.
 //! `lalb bench learner` reports the same with each backend and thread count.
 

@@ -237,7 +237,7 @@ impl LearnerConfig {
         if self.network_input == NetworkInput::Features && self.obs_dim != OBS_DIM {
             return bad(
                 "network_input",
-                &self.network_input.name(),
+                &format!("features with obs_dim = {}", self.obs_dim),
                 "needs the robot's 49-value observations (set learner.obs_dim = 49 or network_input = \"observation\")",
             );
         }

@@ -82,12 +82,19 @@ impl Message for Batch {
     }
 }
 
+/// The widest first layer a policy can have: the features or the raw observation.
+const WIDEST_INPUT: usize = if crate::features::FEATURE_DIM > OBS_DIM {
+    crate::features::FEATURE_DIM
+} else {
+    OBS_DIM
+};
+
 impl Message for PolicyWeights {
     const KIND: MessageKind = MessageKind::Policy;
     // The widest, deepest network allowed, with its two heads and room for names.
     const MAX_BYTES: usize = HEADER_LEN
         + 4096
-        + 4 * (MAX_WIDTH * (OBS_DIM + 1)
+        + 4 * (MAX_WIDTH * (WIDEST_INPUT + 1)
             + MAX_HIDDEN_LAYERS * MAX_WIDTH * (MAX_WIDTH + 1)
             + 2 * ACTION_DIM * (MAX_WIDTH + 1));
     type Invalid = PolicyError;
