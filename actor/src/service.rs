@@ -526,8 +526,8 @@ pub async fn run(
                 let version = policy.as_ref().map_or(0, |(v, _)| *v);
                 // A demonstration: the gait toward a target anywhere in the arena.
                 let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
-                // A share of the policy's episodes toward a target anywhere in the arena. (No
-                // draw at a share of 0, so the paper's runs keep their random stream.)
+                // A share of the other episodes (warm-up included) toward a target anywhere in
+                // the arena. (No draw at a share of 0: the paper's runs keep their random stream.)
                 let random_goal = !demo
                     && config.random_goal_episodes > 0.0
                     && rng.random::<f64>() < config.random_goal_episodes;
