@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use lalb_actor::controller::Demonstrator;
 use lalb_actor::service::ActorServiceConfig;
 use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
@@ -31,12 +32,17 @@ pub struct TrainConfig {
     /// `--sync` only: the policy the actor runs is refreshed from the learner every this many
     /// optimiser steps (and at every episode start).
     pub policy_refresh_opt_steps: u64,
-    /// Share of the actors' training episodes driven by the hand-written gait
-    /// (`actor::controller::Gait`) toward a target drawn uniformly over the arena, instead of
-    /// by the policy: demonstrations in the replay buffer, relabelled like any episode, for an
+    /// Share of the actors' training episodes driven by a hand-written demonstrator
+    /// (`demonstrator`) toward a target drawn uniformly over the arena, instead of by the
+    /// policy: demonstrations in the replay buffer, relabelled like any episode, for an
     /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
     /// paper's method. Not in `--sync`.
     pub gait_episodes: f64,
+    /// What drives the demonstrations: `"planned"` (the default), the gait along a route
+    /// planned round the obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random
+    /// targets), or `"gait"`, the gait steered by a local potential field (78.4 %), which
+    /// stalls in front of block 0 and was the demonstrator of runs D–K.
+    pub demonstrator: Demonstrator,
     /// Share of the training episodes that are not demonstrations (the random warm-up's
     /// included) aimed at a target drawn uniformly over the arena
     /// (`TargetSampler`, the test sets' distribution) instead of the layout's training target.
@@ -53,6 +59,7 @@ impl Default for TrainConfig {
             seed: 0,
             policy_refresh_opt_steps: 1,
             gait_episodes: 0.0,
+            demonstrator: Demonstrator::default(),
             random_goal_episodes: 0.0,
         }
     }
@@ -223,6 +230,7 @@ impl RunConfig {
             seed,
             td3_noise_std: self.learner.td3.exploration_noise,
             gait_episodes: self.train.gait_episodes,
+            demonstrator: self.train.demonstrator,
             random_goal_episodes: self.train.random_goal_episodes,
             first_episode_id,
             max_episodes,
@@ -318,6 +326,8 @@ mod tests {
             refused("[train]\nrandom_goal_episodes = -0.1\n")
                 .contains("random_goal_episodes = -0.1")
         );
+        let e = refused("[train]\ndemonstrator = \"random\"\n");
+        assert!(e.contains("random") && e.contains("planned"), "{e}");
         assert!(refused("[learner]\nnetwork_input = \"euler\"\n").contains("euler"));
         assert!(refused("[learner]\nreward_scale = 0\n").contains("reward_scale"));
     }

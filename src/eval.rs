@@ -27,7 +27,8 @@ pub struct EvalArgs {
     #[arg(long, required_unless_present_any = ["cluster", "controller"], conflicts_with_all = ["cluster", "controller"])]
     checkpoint: Option<PathBuf>,
     /// Run the set with a hand-written controller instead of a policy: `gait`, the reference
-    /// of what rolling toward the target with obstacle avoidance reaches (`random` too).
+    /// of what rolling toward the target with local obstacle avoidance reaches, `planned`, the
+    /// gait along a route planned round the obstacles (the demonstrator), or `random`.
     #[arg(long, conflicts_with = "cluster")]
     controller: Option<ControllerKind>,
     /// Simulator settings for `--controller` (a run config; default: the built-in ones). A
@@ -79,7 +80,7 @@ pub struct TargetResult {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub env: String,
-    /// `checkpoint`, `cluster`, or the controller's name (`gait`, `random`).
+    /// `checkpoint`, `cluster`, or the controller's name (`gait`, `planned`, `random`).
     pub source: &'static str,
     /// The checkpoint file (offline only).
     pub checkpoint: Option<PathBuf>,

@@ -15,7 +15,8 @@ pub struct SimArgs {
     /// Environment: a built-in layout (train, planks) or a path to a layout .toml file.
     #[arg(long, default_value = "train")]
     env: String,
-    /// Controller: random (uniform leg commands) or gait (rolls toward the goal).
+    /// Controller: random (uniform leg commands), gait (rolls toward the goal, steering off
+    /// near obstacles) or planned (the gait along a route planned round the obstacles).
     #[arg(long, default_value = "gait")]
     controller: ControllerKind,
     /// Goal as X,Y in metres; default: the layout's training target.
@@ -123,10 +124,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     let end = *r.path.last().expect("path has the start");
     let summary = Summary {
         env: layout.name.clone(),
-        controller: match args.controller {
-            ControllerKind::Random => "random",
-            ControllerKind::Gait => "gait",
-        },
+        controller: args.controller.name(),
         seed: args.seed,
         goal,
         env_steps: r.env_steps,

@@ -470,6 +470,25 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "{v}"
     );
     assert!(v["reached"].as_u64().unwrap() >= 2, "{v}");
+    // The demonstrator, on targets behind block 0 that the gait's local steering cannot reach
+    // (actor/tests/sim.rs): at most 52 env steps round the block (measured).
+    let behind = dir.join("behind.csv");
+    std::fs::write(&behind, "x,y\n0.3,2.4\n0.5,3.0\n0.84,4.22\n").unwrap();
+    let v = lalb_json(&[
+        "eval",
+        "--controller",
+        "planned",
+        "--targets",
+        behind.to_str().unwrap(),
+        "--max-steps",
+        "150",
+        "--json",
+    ]);
+    assert_eq!(
+        (&v["source"], &v["reached"]),
+        (&"planned".into(), &3.into()),
+        "{v}"
+    );
     let o = lalb(&[
         "eval",
         "--controller",

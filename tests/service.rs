@@ -8,6 +8,7 @@ use common::free_port;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use lalb_actor::controller::Demonstrator;
 use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
 use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
@@ -130,6 +131,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             seed: 1,
             td3_noise_std: 0.1,
             gait_episodes: 0.0,
+            demonstrator: Demonstrator::Planned,
             random_goal_episodes: 0.0,
             first_episode_id: 0,
             max_episodes: None,
@@ -196,6 +198,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             seed: 2,
             td3_noise_std: 0.1,
             gait_episodes: 1.0,
+            demonstrator: Demonstrator::Planned,
             random_goal_episodes: 0.0,
             first_episode_id: 0,
             max_episodes: Some(1),
@@ -235,6 +238,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             seed: 3,
             td3_noise_std: 0.1,
             gait_episodes: 0.0,
+            demonstrator: Demonstrator::Planned,
             random_goal_episodes: 1.0,
             first_episode_id: 0,
             max_episodes: Some(1),

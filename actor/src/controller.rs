@@ -1,17 +1,22 @@
-//! Hand-written controllers: uniformly random leg commands (the paper's warm-up), and a gait that
-//! rolls the robot toward a point — the proof that the task is physically possible.
+//! Hand-written controllers: uniformly random leg commands (the paper's warm-up), a gait that
+//! rolls the robot toward a point — the proof that the task is physically possible — and the same
+//! gait steered along a route planned round the obstacles (the demonstrator).
 
 use lalb_proto::{ACTION_DIM, Action, Goal, LEGS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::planner::{Route, RoutePlanner};
 use crate::sim::Sim;
 
 /// Which hand-written controller to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ControllerKind {
     Random,
+    /// The gait steered by a local potential field ([`Gait::heading`]).
     Gait,
+    /// The gait steered along a planned route ([`PlannedGait`]).
+    Planned,
 }
 
 impl ControllerKind {
@@ -19,6 +24,7 @@ impl ControllerKind {
         match self {
             Self::Random => "random",
             Self::Gait => "gait",
+            Self::Planned => "planned",
         }
     }
 }
@@ -29,9 +35,30 @@ impl std::str::FromStr for ControllerKind {
         match s {
             "random" => Ok(Self::Random),
             "gait" => Ok(Self::Gait),
+            "planned" => Ok(Self::Planned),
             other => Err(format!(
-                "unknown controller {other:?}: expected random or gait"
+                "unknown controller {other:?}: expected random, gait or planned"
             )),
+        }
+    }
+}
+
+/// Which controller drives the demonstration episodes (`train.demonstrator`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Demonstrator {
+    /// The gait steered by its local potential field (76 % of 100 random targets).
+    Gait,
+    /// The gait along a planned route (99 % of 100; see [`PlannedGait`]).
+    #[default]
+    Planned,
+}
+
+impl Demonstrator {
+    pub fn controller(self) -> Controller {
+        match self {
+            Self::Gait => Controller::new(ControllerKind::Gait, 0),
+            Self::Planned => Controller::new(ControllerKind::Planned, 0),
         }
     }
 }
@@ -41,6 +68,7 @@ pub enum Controller {
     /// A new uniform draw in [-1, 1] for every leg at every env step.
     Random(Box<ChaCha8Rng>),
     Gait(Gait),
+    Planned(Box<PlannedGait>),
 }
 
 impl Controller {
@@ -48,6 +76,7 @@ impl Controller {
         match kind {
             ControllerKind::Random => Self::Random(Box::new(ChaCha8Rng::seed_from_u64(seed))),
             ControllerKind::Gait => Self::Gait(Gait::default()),
+            ControllerKind::Planned => Self::Planned(Box::default()),
         }
     }
 
@@ -55,6 +84,7 @@ impl Controller {
         match self {
             Self::Random(rng) => std::array::from_fn(|_| rng.random_range(-1.0..=1.0)),
             Self::Gait(g) => g.act(sim, sim.goal()),
+            Self::Planned(g) => g.act(sim, sim.goal()),
         }
     }
 }
@@ -137,6 +167,76 @@ impl Gait {
             let behind = -(w[0] * heading[0] + w[1] * heading[1]);
             if w[2] < self.down_below && behind > self.push_behind {
                 action[leg] = 1.0;
+            }
+        }
+        action
+    }
+}
+
+/// The gait steered along a route planned over the whole arena ([`RoutePlanner`]): where the
+/// potential field stalls in front of block 0 (its pull and push cancel), the route goes round.
+/// Near the goal it brakes: the pushing legs extend only part of their stroke while the body
+/// still rolls, so it stops on targets near the arena edge instead of rolling out (R1). The
+/// planner is built from the simulator's layout on the first action and the route is replanned
+/// whenever the goal changes.
+///
+/// Tuned with `lalb eval --controller planned --targets T1000` (1000 training-environment
+/// targets, seed 2): without braking 94.0 %, with it 99.2 %.
+#[derive(Clone, Debug)]
+pub struct PlannedGait {
+    pub gait: Gait,
+    /// The gait heads for the point this far down the route, metres.
+    pub look_ahead_m: f32,
+    /// Nearer than this to the goal the push shrinks with the distance, metres.
+    pub brake_within_m: f32,
+    /// The smallest push while braking, as a fraction of the stroke.
+    pub brake_min: f32,
+    /// No braking when the body moved less than this in the last env step (it is stuck, or on
+    /// a plank), metres.
+    pub brake_above_m: f32,
+    planner: Option<RoutePlanner>,
+    route: Option<Route>,
+    last_position: Option<[f32; 3]>,
+}
+
+impl Default for PlannedGait {
+    fn default() -> Self {
+        Self {
+            gait: Gait::default(),
+            look_ahead_m: 0.8,
+            brake_within_m: 1.0,
+            brake_min: 0.5,
+            brake_above_m: 0.06,
+            planner: None,
+            route: None,
+            last_position: None,
+        }
+    }
+}
+
+impl PlannedGait {
+    /// The action that rolls the robot along the planned route to `goal`.
+    pub fn act(&mut self, sim: &Sim, goal: Goal) -> Action {
+        let planner = self
+            .planner
+            .get_or_insert_with(|| RoutePlanner::from_parts(sim.layout(), sim.footprints()));
+        if self.route.as_ref().is_none_or(|r| r.goal() != goal) {
+            self.route = Some(planner.route(goal));
+            self.last_position = None;
+        }
+        let route = self.route.as_ref().expect("route planned above");
+        let p = sim.body_position();
+        let heading = planner.heading(route, [p[0], p[1]], self.look_ahead_m);
+        let mut action = self.gait.act_towards(sim, heading);
+        let moved = self
+            .last_position
+            .map_or(0.0, |q| (p[0] - q[0]).hypot(p[1] - q[1]));
+        self.last_position = Some(p);
+        if moved >= self.brake_above_m {
+            let d = (goal[0] - p[0]).hypot(goal[1] - p[1]);
+            let push = (d / self.brake_within_m).clamp(self.brake_min, 1.0);
+            for a in action.iter_mut().filter(|a| **a > 0.0) {
+                *a = -1.0 + 2.0 * push;
             }
         }
         action

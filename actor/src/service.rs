@@ -33,7 +33,7 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 
-use crate::controller::Gait;
+use crate::controller::Demonstrator;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
 use crate::evaluate::run_greedy;
 use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
@@ -53,6 +53,8 @@ pub struct ActorServiceConfig {
     /// Share of episodes the hand-written gait drives toward a uniformly drawn target instead
     /// of the policy (demonstrations); 0 is the paper's method.
     pub gait_episodes: f64,
+    /// Which controller drives the demonstrations.
+    pub demonstrator: Demonstrator,
     /// Share of the episodes that are not demonstrations (warm-up included) aimed at a
     /// uniformly drawn target instead of the layout's training target; 0 is the paper's method.
     pub random_goal_episodes: f64,
@@ -494,7 +496,7 @@ pub async fn run(
             let mut episode_id = config.first_episode_id;
             let goal = config.layout.target;
             let sampler = TargetSampler::new(&config.layout);
-            let gait = Gait::default();
+            let mut demonstrator = config.demonstrator.controller();
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
                     break;
@@ -556,7 +558,8 @@ pub async fn run(
                         break 'episodes;
                     }
                     let action = if demo {
-                        gait.act(&sim, goal)
+                        // The goal of this episode: the simulator's since the reset.
+                        demonstrator.act(&sim)
                     } else {
                         let p = policy.as_mut().map(|(_, p)| p);
                         explore_action(p, &obs, &mut rng, config.td3_noise_std)

@@ -390,6 +390,34 @@ fn the_gait_reaches_the_training_target_around_the_block() {
     }
 }
 
+/// Behind block 0, where the potential field stalls against the 2.9 m wall (its pull and push
+/// cancel), the planned route goes round: the demonstrator reaches targets the gait cannot.
+#[test]
+fn the_planned_gait_reaches_targets_behind_block_0_the_gait_cannot() {
+    use lalb_actor::controller::PlannedGait;
+    let mut sim = sim("train");
+    for goal in [[0.84, 4.22], [0.3, 2.4], [0.5, 3.0]] {
+        sim.reset(goal, 0).unwrap();
+        let field = gait_until(&mut sim, goal, 500, |s| s.reached);
+        assert!(
+            !field.reached,
+            "the gait reached {goal:?}: pick a harder target"
+        );
+        sim.reset(goal, 0).unwrap();
+        let mut planned = PlannedGait::default();
+        let reached = (0..500).any(|_| {
+            let s = sim.step(&planned.act(&sim, goal)).unwrap();
+            assert!(!s.flags.out_of_bounds, "{goal:?}: rolled out of the arena");
+            s.reached
+        });
+        assert!(
+            reached,
+            "{goal:?}: planned gait ended at {:?}",
+            sim.body_position()
+        );
+    }
+}
+
 /// The network features (`lalb_proto::features`) rebuild each leg's world axis from the
 /// observation's yaw, pitch and roll: they must agree with the simulator's own, in every
 /// orientation a random roll passes through (which is what pins the Euler convention).
