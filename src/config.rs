@@ -38,10 +38,12 @@ pub struct TrainConfig {
     /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
     /// paper's method. Not in `--sync`.
     pub gait_episodes: f64,
-    /// What drives the demonstrations: `"planned"` (the default), the gait along a route
-    /// planned round the obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random
-    /// targets), or `"gait"`, the gait steered by a local potential field (78.4 %), which
-    /// stalls in front of block 0 and was the demonstrator of runs D–K.
+    /// What drives the demonstrations: `"planned"`, the gait along a route planned round the
+    /// obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random targets; run L and
+    /// `configs/demonstrations.toml`), or `"gait"`, the gait steered by a local potential field
+    /// (78.4 %), which stalls in front of block 0: the demonstrator of runs C–K, and the
+    /// default, so their run directories (whose config.toml has no such key) resume as they
+    /// started.
     pub demonstrator: Demonstrator,
     /// Share of the training episodes that are not demonstrations (the random warm-up's
     /// included) aimed at a target drawn uniformly over the arena
@@ -325,6 +327,17 @@ mod tests {
         assert!(
             refused("[train]\nrandom_goal_episodes = -0.1\n")
                 .contains("random_goal_episodes = -0.1")
+        );
+        let parsed = |text: &str| {
+            toml::from_str::<RunConfig>(text)
+                .unwrap()
+                .train
+                .demonstrator
+        };
+        assert_eq!(parsed(""), Demonstrator::Gait);
+        assert_eq!(
+            parsed("[train]\ndemonstrator = \"planned\"\n"),
+            Demonstrator::Planned
         );
         let e = refused("[train]\ndemonstrator = \"random\"\n");
         assert!(e.contains("random") && e.contains("planned"), "{e}");

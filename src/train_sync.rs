@@ -28,7 +28,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
     }
     if cfg.train.gait_episodes > 0.0 {
         anyhow::bail!(
-            "train.gait_episodes = {}: gait demonstrations run in the actors of lalb train, not in --sync",
+            "train.gait_episodes = {}: demonstrations run in the actors of lalb train, not in --sync",
             cfg.train.gait_episodes
         );
     }

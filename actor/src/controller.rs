@@ -47,10 +47,12 @@ impl std::str::FromStr for ControllerKind {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Demonstrator {
-    /// The gait steered by its local potential field (76 % of 100 random targets).
+    /// The gait steered by its local potential field (76 % of 100 random targets). The default,
+    /// so the run directories of runs C–K, whose config.toml predates the key, resume with the
+    /// demonstrator they started with; `configs/demonstrations.toml` names `planned`.
+    #[default]
     Gait,
     /// The gait along a planned route (99 % of 100; see [`PlannedGait`]).
-    #[default]
     Planned,
 }
 
@@ -185,7 +187,9 @@ impl Gait {
 #[derive(Clone, Debug)]
 pub struct PlannedGait {
     pub gait: Gait,
-    /// The gait heads for the point this far down the route, metres.
+    /// The gait heads for the point this far down the route: that many metres over the
+    /// 5 cm grid's cell size in grid moves (0.8 m: 16 moves, 0.8–1.1 m), or straight at the
+    /// goal once it is nearer than this.
     pub look_ahead_m: f32,
     /// Nearer than this to the goal the push shrinks with the distance, metres.
     pub brake_within_m: f32,
@@ -222,6 +226,9 @@ impl PlannedGait {
             .get_or_insert_with(|| RoutePlanner::from_parts(sim.layout(), sim.footprints()));
         if self.route.as_ref().is_none_or(|r| r.goal() != goal) {
             self.route = Some(planner.route(goal));
+        }
+        if sim.env_steps() == 0 {
+            // A new episode (perhaps toward the same goal): the body has not rolled yet.
             self.last_position = None;
         }
         let route = self.route.as_ref().expect("route planned above");

@@ -50,7 +50,9 @@ pub const OBSTACLES: Keepout = Keepout {
 };
 /// The arena edge: a foot tip outside ends the episode (R1), and the rolling body carries on a
 /// body length after the command changes, so routes keep 1.2 m off it where they can. Tuned on
-/// `lalb eval --controller planned --targets T1000` (0.3 m / 0.6 m / 4: 90.6 %; these: 99.2 %).
+/// `lalb eval --controller planned --targets T1000`: 0.3 m / 0.6 m / 4 with a 0.5 m look-ahead
+/// and no braking reached 90.6 %; these with a 0.8 m look-ahead 94.0 %; braking then 99.2 %
+/// (`PlannedGait`).
 pub const EDGE: Keepout = Keepout {
     blocked_m: 0.6,
     safe_m: 1.2,
@@ -58,7 +60,7 @@ pub const EDGE: Keepout = Keepout {
     near: 10.0,
 };
 /// Planks (terrain, in the planks environment only): the gait cannot always roll over a 5 cm
-/// board, so routes go round them where that is cheap (planks 1000 targets: 82.0 % → 88.3 %).
+/// board, so routes go round them where that is cheap (planks 1000 targets: 82.0 % → 88.2 %).
 pub const PLANKS: Keepout = Keepout {
     blocked_m: 0.01,
     safe_m: 0.4,
@@ -147,6 +149,12 @@ impl RoutePlanner {
         }
     }
 
+    #[cfg(test)]
+    fn index(&self, p: [f32; 2]) -> usize {
+        let (i, j) = self.cell(p);
+        j * self.nx + i
+    }
+
     fn cell(&self, p: [f32; 2]) -> (usize, usize) {
         let f =
             |v: f32, o: f32, n: usize| (((v - o) / CELL_M).round().max(0.0) as usize).min(n - 1);
@@ -198,9 +206,10 @@ impl RoutePlanner {
         Route { goal, to_goal }
     }
 
-    /// The unit x–y direction to roll from `p` along `route`: toward the point `look_ahead_m`
-    /// down the route (steepest descent of the cost to the goal), or straight at the goal once
-    /// it is nearer than that.
+    /// The unit x–y direction to roll from `p` along `route`: toward the point
+    /// `look_ahead_m / CELL_M` grid moves down the route (steepest descent of the cost to the
+    /// goal), or straight at the goal once it is nearer than `look_ahead_m`. (That last approach
+    /// ignores obstacles; targets keep 0.35 m from them, and it was measured as it is.)
     pub fn heading(&self, route: &Route, p: [f32; 2], look_ahead_m: f32) -> [f32; 2] {
         let unit = |v: [f32; 2]| {
             let n = v[0].hypot(v[1]).max(1e-6);
@@ -269,6 +278,7 @@ mod tests {
         let mut p = layout.start.xy;
         let mut length = 0.0;
         let mut reached = false;
+        let start_cost = planner.cost_to_goal(&route, p);
         for _ in 0..2000 {
             let h = planner.heading(&route, p, 0.5);
             p = [p[0] + CELL_M * h[0], p[1] + CELL_M * h[1]];
@@ -277,6 +287,8 @@ mod tests {
                 .iter()
                 .map(|f| f.distance(p[0], p[1]))
                 .fold(f32::INFINITY, f32::min);
+            // Within 0.5 m of the target the heading is straight at it: so 0.15 m, the body's
+            // radius, not the 0.2 m the route's cost keeps.
             assert!(
                 nearest > 0.15,
                 "the route passes {nearest} m from an obstacle at {p:?}"
@@ -289,6 +301,12 @@ mod tests {
         assert!(reached, "the route ends at {p:?}, not at the target");
         let straight =
             (layout.target[0] - layout.start.xy[0]).hypot(layout.target[1] - layout.start.xy[1]);
+        // The headings follow the route (cutting its corners), not a wander round the arena:
+        // no longer than its cost, which is at least its length.
+        assert!(
+            length <= start_cost + 0.1,
+            "moved {length} m on a route of cost {start_cost}"
+        );
         assert!(
             length > straight + 0.3,
             "route {length} m vs straight {straight} m: no detour round block 0"
@@ -296,13 +314,19 @@ mod tests {
     }
 
     #[test]
-    fn costs_fall_toward_the_goal_and_are_finite_everywhere() {
+    fn costs_are_finite_everywhere_and_dearer_near_obstacles_and_edges() {
         let layout = train();
         let planner = RoutePlanner::new(&layout);
         let route = planner.route(layout.target);
-        assert_eq!(planner.cost_to_goal(&route, layout.target), 0.0);
         assert!(route.to_goal.iter().all(|c| c.is_finite()));
+        // From the start the route is longer than the 3.65 m straight line through block 0.
         let start = planner.cost_to_goal(&route, layout.start.xy);
-        assert!(start > 3.5, "cost from the start {start}");
+        assert!(start > 3.65, "cost from the start {start}");
+        // Open ground costs 1 per metre, the arena edge and block 0's wall more.
+        let open = planner.cost[planner.index([0.0, 0.5])];
+        let edge = planner.cost[planner.index([2.9, 0.5])];
+        let wall = planner.cost[planner.index([0.35, 1.35])];
+        assert_eq!(open, 1.0);
+        assert!(edge > 10.0 && wall > 2.0, "edge {edge}, wall {wall}");
     }
 }

@@ -50,8 +50,8 @@ pub struct ActorServiceConfig {
     pub seed: u64,
     /// Standard deviation of TD3's Gaussian exploration noise (SAC samples its own policy).
     pub td3_noise_std: f32,
-    /// Share of episodes the hand-written gait drives toward a uniformly drawn target instead
-    /// of the policy (demonstrations); 0 is the paper's method.
+    /// Share of episodes the demonstrator drives toward a uniformly drawn target instead of the
+    /// policy (demonstrations); 0 is the paper's method.
     pub gait_episodes: f64,
     /// Which controller drives the demonstrations.
     pub demonstrator: Demonstrator,
@@ -526,7 +526,7 @@ pub async fn run(
                 // An own copy: the forward pass keeps scratch buffers.
                 let mut policy = newest.current().map(|(v, p)| (v, Policy::clone(&p)));
                 let version = policy.as_ref().map_or(0, |(v, _)| *v);
-                // A demonstration: the gait toward a target anywhere in the arena.
+                // A demonstration: the demonstrator toward a target anywhere in the arena.
                 let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
                 // A share of the other episodes (warm-up included) toward a target anywhere in
                 // the arena. (No draw at a share of 0: the paper's runs keep their random stream.)
