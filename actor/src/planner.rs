@@ -11,7 +11,7 @@ use std::collections::BinaryHeap;
 
 use lalb_proto::Goal;
 
-use crate::sim::env::{EnvLayout, Footprint};
+use crate::sim::env::{EnvLayout, Footprint, Slab};
 
 /// Grid cell size, metres: a third of the 0.15 m success radius, fine enough for the 1 m gap
 /// beside block 1.
@@ -120,11 +120,7 @@ impl RoutePlanner {
         let origin = [a.x[0], a.y[0]];
         let nx = ((a.x[1] - a.x[0]) / CELL_M).ceil() as usize + 1;
         let ny = ((a.y[1] - a.y[0]) / CELL_M).ceil() as usize + 1;
-        let planks: Vec<Footprint> = layout
-            .planks
-            .iter()
-            .map(|p| Footprint::hull(p.corners().to_vec()))
-            .collect();
+        let planks: Vec<Footprint> = layout.planks.iter().map(Slab::footprint).collect();
         let nearest = |fs: &[Footprint], x: f32, y: f32| {
             fs.iter()
                 .map(|f| f.distance(x, y))
@@ -149,19 +145,27 @@ impl RoutePlanner {
         }
     }
 
-    #[cfg(test)]
+    /// The index of the cell nearest to `p` (clamped to the grid).
     fn index(&self, p: [f32; 2]) -> usize {
-        let (i, j) = self.cell(p);
-        j * self.nx + i
-    }
-
-    fn cell(&self, p: [f32; 2]) -> (usize, usize) {
         let f =
             |v: f32, o: f32, n: usize| (((v - o) / CELL_M).round().max(0.0) as usize).min(n - 1);
-        (
-            f(p[0], self.origin[0], self.nx),
-            f(p[1], self.origin[1], self.ny),
-        )
+        f(p[1], self.origin[1], self.ny) * self.nx + f(p[0], self.origin[0], self.nx)
+    }
+
+    /// The cells of the grid next to cell `k` (8-connected, in `NEIGHBOURS` order), each with
+    /// the length of the move to it.
+    fn neighbours(&self, k: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let (i, j) = ((k % self.nx) as i32, (k / self.nx) as i32);
+        NEIGHBOURS.iter().filter_map(move |&(di, dj)| {
+            let (ni, nj) = (i + di, j + dj);
+            let inside = ni >= 0 && nj >= 0 && ni < self.nx as i32 && nj < self.ny as i32;
+            let len = if di != 0 && dj != 0 {
+                std::f32::consts::SQRT_2
+            } else {
+                1.0
+            } * CELL_M;
+            inside.then(|| (nj as usize * self.nx + ni as usize, len))
+        })
     }
 
     fn centre(&self, k: usize) -> [f32; 2] {
@@ -175,8 +179,7 @@ impl RoutePlanner {
     /// goal, a step costing its length times the mean of its two cells' costs.
     pub fn route(&self, goal: Goal) -> Route {
         let mut to_goal = vec![f32::INFINITY; self.nx * self.ny];
-        let (gi, gj) = self.cell(goal);
-        let start = gj * self.nx + gi;
+        let start = self.index(goal);
         to_goal[start] = 0.0;
         let mut open = BinaryHeap::new();
         open.push(Open(0.0, start));
@@ -184,18 +187,7 @@ impl RoutePlanner {
             if c > to_goal[k] {
                 continue;
             }
-            let (i, j) = ((k % self.nx) as i32, (k / self.nx) as i32);
-            for (di, dj) in NEIGHBOURS {
-                let (ni, nj) = (i + di, j + dj);
-                if ni < 0 || nj < 0 || ni >= self.nx as i32 || nj >= self.ny as i32 {
-                    continue;
-                }
-                let n = nj as usize * self.nx + ni as usize;
-                let len = if di != 0 && dj != 0 {
-                    std::f32::consts::SQRT_2
-                } else {
-                    1.0
-                } * CELL_M;
+            for (n, len) in self.neighbours(k) {
                 let nc = c + len * 0.5 * (self.cost[k] + self.cost[n]);
                 if nc < to_goal[n] {
                     to_goal[n] = nc;
@@ -219,18 +211,12 @@ impl RoutePlanner {
         if (g[0] - p[0]).hypot(g[1] - p[1]) <= look_ahead_m {
             return unit([g[0] - p[0], g[1] - p[1]]);
         }
-        let (i, j) = self.cell(p);
-        let mut k = j * self.nx + i;
+        let mut k = self.index(p);
         let steps = (look_ahead_m / CELL_M).ceil() as usize;
         for _ in 0..steps {
-            let (i, j) = ((k % self.nx) as i32, (k / self.nx) as i32);
-            let best = NEIGHBOURS
-                .iter()
-                .filter_map(|&(di, dj)| {
-                    let (ni, nj) = (i + di, j + dj);
-                    (ni >= 0 && nj >= 0 && ni < self.nx as i32 && nj < self.ny as i32)
-                        .then(|| nj as usize * self.nx + ni as usize)
-                })
+            let best = self
+                .neighbours(k)
+                .map(|(n, _)| n)
                 .min_by(|&a, &b| route.to_goal[a].total_cmp(&route.to_goal[b]));
             match best {
                 Some(n) if route.to_goal[n] < route.to_goal[k] => k = n,
@@ -248,8 +234,7 @@ impl RoutePlanner {
 
     /// The route's cost from `p` to its goal (metres of open ground, more near obstacles).
     pub fn cost_to_goal(&self, route: &Route, p: [f32; 2]) -> f32 {
-        let (i, j) = self.cell(p);
-        route.to_goal[j * self.nx + i]
+        route.to_goal[self.index(p)]
     }
 }
 

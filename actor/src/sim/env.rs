@@ -350,10 +350,7 @@ impl EnvLayout {
             .stones
             .iter()
             .map(|s| Footprint::hull(s.hull_points().iter().map(|p| [p[0], p[1]]).collect()));
-        let blocks = self
-            .blocks
-            .iter()
-            .map(|b| Footprint::hull(b.corners().to_vec()));
+        let blocks = self.blocks.iter().map(Slab::footprint);
         stones.chain(blocks).collect()
     }
 
@@ -423,6 +420,11 @@ impl Stone {
 }
 
 impl Slab {
+    /// The x–y footprint: the polygon of its corners.
+    pub fn footprint(&self) -> Footprint {
+        Footprint::hull(self.corners().to_vec())
+    }
+
     /// The four x–y corners, counter-clockwise.
     pub fn corners(&self) -> [[f32; 2]; 4] {
         let (s, c) = self.yaw_deg.to_radians().sin_cos();
