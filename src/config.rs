@@ -51,6 +51,16 @@ pub struct TrainConfig {
     /// 0 (the default) is the paper's single training target, from which HER's relabelling
     /// alone must generalise. Not in `--sync`.
     pub random_goal_episodes: f64,
+    /// Each demonstration starts with the policy (the warm-up's random actions before it has
+    /// one) driving toward the demonstration's target for a number of env steps drawn uniformly
+    /// from 0 to this; the demonstrator then takes over from wherever the policy led, and only
+    /// its actions are demonstrations (`Episode::demonstration_from`). The demonstrations then
+    /// show how to recover from the states the policy itself reaches, such as pushing against a
+    /// block, which demonstrations from the reset rarely visit: DAgger's remedy (Ross et al.
+    /// 2011) for a cloned policy's drift, with the demonstrator acting instead of labelling.
+    /// 0 (the default): every demonstration from the reset, as in runs C–M. At most
+    /// `sim.max_env_steps`.
+    pub demonstration_takeover_steps: u32,
 }
 
 impl Default for TrainConfig {
@@ -63,6 +73,7 @@ impl Default for TrainConfig {
             gait_episodes: 0.0,
             demonstrator: Demonstrator::default(),
             random_goal_episodes: 0.0,
+            demonstration_takeover_steps: 0,
         }
     }
 }
@@ -234,6 +245,7 @@ impl RunConfig {
             gait_episodes: self.train.gait_episodes,
             demonstrator: self.train.demonstrator,
             random_goal_episodes: self.train.random_goal_episodes,
+            demonstration_takeover_steps: self.train.demonstration_takeover_steps,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -266,6 +278,14 @@ impl RunConfig {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
             }
+        }
+        let takeover = self.train.demonstration_takeover_steps;
+        if takeover > self.sim.max_env_steps {
+            bail!(
+                "train.demonstration_takeover_steps = {takeover}: must be at most \
+                 sim.max_env_steps = {}, or the demonstrator would never drive",
+                self.sim.max_env_steps
+            );
         }
         if self.train.policy_refresh_opt_steps == 0 {
             bail!("train.policy_refresh_opt_steps = 0: must be at least 1 optimiser step");
@@ -327,6 +347,10 @@ mod tests {
         assert!(
             refused("[train]\nrandom_goal_episodes = -0.1\n")
                 .contains("random_goal_episodes = -0.1")
+        );
+        assert!(
+            refused("[train]\ndemonstration_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
+                .contains("demonstration_takeover_steps = 201")
         );
         let parsed = |text: &str| {
             toml::from_str::<RunConfig>(text)

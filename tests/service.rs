@@ -41,6 +41,29 @@ async fn until(limit: Duration, what: &str, mut done: impl FnMut() -> bool) {
     }
 }
 
+/// An actor of `run` on the training layout, policy episodes toward the training target, no
+/// demonstrations, episodes of `max_env_steps`, until stopped.
+fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> ActorServiceConfig {
+    ActorServiceConfig {
+        run_id: run.to_string(),
+        actor_id,
+        sim: SimConfig {
+            max_env_steps,
+            ..SimConfig::default()
+        },
+        layout: EnvLayout::load("train").unwrap(),
+        seed,
+        td3_noise_std: 0.1,
+        gait_episodes: 0.0,
+        demonstrator: Demonstrator::Planned,
+        random_goal_episodes: 0.0,
+        demonstration_takeover_steps: 0,
+        first_episode_id: 0,
+        max_episodes: None,
+        latest_policy_timeout: Duration::from_secs(2),
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let _ = tracing_subscriber::fmt()
@@ -124,18 +147,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let actor_task = tokio::spawn(actor::run(
         actor_session.clone(),
         ActorServiceConfig {
-            run_id: run.clone(),
-            actor_id: 0,
             sim,
-            layout: EnvLayout::load("train").unwrap(),
-            seed: 1,
-            td3_noise_std: 0.1,
-            gait_episodes: 0.0,
-            demonstrator: Demonstrator::Planned,
-            random_goal_episodes: 0.0,
-            first_episode_id: 0,
-            max_episodes: None,
             latest_policy_timeout: Duration::from_millis(500),
+            ..actor_config(&run, 0, 1, 0)
         },
         am.clone(),
         actor_rx,
@@ -188,21 +202,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let late = actor::run(
         rogue_session.clone(),
         ActorServiceConfig {
-            run_id: run.clone(),
-            actor_id: 1,
-            sim: SimConfig {
-                max_env_steps: 40,
-                ..SimConfig::default()
-            },
-            layout: EnvLayout::load("train").unwrap(),
-            seed: 2,
-            td3_noise_std: 0.1,
             gait_episodes: 1.0,
-            demonstrator: Demonstrator::Planned,
-            random_goal_episodes: 0.0,
-            first_episode_id: 0,
             max_episodes: Some(1),
-            latest_policy_timeout: Duration::from_secs(2),
+            ..actor_config(&run, 1, 2, 40)
         },
         ActorMetrics::register(&late_registry).unwrap(),
         actor_tx.subscribe().into(),
@@ -228,21 +230,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let drawn = actor::run(
         rogue_session.clone(),
         ActorServiceConfig {
-            run_id: run.clone(),
-            actor_id: 2,
-            sim: SimConfig {
-                max_env_steps: 20,
-                ..SimConfig::default()
-            },
-            layout: EnvLayout::load("train").unwrap(),
-            seed: 3,
-            td3_noise_std: 0.1,
-            gait_episodes: 0.0,
-            demonstrator: Demonstrator::Planned,
             random_goal_episodes: 1.0,
-            first_episode_id: 0,
             max_episodes: Some(1),
-            latest_policy_timeout: Duration::from_secs(2),
+            ..actor_config(&run, 2, 3, 20)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
         actor_tx.subscribe().into(),
@@ -258,6 +248,45 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
     assert_ne!(e.goal, EnvLayout::load("train").unwrap().target);
 
+    // An actor whose demonstrations the demonstrator takes over from the policy after 0 to 10
+    // env steps (train.demonstration_takeover_steps).
+    let takeover_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 3))
+        .await
+        .unwrap();
+    let takeover = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            gait_episodes: 1.0,
+            demonstration_takeover_steps: 10,
+            max_episodes: Some(4),
+            ..actor_config(&run, 3, 4, 30)
+        },
+        ActorMetrics::register(&Registry::new()).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(takeover.episodes, 4);
+    let mut taken_over = 0;
+    for _ in 0..4 {
+        let e = tokio::time::timeout(Duration::from_secs(10), takeover_episodes.recv_async())
+            .await
+            .expect("the takeover actor's episodes")
+            .unwrap();
+        let e: lalb_proto::Episode = lalb_proto::decode(&e.payload().to_bytes()).unwrap();
+        // Taken over at step 1-10 with the policy's actions before it, or driven from the reset;
+        // not a demonstration only if it ended before the takeover.
+        if !e.demonstration {
+            assert!(e.steps() <= 10 && e.outcome != lalb_proto::Outcome::Truncated);
+            continue;
+        }
+        assert!(e.demonstration_from <= 10, "{}", e.demonstration_from);
+        assert_eq!(e.policy_version > 0, e.demonstration_from > 0, "{e:?}");
+        taken_over += usize::from(e.demonstration_from > 0);
+    }
+    assert!(taken_over > 0, "no demonstration of seed 4 was taken over");
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -270,8 +299,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // Every episode the actor published was stored, none twice, the rogue's none.
     assert_eq!(
         r.episodes,
-        a.episodes + 2,
-        "{r:?} vs {a:?} and two late episodes"
+        a.episodes + 6,
+        "{r:?} vs {a:?} and six late episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

@@ -82,6 +82,14 @@ impl Controller {
         }
     }
 
+    /// Forgets what it saw of the episode so far, to take over mid-episode from a state it did
+    /// not lead to (`train.demonstration_takeover_steps`).
+    pub fn take_over(&mut self) {
+        if let Self::Planned(g) = self {
+            g.last_position = None;
+        }
+    }
+
     pub fn act(&mut self, sim: &Sim) -> Action {
         match self {
             Self::Random(rng) => std::array::from_fn(|_| rng.random_range(-1.0..=1.0)),

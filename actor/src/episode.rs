@@ -36,6 +36,7 @@ impl EpisodeRecorder {
                 episode_id: meta.episode_id,
                 policy_version: meta.policy_version,
                 demonstration: meta.demonstration,
+                demonstration_from: 0,
                 env_id: meta.env_id,
                 goal,
                 obs: first_obs.to_vec(),
@@ -68,6 +69,17 @@ impl EpisodeRecorder {
             return true;
         }
         false
+    }
+
+    /// From the next env step on, the actions are the demonstrator's: it takes over from the
+    /// policy (`train.demonstration_takeover_steps`). The episode becomes a demonstration from
+    /// that step; the steps before stay the policy's.
+    pub fn demonstrate_from_here(&mut self) {
+        let e = &mut self.episode;
+        if !e.demonstration {
+            e.demonstration = true;
+            e.demonstration_from = u32::try_from(e.steps()).expect("episode steps fit u32");
+        }
     }
 
     /// Sum of the rewards so far.

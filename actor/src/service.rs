@@ -58,6 +58,10 @@ pub struct ActorServiceConfig {
     /// Share of the episodes that are not demonstrations (warm-up included) aimed at a
     /// uniformly drawn target instead of the layout's training target; 0 is the paper's method.
     pub random_goal_episodes: f64,
+    /// Each demonstration starts with the policy driving for a number of env steps drawn
+    /// uniformly from 0 to this; the demonstrator then takes over from wherever the policy led.
+    /// 0: demonstrations from the reset.
+    pub demonstration_takeover_steps: u32,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -540,14 +544,22 @@ pub async fn run(
                 } else {
                     goal
                 };
+                // The env step at which the demonstrator takes over from the policy (0: it
+                // drives from the reset). No draw without takeovers: older runs keep their stream.
+                let takeover = if demo && config.demonstration_takeover_steps > 0 {
+                    rng.random_range(0..=config.demonstration_takeover_steps) as usize
+                } else {
+                    0
+                };
                 let mut obs = sim.reset(goal, rng.random())?;
+                let from_reset = demo && takeover == 0;
                 let meta = EpisodeMeta {
                     run_id: config.run_id.clone(),
                     actor_id: config.actor_id,
                     episode_id,
                     // 0: the actions were not the policy's (warm-up or demonstration).
-                    policy_version: if demo { 0 } else { version },
-                    demonstration: demo,
+                    policy_version: if from_reset { 0 } else { version },
+                    demonstration: from_reset,
                     env_id: config.layout.name.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
@@ -557,7 +569,12 @@ pub async fn run(
                         metrics.episodes_dropped.inc();
                         break 'episodes;
                     }
-                    let action = if demo {
+                    let demonstrating = demo && recorder.steps() >= takeover;
+                    if demonstrating && takeover > 0 && recorder.steps() == takeover {
+                        demonstrator.take_over();
+                        recorder.demonstrate_from_here();
+                    }
+                    let action = if demonstrating {
                         // The goal of this episode: the simulator's since the reset.
                         demonstrator.act(&sim)
                     } else {

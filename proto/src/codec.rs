@@ -18,7 +18,8 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// The wire format version this build speaks. Bump it on any change to a message's layout.
 /// 2: episodes say whether they are demonstrations; batches carry which transitions are.
 /// 3: policy weights say what their first layer reads (`PolicyWeights::input`).
-pub const FORMAT_VERSION: u16 = 3;
+/// 4: episodes say from which env step the demonstrator drove (`Episode::demonstration_from`).
+pub const FORMAT_VERSION: u16 = 4;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 

@@ -41,11 +41,15 @@ pub struct Episode {
     pub actor_id: u32,
     pub episode_id: u64,
     /// Version of the policy that chose the actions (0: random actions of the warm-up, or a
-    /// demonstration).
+    /// demonstration from the reset).
     pub policy_version: u64,
-    /// The actions came from the hand-written gait, not a policy: a demonstration, which the
-    /// learner may imitate (`learner.bc_weight`).
+    /// The actions from env step `demonstration_from` on came from the hand-written
+    /// demonstrator, not a policy: a demonstration, which the learner may imitate
+    /// (`learner.bc_weight`).
     pub demonstration: bool,
+    /// The first env step the demonstrator chose (0: all of them; more when it took over from
+    /// the policy, `train.demonstration_takeover_steps`). 0 when not a demonstration.
+    pub demonstration_from: u32,
     /// Name of the environment layout, e.g. `train`.
     pub env_id: String,
     /// The goal the episode was run for.
@@ -95,6 +99,16 @@ pub enum EpisodeError {
         outcome: Outcome,
         out_of_bounds: bool,
     },
+    #[error(
+        "episode demonstration_from is {from} but the episode has {steps} steps \
+         (demonstration: {demonstration}); it must be 0 unless a demonstration, and below the \
+         step count"
+    )]
+    DemonstrationFrom {
+        from: u32,
+        steps: usize,
+        demonstration: bool,
+    },
 }
 
 impl Episode {
@@ -108,6 +122,11 @@ impl Episode {
         self.obs[t * OBS_DIM..(t + 1) * OBS_DIM]
             .try_into()
             .expect("slice of OBS_DIM floats")
+    }
+
+    /// Whether action `t` is the demonstrator's.
+    pub fn demonstrated(&self, t: usize) -> bool {
+        self.demonstration && t >= self.demonstration_from as usize
     }
 
     /// Action `t` of the T.
@@ -197,6 +216,14 @@ impl Episode {
                 return Err(EpisodeError::EarlyTerminal { step, last });
             }
         }
+        let from = self.demonstration_from;
+        if (!self.demonstration && from != 0) || from as usize >= t {
+            return Err(EpisodeError::DemonstrationFrom {
+                from,
+                steps: t,
+                demonstration: self.demonstration,
+            });
+        }
         let out_of_bounds = self.flags[last].out_of_bounds;
         if out_of_bounds != (self.outcome == Outcome::OutOfBounds) {
             return Err(EpisodeError::Outcome {
@@ -220,6 +247,7 @@ pub(crate) mod tests {
             episode_id: 42,
             policy_version: 7,
             demonstration: false,
+            demonstration_from: 0,
             env_id: "train".into(),
             goal: [-1.02, 3.5],
             obs: (0..(t + 1) * OBS_DIM).map(|i| i as f32 * 1e-3).collect(),
@@ -290,6 +318,27 @@ pub(crate) mod tests {
             e.validate(),
             Err(EpisodeError::LegCount { step: 0, legs: 13 })
         ));
+
+        // A demonstration taken over at step 3 of 4 is valid, and only step 3 is demonstrated.
+        let mut e = sample_episode(4);
+        (e.demonstration, e.demonstration_from) = (true, 3);
+        e.validate().unwrap();
+        assert_eq!(
+            (0..4).map(|t| e.demonstrated(t)).collect::<Vec<_>>(),
+            [false, false, false, true]
+        );
+        for (demonstration, from) in [(true, 4), (false, 1)] {
+            let mut e = sample_episode(4);
+            (e.demonstration, e.demonstration_from) = (demonstration, from);
+            assert_eq!(
+                e.validate(),
+                Err(EpisodeError::DemonstrationFrom {
+                    from,
+                    steps: 4,
+                    demonstration
+                })
+            );
+        }
 
         let e = Episode {
             goal_free_rewards: vec![],

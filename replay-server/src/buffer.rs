@@ -380,7 +380,7 @@ impl ReplayBuffer {
                     row,
                     goal: p.goal,
                     reward: r.reward,
-                    meta: pack_meta(r.mask, p.kind, episode.demonstration),
+                    meta: pack_meta(r.mask, p.kind, episode.demonstrated(t)),
                 });
                 match p.kind {
                     TransitionKind::Original => report.original += 1,

@@ -54,6 +54,7 @@ pub fn episode(rng: &mut impl Rng, episode_id: u64, steps: usize) -> Episode {
         episode_id,
         policy_version: 0,
         demonstration: false,
+        demonstration_from: 0,
         env_id: "train".into(),
         goal: TRAINING_TARGET,
         obs,

@@ -329,6 +329,38 @@ fn a_sampled_batch_is_the_stored_transitions_relabelled() {
     }
 }
 
+/// A demonstration taken over from the policy at step 40 (`Episode::demonstration_from`) is
+/// cloned from that step on only, relabelled transitions included; a full one everywhere.
+#[test]
+fn sampled_transitions_are_demonstrations_from_the_takeover_on() {
+    let mut b = buffer(config(20_000, LookBackMode::Indexed));
+    let mut eps = episodes(9, 3, 100);
+    (eps[0].demonstration, eps[0].demonstration_from) = (true, 40);
+    (eps[1].demonstration, eps[1].demonstration_from) = (true, 0);
+    let mut step_of = HashMap::new();
+    for (i, e) in eps.iter().enumerate() {
+        b.ingest(e).unwrap();
+        for t in 0..e.steps() {
+            step_of.insert(e.action(t).map(f32::to_bits), (i, t));
+        }
+    }
+    let mut batch = Batch::default();
+    let mut seen = [[0usize; 2]; 3];
+    for _ in 0..8 {
+        b.sample_into(256, &mut batch).unwrap();
+        for i in 0..256 {
+            let action: [f32; 12] = batch.actions[i * 12..(i + 1) * 12].try_into().unwrap();
+            let (e, t) = step_of[&action.map(f32::to_bits)];
+            let demo = batch.demos[i] == 1.0;
+            assert_eq!(demo, eps[e].demonstrated(t), "episode {e} step {t}");
+            seen[e][usize::from(demo)] += 1;
+        }
+    }
+    // Both sides of the takeover were sampled; the others are all one or the other.
+    assert!(seen[0][0] > 0 && seen[0][1] > 0, "{seen:?}");
+    assert!(seen[1][0] == 0 && seen[2][1] == 0, "{seen:?}");
+}
+
 #[test]
 fn the_rate_limiter_makes_the_learner_wait_and_counts_it() {
     let mut b = buffer(ReplayConfig {
