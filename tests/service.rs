@@ -64,6 +64,19 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
     }
 }
 
+/// The next episode an actor published on `episodes`, decoded, within 10 s.
+async fn next_episode(
+    episodes: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    whose: &str,
+) -> lalb_proto::Episode {
+    let sample = tokio::time::timeout(Duration::from_secs(10), episodes.recv_async())
+        .await
+        .unwrap_or_else(|_| panic!("no episode of {whose} within 10 s"))
+        .unwrap();
+    lalb_proto::decode(&sample.payload().to_bytes()).unwrap()
+}
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let _ = tracing_subscriber::fmt()
@@ -213,11 +226,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .unwrap();
     assert!(late.joined_with_policy_version > 0, "{late:?}");
     assert_eq!(late.episodes, 1);
-    let demo = tokio::time::timeout(Duration::from_secs(10), late_episodes.recv_async())
-        .await
-        .expect("the late actor's episode")
-        .unwrap();
-    let demo: lalb_proto::Episode = lalb_proto::decode(&demo.payload().to_bytes()).unwrap();
+    let demo = next_episode(&late_episodes, "the late actor").await;
     assert_eq!(demo.policy_version, 0);
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
@@ -240,11 +249,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await
     .unwrap();
     assert_eq!(drawn.episodes, 1);
-    let e = tokio::time::timeout(Duration::from_secs(10), drawn_episodes.recv_async())
-        .await
-        .expect("the drawn-goal actor's episode")
-        .unwrap();
-    let e: lalb_proto::Episode = lalb_proto::decode(&e.payload().to_bytes()).unwrap();
+    let e = next_episode(&drawn_episodes, "the drawn-goal actor").await;
     assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
     assert_ne!(e.goal, EnvLayout::load("train").unwrap().target);
 
@@ -270,11 +275,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_eq!(takeover.episodes, 4);
     let mut taken_over = 0;
     for _ in 0..4 {
-        let e = tokio::time::timeout(Duration::from_secs(10), takeover_episodes.recv_async())
-            .await
-            .expect("the takeover actor's episodes")
-            .unwrap();
-        let e: lalb_proto::Episode = lalb_proto::decode(&e.payload().to_bytes()).unwrap();
+        let e = next_episode(&takeover_episodes, "the takeover actor").await;
         // Taken over at step 1-10 with the policy's actions before it, or driven from the reset;
         // not a demonstration only if it ended before the takeover.
         if !e.demonstration {
