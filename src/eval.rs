@@ -31,6 +31,10 @@ pub struct EvalArgs {
     /// gait along a route planned round the obstacles (the demonstrator), or `random`.
     #[arg(long, conflicts_with = "cluster")]
     controller: Option<ControllerKind>,
+    /// Run the checkpoint's actor as trained, not the average of its weights that a learner
+    /// with `policy_average` > 0 publishes (refused for a checkpoint that keeps no average).
+    #[arg(long, requires = "checkpoint")]
+    online_actor: bool,
     /// Simulator settings for `--controller` (a run config; default: the built-in ones). A
     /// checkpoint runs with its run directory's config.toml, or, given as a file, the built-in
     /// settings.
@@ -86,6 +90,10 @@ pub struct EvalReport {
     pub checkpoint: Option<PathBuf>,
     /// The checkpoint's optimiser steps (offline only).
     pub opt_steps: Option<u64>,
+    /// Whether the policy run was the average of the checkpoint's actor weights
+    /// (`learner.policy_average` > 0 without `--online-actor`; offline checkpoints only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub averaged_policy: Option<bool>,
     /// Oldest and newest policy version that ran a target.
     pub policy_versions: Option<[u64; 2]>,
     /// Targets in the set.
@@ -185,7 +193,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
         (Some(checkpoint), _) => {
             let (learner, sim_config, ckpt) = load(checkpoint)?;
             let version = learner.opt_steps();
-            let policy = Policy::new(learner.export_policy("eval", version))?;
+            if args.online_actor && !learner.policy_is_averaged() {
+                bail!(
+                    "--online-actor: checkpoint {} keeps no average of the actor's weights (learner.policy_average = 0), so its policy is the actor as trained already",
+                    ckpt.display()
+                );
+            }
+            let weights = if args.online_actor {
+                learner.export_online_policy("eval", version)
+            } else {
+                learner.export_policy("eval", version)
+            };
+            let policy = Policy::new(weights)?;
             let (mut report, results) = offline(
                 &args,
                 Driver::Policy(Box::new(policy), version),
@@ -195,6 +214,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             )?;
             report.checkpoint = Some(ckpt);
             report.opt_steps = Some(version);
+            report.averaged_policy = Some(learner.policy_is_averaged() && !args.online_actor);
             (report, results)
         }
         (None, Some(kind)) => {
@@ -339,6 +359,7 @@ pub(crate) fn summarise(
         source: "checkpoint",
         checkpoint: None,
         opt_steps: None,
+        averaged_policy: None,
         policy_versions: versions
             .clone()
             .min()

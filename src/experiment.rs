@@ -159,6 +159,9 @@ struct Measured {
     success_rate: f64,
     avg_steps: Option<f64>,
     max_steps: Option<u64>,
+    /// Look-back relabels per env step, from the run's report.json (absent in runs written
+    /// before it was reported).
+    look_back_per_env_step: Option<f64>,
 }
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
@@ -388,6 +391,11 @@ fn run_one(
     }
     let progress = crate::run_dir::Progress::read(dir)?;
     let eval = read_json(&eval_path)?;
+    let train_report = dir.join("report.json");
+    let train = match train_report.exists() {
+        true => read_json(&train_report)?,
+        false => serde_json::Value::Null,
+    };
     Ok(Measured {
         env_steps: progress.env_steps,
         opt_steps: eval["opt_steps"].as_u64().unwrap_or(0),
@@ -399,6 +407,7 @@ fn run_one(
         success_rate: eval["success_rate"].as_f64().unwrap_or(0.0),
         avg_steps: eval["avg_steps"].as_f64(),
         max_steps: eval["max_steps"].as_u64(),
+        look_back_per_env_step: train["look_back_per_env_step"].as_f64(),
     })
 }
 
@@ -475,9 +484,9 @@ fn write_report(
         None => {
             writeln!(
                 md,
-                "| variant | paper (Table 5, 2000 targets) | runs | success | avg steps | max steps | env steps | optimiser steps | wall |"
+                "| variant | paper (Table 5, 2000 targets) | runs | success | avg steps | max steps | look-back relabels per env step | env steps | optimiser steps | wall |"
             )?;
-            writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
         }
         Some(t) => {
             writeln!(
@@ -487,9 +496,9 @@ fn write_report(
             )?;
             writeln!(
                 md,
-                "| (k, k_h) | paper training time (Table 3) | runs | time to learn | success | avg steps | max steps | env steps | optimiser steps | wall |"
+                "| (k, k_h) | paper training time (Table 3) | runs | time to learn | success | avg steps | max steps | look-back relabels per env step | env steps | optimiser steps | wall |"
             )?;
-            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
         }
     }
     for v in variants {
@@ -521,8 +530,17 @@ fn write_report(
             .map_or("—".to_owned(), |m| m.to_string());
         let sum =
             |f: fn(&Measured) -> f64| mine.iter().map(|m| f(m)).sum::<f64>() / mine.len() as f64;
+        let look_back: Vec<f64> = mine
+            .iter()
+            .filter_map(|m| m.look_back_per_env_step)
+            .collect();
+        let look_back = if look_back.len() == mine.len() {
+            format!("{:.2}", mean_sd(&look_back).0)
+        } else {
+            "—".to_owned()
+        };
         let tail = format!(
-            "{:.0} | {:.0} | {}",
+            "{look_back} | {:.0} | {:.0} | {}",
             sum(|m| m.env_steps as f64),
             sum(|m| m.opt_steps as f64),
             hours(sum(|m| m.wall_s))

@@ -126,6 +126,12 @@ struct Report {
     learner_busy_ratio: f64,
     success_rate_last_100: f64,
     replay_transitions: u64,
+    /// Transitions the replay server stored over the run, by kind, and look-back relabels per
+    /// env step tried (0 with `look_back = "off"`: HER's look-ahead alone).
+    stored_original: u64,
+    stored_look_ahead: u64,
+    stored_look_back: u64,
+    look_back_per_env_step: f64,
     checkpoint: Option<PathBuf>,
     replay_snapshot: Option<PathBuf>,
 }
@@ -444,6 +450,10 @@ async fn embedded(
         success_rate_last_100: recent.iter().filter(|&&r| r).count() as f64
             / recent.len().max(1) as f64,
         replay_transitions: replay_report.transitions,
+        stored_original: replay_report.original,
+        stored_look_ahead: replay_report.look_ahead,
+        stored_look_back: replay_report.look_back,
+        look_back_per_env_step: replay_report.look_back_per_env_step,
         checkpoint: learner_report.checkpoint,
         replay_snapshot: replay_report.snapshot,
     };

@@ -440,6 +440,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     assert_eq!(v["complete"], true, "{v}");
     assert_eq!(v["answered"], 6, "{v}");
     assert_eq!(v["source"], "checkpoint", "{v}");
+    assert_eq!(v["averaged_policy"], false, "{v}");
     for l in csv.lines().skip(1) {
         let cols: Vec<&str> = l.split(',').collect();
         let steps: u32 = cols[4].parse().unwrap();
@@ -449,6 +450,43 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         assert_eq!(cols[3] == "reached", distance <= 0.15, "{l}");
     }
     assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
+
+    // A learner that keeps an average of the actor's weights: its checkpoint runs the average,
+    // or with --online-actor the actor; a checkpoint without one refuses --online-actor.
+    let averaging = dir.join("averaging.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&averaging, format!("{text}policy_average = 0.01\n")).unwrap();
+    let averaged_run = dir.join("averaged-run");
+    lalb_ok(&[
+        "train",
+        "--sync",
+        "--config",
+        averaging.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--out",
+        averaged_run.to_str().unwrap(),
+    ]);
+    let (averaged, set) = (averaged_run.to_str().unwrap(), targets.to_str().unwrap());
+    let quick = ["--targets", set, "--max-steps", "5"];
+    let v = lalb_json(&[&["eval", "--checkpoint", averaged, "--json"][..], &quick].concat());
+    assert_eq!(v["averaged_policy"], true, "{v}");
+    let online = ["eval", "--checkpoint", averaged, "--json", "--online-actor"];
+    let v = lalb_json(&[&online[..], &quick].concat());
+    assert_eq!(
+        (&v["averaged_policy"], &v["answered"]),
+        (&false.into(), &6.into()),
+        "{v}"
+    );
+    let refused = [
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--online-actor",
+    ];
+    let o = lalb(&[&refused[..], &quick].concat());
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("policy_average = 0"), "{}", stderr(&o));
 
     // The hand-written gait as the reference row: targets 0.67-0.72 m from the start, clear of
     // the obstacles, take it 5-20 env steps (measured).
@@ -667,6 +705,24 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         r["env_steps"].as_u64().unwrap()
     };
     assert!(budget_of("sac-lalb-seed0") >= 120);
+    // Look-back relabels are counted, and only LALB-HER makes them.
+    let look_back_of = |name: &str| {
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(name).join("report.json")).unwrap(),
+        )
+        .unwrap();
+        (
+            r["stored_look_back"].as_u64().unwrap(),
+            r["look_back_per_env_step"].as_f64().unwrap(),
+        )
+    };
+    let (stored, per_step) = look_back_of("sac-lalb-seed0");
+    assert!(stored > 0 && per_step > 0.0, "{stored} {per_step}");
+    assert_eq!(look_back_of("td3-her-seed0"), (0, 0.0));
+    assert!(
+        report.contains("look-back relabels per env step"),
+        "{report}"
+    );
     // Again with the same budget: every run is done and skipped.
     let o = run("150");
     assert_eq!(

@@ -24,7 +24,9 @@ use crate::nets::{Temperature, TwinCritic};
 /// 2: the learner config gained `reward_scale` and `bc_weight`.
 /// 3: the learner config gained `network_input`.
 /// 4: the learner config gained `bc_q_filter`.
-pub const CHECKPOINT_VERSION: u32 = 4;
+/// 5: the learner config gained the learning-rate decay and `policy_average`; an
+///    `averaged_actor` section where that is above 0.
+pub const CHECKPOINT_VERSION: u32 = 5;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",
@@ -87,6 +89,9 @@ impl Learner {
         ];
         if let Some(t) = &self.target_actor {
             sections.push(("target_actor", record_bytes(t).map_err(encode)?));
+        }
+        if let Some(a) = &self.averaged_actor {
+            sections.push(("averaged_actor", record_bytes(a).map_err(encode)?));
         }
         if let Some(t) = &self.temperature {
             sections.push(("temperature", record_bytes(t).map_err(encode)?));
@@ -182,28 +187,27 @@ impl Learner {
         };
         let loaded = |what: &str, e: burn::store::RecordError| malformed(format!("{what}: {e}"));
         let sac = config.algorithm == Algorithm::Sac;
-        let actor = config
-            .actor_config()
-            .init(&device)
-            .try_load_record(load("actor", section("actor")?)?)
-            .map_err(|e| loaded("actor", e))?;
+        // Each actor network (the actor, TD3's target, the average) from its section.
+        let mut actor_section = |name: &str, device: &burn::prelude::Device| {
+            config
+                .actor_config()
+                .init(device)
+                .try_load_record(load(name, section(name)?)?)
+                .map_err(|e| loaded(name, e))
+        };
+        let actor = actor_section("actor", &device)?;
+        let target_actor = (!sac)
+            .then(|| actor_section("target_actor", &plain))
+            .transpose()?;
+        let averaged_actor = (config.policy_average > 0.0)
+            .then(|| actor_section("averaged_actor", &plain))
+            .transpose()?;
         let critics = TwinCritic::init(&config.critic_config(), &device)
             .try_load_record(load("critics", section("critics")?)?)
             .map_err(|e| loaded("critics", e))?;
         let target_critics = TwinCritic::init(&config.critic_config(), &plain)
             .try_load_record(load("target_critics", section("target_critics")?)?)
             .map_err(|e| loaded("target_critics", e))?;
-        let target_actor = if sac {
-            None
-        } else {
-            Some(
-                config
-                    .actor_config()
-                    .init(&plain)
-                    .try_load_record(load("target_actor", section("target_actor")?)?)
-                    .map_err(|e| loaded("target_actor", e))?,
-            )
-        };
         let temperature = if sac {
             Some(
                 Temperature::new(1.0, &device)
@@ -238,6 +242,7 @@ impl Learner {
             critics,
             target_critics,
             target_actor,
+            averaged_actor,
             temperature,
             actor_opt,
             critic_opts,

@@ -95,6 +95,22 @@ pub struct LearnerConfig {
     pub hidden: Vec<usize>,
     /// Adam learning rate of the actor and the critics (Table 2: 1e-4).
     pub lr: f64,
+    /// Optimiser step from which the learning rate falls linearly from `lr` to `lr_end` over
+    /// `lr_decay_opt_steps` optimiser steps, then stays at `lr_end`. The paper keeps `lr`
+    /// throughout (the default). Measured here: checkpoints of one
+    /// run 10 minutes apart differ by up to 3.8 points of success on 1000 targets at a
+    /// constant rate (docs/results/learnability.md, "Fifth round"), so a run that must end on
+    /// a good policy lowers it at the end.
+    pub lr_decay_start_opt_step: u64,
+    /// Length of that decay, in optimiser steps; 0 keeps `lr` throughout.
+    pub lr_decay_opt_steps: u64,
+    /// The learning rate after the decay (used only with `lr_decay_opt_steps` > 0).
+    pub lr_end: f64,
+    /// Polyak rate of an average of the actor's weights, θ̄ ← (1 − β)·θ̄ + β·θ after each
+    /// actor step (a plain mean over the first 1/β steps). Above 0, the policy the learner
+    /// publishes and a checkpoint evaluates is this average (`lalb eval --online-actor` runs
+    /// the actor as trained). 0 (the default, the paper's method) keeps no average.
+    pub policy_average: f32,
     /// Discount (Table 2: 0.99).
     pub gamma: f32,
     /// Soft target update rate (Table 2: 0.005).
@@ -141,6 +157,10 @@ impl Default for LearnerConfig {
             backend: Backend::Flex,
             hidden: vec![256, 256],
             lr: 1e-4,
+            lr_decay_start_opt_step: 0,
+            lr_decay_opt_steps: 0,
+            lr_end: 1e-5,
+            policy_average: 0.0,
             gamma: 0.99,
             tau: 0.005,
             batch_size: 256,
@@ -168,6 +188,16 @@ pub struct ConfigError {
 }
 
 impl LearnerConfig {
+    /// The learning rate of the actor and the critics at the optimiser step after `opt_steps`.
+    pub fn lr_at(&self, opt_steps: u64) -> f64 {
+        if self.lr_decay_opt_steps == 0 || opt_steps <= self.lr_decay_start_opt_step {
+            return self.lr;
+        }
+        let done = (opt_steps - self.lr_decay_start_opt_step) as f64;
+        let fraction = (done / self.lr_decay_opt_steps as f64).min(1.0);
+        self.lr + (self.lr_end - self.lr) * fraction
+    }
+
     /// H*: the configured target entropy or −(action dimension).
     pub fn target_entropy(&self) -> f32 {
         self.sac.target_entropy.unwrap_or(-(self.action_dim as f32))
@@ -196,10 +226,21 @@ impl LearnerConfig {
         {
             return bad("hidden", w, "each width must be in [1, 1024]");
         }
-        for (field, v) in [("lr", self.lr), ("sac.alpha_lr", self.sac.alpha_lr)] {
+        for (field, v) in [
+            ("lr", self.lr),
+            ("lr_end", self.lr_end),
+            ("sac.alpha_lr", self.sac.alpha_lr),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(field, &v, "must be a positive learning rate");
             }
+        }
+        if !(self.policy_average >= 0.0 && self.policy_average < 1.0) {
+            return bad(
+                "policy_average",
+                &self.policy_average,
+                "must be in [0, 1): 0 keeps no average",
+            );
         }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
             return bad(

@@ -82,6 +82,8 @@ pub struct Learner {
     pub(crate) target_critics: TwinCritic,
     /// TD3 only.
     pub(crate) target_actor: Option<Actor>,
+    /// The Polyak average of the actor's weights (plain), with `policy_average` > 0 only.
+    pub(crate) averaged_actor: Option<Actor>,
     /// SAC only.
     pub(crate) temperature: Option<Temperature>,
     pub(crate) actor_opt: ModuleOptimizer,
@@ -124,6 +126,7 @@ impl Learner {
         Ok(Self {
             target_critics: critics.valid(),
             target_actor: (!sac).then(|| actor.valid()),
+            averaged_actor: (config.policy_average > 0.0).then(|| actor.valid()),
             temperature: sac.then(|| Temperature::new(config.sac.initial_alpha, &device)),
             actor_opt: adam(),
             critic_opts: [adam(), adam()],
@@ -216,7 +219,6 @@ impl Learner {
     }
 
     /// The critics' step against `target`; returns (loss, mean Q1).
-    /// The critics' step against `target`; returns (loss, mean Q1).
     fn critic_step(
         &mut self,
         obs: Tensor<2>,
@@ -227,7 +229,7 @@ impl Learner {
         let (critics, loss, mean_q) = regress_critics(
             critics,
             &mut self.critic_opts,
-            self.config.lr,
+            self.config.lr_at(self.opt_steps),
             Tensor::cat(vec![obs, actions], 1),
             target,
         );
@@ -240,14 +242,30 @@ impl Learner {
     fn step_actor(&mut self, grads: GradientsParams) {
         let placeholder = self.actor.valid();
         let actor = std::mem::replace(&mut self.actor, placeholder);
-        self.actor = self.actor_opt.step(self.config.lr, actor, grads);
+        self.actor = self
+            .actor_opt
+            .step(self.config.lr_at(self.opt_steps), actor, grads);
+    }
+
+    /// Moves the average of the actor's weights toward the actor after its `actor_steps`-th
+    /// step: by 1/`actor_steps` while that is above `policy_average` (a plain mean of the
+    /// first steps, so the average does not start from the random initial weights), by
+    /// `policy_average` after.
+    fn average_actor(&mut self, actor_steps: u64) {
+        if let Some(average) = self.averaged_actor.take() {
+            let rate = self
+                .config
+                .policy_average
+                .max(1.0 / actor_steps.max(1) as f32);
+            self.averaged_actor = Some(soft_update(average, &self.actor, rate));
+        }
     }
 
     fn update_sac(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
         let n = batch.len();
         let ad = self.config.action_dim;
         let (lo, hi) = (self.config.sac.log_std_min, self.config.sac.log_std_max);
-        let (gamma, lr) = (self.config.gamma, self.config.lr);
+        let (gamma, lr) = (self.config.gamma, self.config.lr_at(self.opt_steps));
         let x = self.inputs(batch);
         let alpha = self
             .temperature
@@ -325,6 +343,7 @@ impl Learner {
         self.actor = actor;
         self.check("critic loss", critic_loss)?;
         self.check("actor loss", actor_loss)?;
+        self.average_actor(self.opt_steps + 1);
         let entropy = -log_pi.clone().mean().into_scalar::<f32>();
 
         // Temperature (eq. 11): E[−log α · (log π + H*)].
@@ -397,6 +416,7 @@ impl Learner {
             actor_loss = Some(self.check("actor loss", loss.clone().into_scalar::<f32>())?);
             let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
             self.step_actor(grads);
+            self.average_actor((self.opt_steps + 1) / u64::from(td3.policy_delay));
             let tau = self.config.tau;
             let target = self.target_actor.take().expect("TD3 has a target actor");
             self.target_actor = Some(soft_update(target, &self.actor, tau));
@@ -431,9 +451,26 @@ impl Learner {
         (read(mean), log_std.map(|t| read(t.clamp(lo, hi))))
     }
 
-    /// The weights an actor needs, as the message the learner publishes.
+    /// The weights an actor needs, as the message the learner publishes: the average of the
+    /// actor's weights with `policy_average` > 0, the actor as trained otherwise.
     pub fn export_policy(&self, run_id: &str, policy_version: u64) -> PolicyWeights {
-        let actor = self.actor.valid();
+        match &self.averaged_actor {
+            Some(average) => self.export(average, run_id, policy_version),
+            None => self.export_online_policy(run_id, policy_version),
+        }
+    }
+
+    /// The actor as trained, whether or not an average is kept.
+    pub fn export_online_policy(&self, run_id: &str, policy_version: u64) -> PolicyWeights {
+        self.export(&self.actor.valid(), run_id, policy_version)
+    }
+
+    /// Whether the published policy is an average of the actor's weights.
+    pub fn policy_is_averaged(&self) -> bool {
+        self.averaged_actor.is_some()
+    }
+
+    fn export(&self, actor: &Actor, run_id: &str, policy_version: u64) -> PolicyWeights {
         let dense = |layer: &burn::nn::Linear| {
             let [inputs, outputs] = layer.weight.val().dims();
             Dense {

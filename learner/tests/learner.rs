@@ -20,6 +20,25 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
+/// Every weight and bias of a policy, in layer order.
+fn flat(w: &lalb_proto::PolicyWeights) -> Vec<f32> {
+    w.hidden
+        .iter()
+        .chain(std::iter::once(&w.mean))
+        .chain(w.log_std.iter())
+        .flat_map(|l| l.weights.iter().chain(&l.bias).copied())
+        .collect()
+}
+
+/// The largest difference of two policies' weights.
+fn max_difference(a: &lalb_proto::PolicyWeights, b: &lalb_proto::PolicyWeights) -> f32 {
+    flat(a)
+        .iter()
+        .zip(flat(b))
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
 /// The robot's shapes with small hidden layers and batches, so the tests are quick.
 fn config(algorithm: Algorithm) -> LearnerConfig {
     LearnerConfig {
@@ -89,14 +108,6 @@ fn a_checkpoint_resumes_training_exactly() {
             assert_eq!(a, r);
         }
         let (a, b) = (learner.export_policy("r", 1), resumed.export_policy("r", 1));
-        let flat = |w: &lalb_proto::PolicyWeights| -> Vec<f32> {
-            w.hidden
-                .iter()
-                .chain(std::iter::once(&w.mean))
-                .chain(w.log_std.iter())
-                .flat_map(|l| l.weights.iter().chain(&l.bias).copied())
-                .collect()
-        };
         for (x, y) in flat(&a).iter().zip(flat(&b)) {
             assert!((x - y).abs() <= 1e-6, "{algorithm:?}: {x} vs {y}");
         }
@@ -230,6 +241,25 @@ fn bad_configs_are_refused_by_field() {
     .err()
     .unwrap();
     assert!(e.to_string().contains("learner.gamma = 1.5"), "{e}");
+    for (c, field) in [
+        (
+            LearnerConfig {
+                policy_average: 1.0,
+                ..Default::default()
+            },
+            "learner.policy_average = 1",
+        ),
+        (
+            LearnerConfig {
+                lr_end: 0.0,
+                ..Default::default()
+            },
+            "learner.lr_end = 0",
+        ),
+    ] {
+        let e = Learner::new(c).err().unwrap();
+        assert!(e.to_string().contains(field), "{e}");
+    }
     let e = toml::from_str::<LearnerConfig>("algorithm = \"ppo\"\n").unwrap_err();
     assert!(e.to_string().contains("ppo"), "{e}");
     let e = toml::from_str::<LearnerConfig>("hiden = [64]\n").unwrap_err();
@@ -297,4 +327,99 @@ fn behaviour_cloning_pulls_the_policy_to_the_demonstrations() {
             );
         }
     }
+}
+
+#[test]
+fn the_learning_rate_falls_linearly_between_its_steps() {
+    let c = LearnerConfig {
+        lr: 1e-4,
+        lr_decay_start_opt_step: 100,
+        lr_decay_opt_steps: 50,
+        lr_end: 2e-5,
+        ..Default::default()
+    };
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+    assert!(close(c.lr_at(0), 1e-4));
+    assert!(close(c.lr_at(100), 1e-4));
+    assert!(close(c.lr_at(125), 6e-5));
+    assert!(close(c.lr_at(150), 2e-5));
+    assert!(close(c.lr_at(10_000), 2e-5));
+    let constant = LearnerConfig::default();
+    assert!(close(constant.lr_at(1_000_000), constant.lr));
+
+    // After the decay to a rate of 1e-12 an optimiser step moves no weight visibly; at the
+    // constant rate the same steps do.
+    let moved = |lr_decay_opt_steps| {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut learner = Learner::new(LearnerConfig {
+            lr_decay_opt_steps,
+            lr_end: 1e-12,
+            ..config(Algorithm::Sac)
+        })
+        .unwrap();
+        learner.update(&batch(32, &mut rng)).unwrap();
+        let before = learner.export_policy("r", 1);
+        for _ in 0..3 {
+            learner.update(&batch(32, &mut rng)).unwrap();
+        }
+        max_difference(&before, &learner.export_policy("r", 1))
+    };
+    let (decayed, constant) = (moved(1), moved(0));
+    assert!(decayed < 1e-8, "moved {decayed} after the decay");
+    assert!(
+        constant > 1e-5,
+        "moved only {constant} at the constant rate"
+    );
+}
+
+#[test]
+fn the_averaged_policy_is_the_mean_of_the_actors_first_steps_and_survives_a_checkpoint() {
+    let d = dir("average");
+    for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let mut learner = Learner::new(LearnerConfig {
+            policy_average: 0.01,
+            ..config(algorithm)
+        })
+        .unwrap();
+        assert!(learner.policy_is_averaged());
+        // Before 1/0.01 = 100 actor steps the average is the plain mean of the actor after
+        // each of its steps.
+        let mut sum: Vec<f32> = Vec::new();
+        let mut actor_steps = 0;
+        for _ in 0..6 {
+            let stats = learner.update(&batch(32, &mut rng)).unwrap();
+            if stats.actor_loss.is_some() {
+                actor_steps += 1;
+                let online = flat(&learner.export_online_policy("r", 1));
+                if sum.is_empty() {
+                    sum = vec![0.0; online.len()];
+                }
+                sum.iter_mut().zip(online).for_each(|(s, w)| *s += w);
+            }
+        }
+        let average = learner.export_policy("r", 1);
+        for (a, s) in flat(&average).iter().zip(&sum) {
+            let mean = s / actor_steps as f32;
+            assert!(
+                (a - mean).abs() <= 1e-5,
+                "{algorithm:?}: {a} vs mean {mean}"
+            );
+        }
+        let online = learner.export_online_policy("r", 1);
+        assert!(max_difference(&average, &online) > 1e-6, "{algorithm:?}");
+
+        let path = d.join(format!("{}.ckpt", algorithm.name()));
+        learner.save_checkpoint(&path).unwrap();
+        let resumed = Learner::load_checkpoint(&path).unwrap();
+        assert!(max_difference(&resumed.export_policy("r", 1), &average) <= 1e-6);
+        assert!(max_difference(&resumed.export_online_policy("r", 1), &online) <= 1e-6);
+    }
+    // Without an average the published policy is the actor.
+    let learner = Learner::new(config(Algorithm::Sac)).unwrap();
+    assert!(!learner.policy_is_averaged());
+    assert_eq!(
+        learner.export_policy("r", 1),
+        learner.export_online_policy("r", 1)
+    );
 }

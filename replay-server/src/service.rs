@@ -151,7 +151,15 @@ impl ReplayMetrics {
 pub struct ReplayReport {
     pub episodes: u64,
     pub env_steps: u64,
+    /// Transitions held at the end.
     pub transitions: u64,
+    /// Transitions stored over the buffer's life (a restored snapshot's included), by kind:
+    /// the episodes' own, look-ahead relabels and look-back relabels.
+    pub original: u64,
+    pub look_ahead: u64,
+    pub look_back: u64,
+    /// Look-back relabels per env step for which look-back was tried (the hit rate).
+    pub look_back_per_env_step: f64,
     pub samples: u64,
     pub snapshot: Option<PathBuf>,
 }
@@ -437,6 +445,10 @@ pub async fn run(
             episodes: c.episodes,
             env_steps: c.env_steps,
             transitions: b.len() as u64,
+            original: c.original,
+            look_ahead: c.look_ahead,
+            look_back: c.look_back,
+            look_back_per_env_step: c.look_back_hit_rate(),
             samples: c.sampled,
             snapshot: None,
         }
