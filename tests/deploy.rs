@@ -1,0 +1,196 @@
+//! deploy/: the compose file, Prometheus's scrape config and the Grafana dashboard agree with
+//! each other and with the code. Docker itself does not run here; these checks catch what a
+//! change to the CLI, a port or a metric name would break in the deployment.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use serde_yaml::Value;
+
+fn read(path: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(path);
+    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+fn yaml(path: &str) -> Value {
+    let mut v: Value = serde_yaml::from_str(&read(path)).unwrap_or_else(|e| panic!("{path}: {e}"));
+    v.apply_merge().unwrap();
+    v
+}
+
+/// The compose file's services that run the `lalb` image, with their command lines as lists.
+fn lalb_services() -> BTreeMap<String, Vec<String>> {
+    let compose = yaml("deploy/docker-compose.yml");
+    let services = compose["services"].as_mapping().expect("services");
+    services
+        .iter()
+        .filter(|(_, s)| s["image"].as_str() == Some("lalb:latest"))
+        .filter(|(_, s)| s["entrypoint"].is_null())
+        .map(|(name, s)| {
+            let command: Vec<String> = s["command"]
+                .as_sequence()
+                .unwrap_or_else(|| panic!("{name:?} has no command list"))
+                .iter()
+                .map(|a| {
+                    // Compose substitutes ${VAR:-default}; the check takes the default.
+                    let a = a.as_str().expect("string arguments").to_owned();
+                    match (a.find("${"), a.find(":-"), a.find('}')) {
+                        (Some(i), Some(j), Some(k)) if i < j && j < k => {
+                            format!("{}{}{}", &a[..i], &a[j + 2..k], &a[k + 1..])
+                        }
+                        _ => a,
+                    }
+                })
+                .collect();
+            (name.as_str().unwrap().to_owned(), command)
+        })
+        .collect()
+}
+
+fn flag<'a>(command: &'a [String], name: &str) -> Option<&'a str> {
+    let prefix = format!("--{name}=");
+    command.iter().find_map(|a| a.strip_prefix(&prefix))
+}
+
+#[test]
+fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
+    let services = lalb_services();
+    let roles: Vec<&str> = services.values().map(|c| c[0].as_str()).collect();
+    for role in ["replay", "learner", "actor"] {
+        assert!(roles.contains(&role), "no {role} service: {services:?}");
+    }
+    for (name, command) in &services {
+        // The configs named exist in the image (COPY configs /configs).
+        let config = flag(command, "config").unwrap_or_else(|| panic!("{name}: no --config"));
+        let file = config
+            .strip_prefix("/configs/")
+            .expect("a file of configs/");
+        assert!(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("configs")
+                .join(file)
+                .is_file(),
+            "{name}: {config} is not in configs/"
+        );
+        // clap parses everything before --help, and --help then exits 0 without starting
+        // the role: a renamed or removed flag fails here.
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(command)
+            .arg("--help")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: `lalb {}` is refused: {}",
+            command.join(" "),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    // The one-off evaluation's shell line: each `lalb` command in it parses too.
+    let compose = yaml("deploy/docker-compose.yml");
+    let line = compose["services"]["eval"]["command"][0]
+        .as_str()
+        .expect("eval's line");
+    for part in line.split("&&") {
+        let words: Vec<&str> = part.split_whitespace().collect();
+        assert_eq!(words[0], "lalb", "{part}");
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(&words[1..])
+            .arg("--help")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "eval: `{part}` is refused: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    // Every client connects to the router's endpoint; actor ids are distinct.
+    let router = &services["replay"];
+    assert_eq!(flag(router, "mode"), Some("router"));
+    let port = flag(router, "listen").unwrap().rsplit(':').next().unwrap();
+    let mut ids = Vec::new();
+    for (name, command) in services.iter().filter(|(n, _)| *n != "replay") {
+        assert_eq!(flag(command, "mode"), Some("client"), "{name}");
+        assert_eq!(
+            flag(command, "connect"),
+            Some(format!("tcp/replay:{port}").as_str()),
+            "{name}"
+        );
+        if command[0] == "actor" {
+            ids.push(flag(command, "id").expect("an actor id"));
+        }
+    }
+    let n = ids.len();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), n, "actor ids repeat");
+}
+
+#[test]
+fn prometheus_scrapes_every_role_where_it_serves_its_metrics() {
+    let services = lalb_services();
+    let prometheus = yaml("deploy/prometheus.yml");
+    let mut scraped: Vec<String> = prometheus["scrape_configs"]
+        .as_sequence()
+        .unwrap()
+        .iter()
+        .flat_map(|job| job["static_configs"].as_sequence().unwrap().clone())
+        .flat_map(|c| c["targets"].as_sequence().unwrap().clone())
+        .map(|t| t.as_str().unwrap().to_owned())
+        .collect();
+    scraped.sort();
+    let mut served: Vec<String> = services
+        .iter()
+        .map(|(name, command)| {
+            let addr = flag(command, "metrics").unwrap_or_else(|| panic!("{name}: no --metrics"));
+            format!("{name}:{}", addr.rsplit(':').next().unwrap())
+        })
+        .collect();
+    served.sort();
+    assert_eq!(scraped, served);
+    let datasource = yaml("deploy/grafana/provisioning/datasources/prometheus.yml");
+    assert_eq!(
+        datasource["datasources"][0]["url"].as_str(),
+        Some("http://prometheus:9090")
+    );
+}
+
+#[test]
+fn the_dashboard_shows_only_metrics_the_roles_export() {
+    let dashboard: serde_json::Value =
+        serde_json::from_str(&read("deploy/grafana/dashboards/lalb.json")).unwrap();
+    // Each metric name as the roles register it (a name is a string literal in its role).
+    let sources = [
+        read("actor/src/service.rs"),
+        read("replay-server/src/service.rs"),
+        read("learner/src/service.rs"),
+    ];
+    let registered = |name: &str| {
+        let base = ["_bucket", "_sum", "_count"]
+            .iter()
+            .find_map(|s| name.strip_suffix(s))
+            .unwrap_or(name);
+        sources
+            .iter()
+            .any(|s| s.contains(&format!("\"{base}\"")) || s.contains(&format!("\"{name}\"")))
+    };
+    let mut names = 0;
+    for panel in dashboard["panels"].as_array().unwrap() {
+        for target in panel["targets"].as_array().unwrap() {
+            let expr = target["expr"].as_str().unwrap();
+            for word in expr.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_')) {
+                if word.starts_with("lalb_") {
+                    names += 1;
+                    assert!(
+                        registered(word),
+                        "{}: {word} is no role's metric",
+                        panel["title"]
+                    );
+                }
+            }
+        }
+    }
+    assert!(names >= 20, "only {names} metric references");
+}
