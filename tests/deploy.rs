@@ -53,6 +53,21 @@ fn flag<'a>(command: &'a [String], name: &str) -> Option<&'a str> {
     command.iter().find_map(|a| a.strip_prefix(&prefix))
 }
 
+/// clap parses everything before `--help`, and `--help` then exits 0 without starting the
+/// command: a renamed or removed flag fails here.
+fn assert_parses(service: &str, args: &[impl AsRef<std::ffi::OsStr> + std::fmt::Debug]) {
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .arg("--help")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{service}: lalb {args:?} is refused: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 #[test]
 fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
     let services = lalb_services();
@@ -73,19 +88,7 @@ fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
                 .is_file(),
             "{name}: {config} is not in configs/"
         );
-        // clap parses everything before --help, and --help then exits 0 without starting
-        // the role: a renamed or removed flag fails here.
-        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args(command)
-            .arg("--help")
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{name}: `lalb {}` is refused: {}",
-            command.join(" "),
-            String::from_utf8_lossy(&o.stderr)
-        );
+        assert_parses(name, command);
     }
     // The one-off evaluation's shell line: each `lalb` command in it parses too.
     let compose = yaml("deploy/docker-compose.yml");
@@ -95,16 +98,7 @@ fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
     for part in line.split("&&") {
         let words: Vec<&str> = part.split_whitespace().collect();
         assert_eq!(words[0], "lalb", "{part}");
-        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args(&words[1..])
-            .arg("--help")
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "eval: `{part}` is refused: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        assert_parses("eval", &words[1..]);
     }
     // Every client connects to the router's endpoint; actor ids are distinct.
     let router = &services["replay"];
