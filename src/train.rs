@@ -437,7 +437,7 @@ async fn embedded(
     let env_steps: u64 = reports.iter().map(|r| r.env_steps).sum();
     let report = Report {
         stopped_by,
-        episodes_budget: cfg.train.episodes,
+        episodes_budget: if unlimited { 0 } else { cfg.train.episodes },
         env_steps_budget: cfg.train.env_steps,
         actors: n_actors,
         episodes: done.episodes + reports.iter().map(|r| r.episodes).sum::<u64>(),

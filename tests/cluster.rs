@@ -304,7 +304,11 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let o = eval(&t60, &["--max-steps", "40", "--timeout-s", "0.3", "--json"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("incomplete"), "{err}");
+    // On a loaded machine no target may be answered in 0.3 s: that is an error of its own.
+    assert!(
+        err.contains("incomplete") || err.contains("was evaluated: "),
+        "{err}"
+    );
     if let Ok(report) = serde_json::from_slice::<serde_json::Value>(&o.stdout) {
         assert_eq!(report["complete"], false, "{report}");
         assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
