@@ -61,6 +61,22 @@ pub struct TrainConfig {
     /// 0 (the default): every demonstration from the reset, as in runs C–M. At most
     /// `sim.max_env_steps`.
     pub demonstration_takeover_steps: u32,
+    /// Share of the drawn goals (those of the demonstrations and of the `random_goal_episodes`)
+    /// taken within `failed_goal_radius_m` of a goal the actor's policy recently failed to
+    /// reach in its own drawn-goal episode, instead of uniformly over the arena, once it holds
+    /// one (`actor::failed_goals`). The failures of the greedy policy cluster in one patch
+    /// behind block 0 and by the arena's edges (run O), which a uniform draw visits as often as
+    /// the open floor it already masters; aimed there, the demonstrations show the way round
+    /// and the policy practises it. A goal is forgotten when the policy reaches it again. 0
+    /// (the default): every drawn goal uniform, as in runs L–P. Not in `--sync`.
+    pub failed_goal_episodes: f64,
+    /// Failed goals each actor thread holds (the oldest forgotten first). 100: at run O's
+    /// late failure rate (7 % of its policy episodes) about the last 3,000 policy episodes'.
+    pub failed_goal_memory: usize,
+    /// Radius in metres of the disc round a remembered failure from which a goal is drawn
+    /// (points the target rules refuse are redrawn). 0.3: twice the success radius, a spread
+    /// that keeps the patch's neighbourhood in play without leaving it.
+    pub failed_goal_radius_m: f32,
 }
 
 impl Default for TrainConfig {
@@ -74,6 +90,9 @@ impl Default for TrainConfig {
             demonstrator: Demonstrator::default(),
             random_goal_episodes: 0.0,
             demonstration_takeover_steps: 0,
+            failed_goal_episodes: 0.0,
+            failed_goal_memory: 100,
+            failed_goal_radius_m: 0.3,
         }
     }
 }
@@ -246,6 +265,9 @@ impl RunConfig {
             demonstrator: self.train.demonstrator,
             random_goal_episodes: self.train.random_goal_episodes,
             demonstration_takeover_steps: self.train.demonstration_takeover_steps,
+            failed_goal_episodes: self.train.failed_goal_episodes,
+            failed_goal_memory: self.train.failed_goal_memory,
+            failed_goal_radius_m: self.train.failed_goal_radius_m,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -274,6 +296,7 @@ impl RunConfig {
         for (field, share) in [
             ("gait_episodes", self.train.gait_episodes),
             ("random_goal_episodes", self.train.random_goal_episodes),
+            ("failed_goal_episodes", self.train.failed_goal_episodes),
         ] {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
@@ -285,6 +308,29 @@ impl RunConfig {
                 "train.demonstration_takeover_steps = {takeover}: must be at most \
                  sim.max_env_steps = {}, or the demonstrator would never drive",
                 self.sim.max_env_steps
+            );
+        }
+        let t = &self.train;
+        if t.failed_goal_episodes > 0.0 {
+            if t.random_goal_episodes == 0.0 {
+                bail!(
+                    "train.failed_goal_episodes = {}: needs train.random_goal_episodes > 0, \
+                     the policy episodes whose failures it remembers",
+                    t.failed_goal_episodes
+                );
+            }
+            if t.failed_goal_memory == 0 {
+                bail!(
+                    "train.failed_goal_memory = 0: must hold at least 1 goal when \
+                     train.failed_goal_episodes = {}",
+                    t.failed_goal_episodes
+                );
+            }
+        }
+        if !(t.failed_goal_radius_m.is_finite() && t.failed_goal_radius_m >= 0.0) {
+            bail!(
+                "train.failed_goal_radius_m = {}: must be a distance of 0 m or more",
+                t.failed_goal_radius_m
             );
         }
         if self.train.policy_refresh_opt_steps == 0 {
@@ -351,6 +397,25 @@ mod tests {
         assert!(
             refused("[train]\ndemonstration_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
                 .contains("demonstration_takeover_steps = 201")
+        );
+        assert!(
+            refused("[train]\nfailed_goal_episodes = 0.5\n")
+                .contains("failed_goal_episodes = 0.5: needs train.random_goal_episodes")
+        );
+        assert!(
+            refused("[train]\nrandom_goal_episodes = 1.0\nfailed_goal_episodes = 1.2\n")
+                .contains("failed_goal_episodes = 1.2")
+        );
+        assert!(
+            refused(
+                "[train]\nrandom_goal_episodes = 1.0\nfailed_goal_episodes = 0.5\n\
+                 failed_goal_memory = 0\n"
+            )
+            .contains("failed_goal_memory = 0")
+        );
+        assert!(
+            refused("[train]\nfailed_goal_radius_m = -0.1\n")
+                .contains("failed_goal_radius_m = -0.1")
         );
         let parsed = |text: &str| {
             toml::from_str::<RunConfig>(text)

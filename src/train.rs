@@ -132,6 +132,9 @@ struct Report {
     stored_look_ahead: u64,
     stored_look_back: u64,
     look_back_per_env_step: f64,
+    /// Episodes the actors aimed near a goal their policy had failed to reach
+    /// (`train.failed_goal_episodes`), since this process started (a resumed run counts anew).
+    failed_goal_episodes: u64,
     checkpoint: Option<PathBuf>,
     replay_snapshot: Option<PathBuf>,
 }
@@ -454,6 +457,7 @@ async fn embedded(
         stored_look_ahead: replay_report.look_ahead,
         stored_look_back: replay_report.look_back,
         look_back_per_env_step: replay_report.look_back_per_env_step,
+        failed_goal_episodes: reports.iter().map(|r| r.failed_goal_episodes).sum(),
         checkpoint: learner_report.checkpoint,
         replay_snapshot: replay_report.snapshot,
     };

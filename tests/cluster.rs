@@ -415,6 +415,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["stopped_by"], "signal", "{report}");
     assert!(report["opt_steps"].as_u64().unwrap() > 0, "{report}");
+    // train.failed_goal_episodes is off by default.
+    assert_eq!(report["failed_goal_episodes"].as_u64(), Some(0), "{report}");
     assert!(out.join("checkpoints/learner.ckpt").is_file());
     assert!(out.join("replay.snapshot").is_file());
     assert!(out.join("config.toml").is_file());

@@ -58,6 +58,9 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         demonstrator: Demonstrator::Planned,
         random_goal_episodes: 0.0,
         demonstration_takeover_steps: 0,
+        failed_goal_episodes: 0.0,
+        failed_goal_memory: 100,
+        failed_goal_radius_m: 0.3,
         first_episode_id: 0,
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),
@@ -288,6 +291,49 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     }
     assert!(taken_over > 0, "no demonstration of seed 4 was taken over");
 
+    // An actor that aims every drawn goal near one its policy failed to reach
+    // (train.failed_goal_episodes): in 5 env steps it reaches none, so its first goal is
+    // uniform and remembered, and the next three lie within the radius of it.
+    let retry_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 4))
+        .await
+        .unwrap();
+    let retry_metrics = ActorMetrics::register(&Registry::new()).unwrap();
+    let retry = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            random_goal_episodes: 1.0,
+            failed_goal_episodes: 1.0,
+            failed_goal_radius_m: 0.3,
+            max_episodes: Some(4),
+            ..actor_config(&run, 4, 5, 5)
+        },
+        retry_metrics.clone(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(
+        (retry.episodes, retry.failed_goal_episodes),
+        (4, 3),
+        "{retry:?}"
+    );
+    assert_eq!(retry_metrics.failed_goal_episodes.get(), 3);
+    assert_eq!(retry_metrics.failed_goals_held.get(), 1);
+    let first = next_episode(&retry_episodes, "the failed-goal actor").await;
+    assert_ne!(first.outcome, lalb_proto::Outcome::Reached);
+    for _ in 0..3 {
+        let e = next_episode(&retry_episodes, "the failed-goal actor").await;
+        let d = ((e.goal[0] - first.goal[0]).powi(2) + (e.goal[1] - first.goal[1]).powi(2)).sqrt();
+        assert!(
+            d <= 0.3 + 1e-5,
+            "{:?} is {d} m from {:?}",
+            e.goal,
+            first.goal
+        );
+        assert_ne!(e.goal, first.goal);
+    }
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -300,8 +346,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // Every episode the actor published was stored, none twice, the rogue's none.
     assert_eq!(
         r.episodes,
-        a.episodes + 6,
-        "{r:?} vs {a:?} and six late episodes"
+        a.episodes + 10,
+        "{r:?} vs {a:?} and ten late episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

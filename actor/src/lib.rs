@@ -1,10 +1,11 @@
 //! The lalb actor: the robot simulator, hand-written controllers and their route planner,
 //! episode recording, rollouts,
-//! greedy evaluation episodes, and the actor role over Zenoh.
+//! the memory of failed training goals, greedy evaluation episodes, and the actor role over Zenoh.
 
 pub mod controller;
 pub mod episode;
 pub mod evaluate;
+pub mod failed_goals;
 pub mod planner;
 pub mod rollout;
 pub mod service;

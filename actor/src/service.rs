@@ -36,6 +36,7 @@ use zenoh::query::Query;
 use crate::controller::Demonstrator;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
 use crate::evaluate::run_greedy;
+use crate::failed_goals::{FailedGoals, GoalSource};
 use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
 
 /// What one actor needs besides its Zenoh session.
@@ -62,6 +63,13 @@ pub struct ActorServiceConfig {
     /// uniformly from 0 to this; the demonstrator then takes over from wherever the policy led.
     /// 0: demonstrations from the reset.
     pub demonstration_takeover_steps: u32,
+    /// Share of the drawn goals (of demonstrations and of random-goal episodes) taken near a
+    /// goal the policy recently failed to reach (`FailedGoals`) once one is held; 0: all uniform.
+    pub failed_goal_episodes: f64,
+    /// Failed goals held (the oldest forgotten first).
+    pub failed_goal_memory: usize,
+    /// Drawn goals lie within this many metres of the remembered failure.
+    pub failed_goal_radius_m: f32,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -85,6 +93,8 @@ pub struct ActorMetrics {
     pub eval_targets: IntCounterVec,
     pub eval_requests_refused: IntCounter,
     pub demonstrations: IntCounter,
+    pub failed_goal_episodes: IntCounter,
+    pub failed_goals_held: IntGauge,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -155,6 +165,14 @@ impl ActorMetrics {
                 "lalb_actor_demonstrations_total",
                 "Episodes the gait drove (train.gait_episodes), counted in episodes_total too",
             )?,
+            failed_goal_episodes: IntCounter::new(
+                "lalb_actor_failed_goal_episodes_total",
+                "Episodes aimed near a goal the policy failed to reach (train.failed_goal_episodes)",
+            )?,
+            failed_goals_held: IntGauge::new(
+                "lalb_actor_failed_goals_held",
+                "Failed goals the actor threads hold, summed (train.failed_goal_memory each)",
+            )?,
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
         };
         registry.register(Box::new(m.env_steps.clone()))?;
@@ -170,6 +188,8 @@ impl ActorMetrics {
         registry.register(Box::new(m.eval_targets.clone()))?;
         registry.register(Box::new(m.eval_requests_refused.clone()))?;
         registry.register(Box::new(m.demonstrations.clone()))?;
+        registry.register(Box::new(m.failed_goal_episodes.clone()))?;
+        registry.register(Box::new(m.failed_goals_held.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
             m.eval_targets.with_label_values(&[o.name()]);
@@ -211,6 +231,8 @@ pub struct ActorReport {
     pub joined_with_policy_version: u64,
     /// Evaluation targets run for `lalb eval --cluster`.
     pub eval_targets: u64,
+    /// Episodes aimed near a remembered failed goal (`train.failed_goal_episodes`).
+    pub failed_goal_episodes: u64,
 }
 
 /// The newest policy weights received, and their version.
@@ -501,6 +523,8 @@ pub async fn run(
             let goal = config.layout.target;
             let sampler = TargetSampler::new(&config.layout);
             let mut demonstrator = config.demonstrator.controller();
+            let mut failed_goals =
+                FailedGoals::new(config.failed_goal_memory, config.failed_goal_radius_m);
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
                     break;
@@ -537,12 +561,27 @@ pub async fn run(
                 let random_goal = !demo
                     && config.random_goal_episodes > 0.0
                     && rng.random::<f64>() < config.random_goal_episodes;
-                let goal = if demo || random_goal {
-                    sampler
-                        .sample(&mut rng)
-                        .context("drawing a training target")?
-                } else {
-                    goal
+                // Near a remembered failure for a share of the drawn goals. (No draw at a share
+                // of 0: older runs keep their random stream.)
+                let near_failure = (demo || random_goal)
+                    && config.failed_goal_episodes > 0.0
+                    && rng.random::<f64>() < config.failed_goal_episodes;
+                let (goal, source) = match near_failure
+                    .then(|| failed_goals.draw(&sampler, &mut rng))
+                    .flatten()
+                {
+                    Some((goal, failed)) => {
+                        report.failed_goal_episodes += 1;
+                        metrics.failed_goal_episodes.inc();
+                        (goal, GoalSource::Failure(failed))
+                    }
+                    None if demo || random_goal => (
+                        sampler
+                            .sample(&mut rng)
+                            .context("drawing a training target")?,
+                        GoalSource::Uniform,
+                    ),
+                    None => (goal, GoalSource::Uniform),
                 };
                 // The env step at which the demonstrator takes over from the policy (0: it
                 // drives from the reset). No draw without takeovers: older runs keep their stream.
@@ -602,6 +641,15 @@ pub async fn run(
                 report.episodes += 1;
                 report.env_steps += episode.steps() as u64;
                 report.reached += u64::from(episode.outcome == Outcome::Reached);
+                // The policy's own drawn-goal episodes (not the warm-up's random actions, not
+                // the demonstrator's) tell where it fails.
+                if random_goal && policy.is_some() && config.failed_goal_episodes > 0.0 {
+                    let held = failed_goals.len() as i64;
+                    failed_goals.record(source, goal, episode.outcome == Outcome::Reached);
+                    metrics
+                        .failed_goals_held
+                        .add(failed_goals.len() as i64 - held);
+                }
                 report.last_policy_version = version;
                 episode_id += 1;
             }
