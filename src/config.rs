@@ -77,6 +77,15 @@ pub struct TrainConfig {
     /// (points the target rules refuse are redrawn). 0.3: twice the success radius, a spread
     /// that keeps the patch's neighbourhood in play without leaving it.
     pub failed_goal_radius_m: f32,
+    /// When a policy episode (not the warm-up's random actions) has touched a stone or a block
+    /// for this many env steps in a row, the demonstrator takes over for the rest of it, and
+    /// its steps from there are demonstrations (`Episode::demonstration_from`), cloned like
+    /// any: an intervention where the policy is stuck, after HG-DAgger (Kelly et al. 2019),
+    /// the expert stepping in when the novice is in trouble. Most of run Q's misses of the
+    /// 2000 test targets press against stones 1, 3 or 4 for hundreds of env steps (R6 every
+    /// step), a state demonstrations from the reset never visit. 0 (the default): never, as
+    /// in runs C–Q. At most `sim.max_env_steps`.
+    pub collision_takeover_steps: u32,
 }
 
 impl Default for TrainConfig {
@@ -93,6 +102,7 @@ impl Default for TrainConfig {
             failed_goal_episodes: 0.0,
             failed_goal_memory: 100,
             failed_goal_radius_m: 0.3,
+            collision_takeover_steps: 0,
         }
     }
 }
@@ -268,6 +278,7 @@ impl RunConfig {
             failed_goal_episodes: self.train.failed_goal_episodes,
             failed_goal_memory: self.train.failed_goal_memory,
             failed_goal_radius_m: self.train.failed_goal_radius_m,
+            collision_takeover_steps: self.train.collision_takeover_steps,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -301,6 +312,20 @@ impl RunConfig {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
             }
+        }
+        let stuck = self.train.collision_takeover_steps;
+        if stuck > self.sim.max_env_steps {
+            bail!(
+                "train.collision_takeover_steps = {stuck}: must be at most sim.max_env_steps = \
+                 {}, or no episode could be taken over",
+                self.sim.max_env_steps
+            );
+        }
+        if stuck > 0 && self.train.gait_episodes == 0.0 {
+            bail!(
+                "train.collision_takeover_steps = {stuck}: needs a demonstrator, \
+                 train.gait_episodes > 0 (its demonstrations are what the learner clones)"
+            );
         }
         let takeover = self.train.demonstration_takeover_steps;
         if takeover > self.sim.max_env_steps {
@@ -416,6 +441,14 @@ mod tests {
         assert!(
             refused("[train]\nfailed_goal_radius_m = -0.1\n")
                 .contains("failed_goal_radius_m = -0.1")
+        );
+        assert!(
+            refused("[train]\ngait_episodes = 0.5\ncollision_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
+                .contains("collision_takeover_steps = 201")
+        );
+        assert!(
+            refused("[train]\ncollision_takeover_steps = 10\n")
+                .contains("collision_takeover_steps = 10: needs a demonstrator")
         );
         let parsed = |text: &str| {
             toml::from_str::<RunConfig>(text)

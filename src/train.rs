@@ -135,6 +135,9 @@ struct Report {
     /// Episodes the actors aimed near a goal their policy had failed to reach
     /// (`train.failed_goal_episodes`), since this process started (a resumed run counts anew).
     failed_goal_episodes: u64,
+    /// Policy episodes the demonstrator took over, stuck against an obstacle
+    /// (`train.collision_takeover_steps`), since this process started.
+    collision_takeovers: u64,
     checkpoint: Option<PathBuf>,
     replay_snapshot: Option<PathBuf>,
 }
@@ -458,6 +461,7 @@ async fn embedded(
         stored_look_back: replay_report.look_back,
         look_back_per_env_step: replay_report.look_back_per_env_step,
         failed_goal_episodes: reports.iter().map(|r| r.failed_goal_episodes).sum(),
+        collision_takeovers: reports.iter().map(|r| r.collision_takeovers).sum(),
         checkpoint: learner_report.checkpoint,
         replay_snapshot: replay_report.snapshot,
     };

@@ -61,6 +61,7 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         failed_goal_episodes: 0.0,
         failed_goal_memory: 100,
         failed_goal_radius_m: 0.3,
+        collision_takeover_steps: 0,
         first_episode_id: 0,
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),
@@ -334,6 +335,46 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         assert_ne!(e.goal, first.goal);
     }
 
+    // An actor whose policy is taken over by the demonstrator at its first env step touching
+    // an obstacle (train.collision_takeover_steps), the five stones ringed round the start so
+    // that any way it rolls meets one.
+    let mut ringed = EnvLayout::load("train").unwrap();
+    for (i, stone) in ringed.stones.iter_mut().enumerate() {
+        let a = i as f32 * std::f32::consts::TAU / 5.0;
+        stone.centre = [0.55 * a.cos(), 0.55 * a.sin()];
+    }
+    let rescue_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 5))
+        .await
+        .unwrap();
+    let rescue = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            layout: ringed,
+            random_goal_episodes: 1.0,
+            collision_takeover_steps: 1,
+            max_episodes: Some(2),
+            ..actor_config(&run, 5, 6, 60)
+        },
+        ActorMetrics::register(&Registry::new()).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert!(rescue.collision_takeovers >= 1, "{rescue:?}");
+    let mut rescued = 0;
+    for _ in 0..2 {
+        let e = next_episode(&rescue_episodes, "the rescuing actor").await;
+        assert!(e.policy_version > 0, "{e:?}");
+        if e.demonstration {
+            // The policy's steps up to and including the first touch, the demonstrator's after.
+            assert!(e.demonstration_from >= 1, "{e:?}");
+            assert!((e.demonstration_from as usize) < e.steps(), "{e:?}");
+            rescued += 1;
+        }
+    }
+    assert_eq!(rescued, rescue.collision_takeovers);
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -346,8 +387,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // Every episode the actor published was stored, none twice, the rogue's none.
     assert_eq!(
         r.episodes,
-        a.episodes + 10,
-        "{r:?} vs {a:?} and ten late episodes"
+        a.episodes + 12,
+        "{r:?} vs {a:?} and twelve late episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

@@ -70,6 +70,9 @@ pub struct ActorServiceConfig {
     pub failed_goal_memory: usize,
     /// Drawn goals lie within this many metres of the remembered failure.
     pub failed_goal_radius_m: f32,
+    /// After this many env steps in a row of a policy episode touching an obstacle, the
+    /// demonstrator takes over for the rest of it; 0: never.
+    pub collision_takeover_steps: u32,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -95,6 +98,7 @@ pub struct ActorMetrics {
     pub demonstrations: IntCounter,
     pub failed_goal_episodes: IntCounter,
     pub failed_goals_held: IntGauge,
+    pub collision_takeovers: IntCounter,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -173,6 +177,11 @@ impl ActorMetrics {
                 "lalb_actor_failed_goals_held",
                 "Failed goals the actor threads hold, summed (train.failed_goal_memory each)",
             )?,
+            collision_takeovers: IntCounter::new(
+                "lalb_actor_collision_takeovers_total",
+                "Policy episodes the demonstrator took over, stuck against an obstacle \
+                 (train.collision_takeover_steps)",
+            )?,
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
         };
         registry.register(Box::new(m.env_steps.clone()))?;
@@ -190,6 +199,7 @@ impl ActorMetrics {
         registry.register(Box::new(m.demonstrations.clone()))?;
         registry.register(Box::new(m.failed_goal_episodes.clone()))?;
         registry.register(Box::new(m.failed_goals_held.clone()))?;
+        registry.register(Box::new(m.collision_takeovers.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
             m.eval_targets.with_label_values(&[o.name()]);
@@ -233,6 +243,8 @@ pub struct ActorReport {
     pub eval_targets: u64,
     /// Episodes aimed near a remembered failed goal (`train.failed_goal_episodes`).
     pub failed_goal_episodes: u64,
+    /// Policy episodes the demonstrator took over, stuck against an obstacle.
+    pub collision_takeovers: u64,
 }
 
 /// The newest policy weights received, and their version.
@@ -602,13 +614,16 @@ pub async fn run(
                     env_id: config.layout.name.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
+                // The policy's env steps in a row touching an obstacle, and whether the
+                // demonstrator has taken over for that (train.collision_takeover_steps).
+                let (mut colliding, mut rescued) = (0u32, false);
                 loop {
                     if shutdown.is_set() {
                         report.dropped += 1;
                         metrics.episodes_dropped.inc();
                         break 'episodes;
                     }
-                    let demonstrating = demo && recorder.steps() >= takeover;
+                    let demonstrating = (demo && recorder.steps() >= takeover) || rescued;
                     if demonstrating && takeover > 0 && recorder.steps() == takeover {
                         demonstrator.take_over();
                         recorder.demonstrate_from_here();
@@ -623,8 +638,22 @@ pub async fn run(
                     let step = sim.step(&action)?;
                     metrics.env_steps.inc();
                     obs = step.obs;
+                    let collision = step.flags.collision;
                     if recorder.record(&action, &step) {
                         break;
+                    }
+                    if !demo && !rescued && policy.is_some() && config.collision_takeover_steps > 0
+                    {
+                        colliding = if collision { colliding + 1 } else { 0 };
+                        if colliding >= config.collision_takeover_steps {
+                            // Stuck against a stone or a block: the demonstrator drives from
+                            // here, and only its steps are demonstrations.
+                            rescued = true;
+                            demonstrator.take_over();
+                            recorder.demonstrate_from_here();
+                            report.collision_takeovers += 1;
+                            metrics.collision_takeovers.inc();
+                        }
                     }
                 }
                 let episode_return = recorder.episode_return();
@@ -645,7 +674,9 @@ pub async fn run(
                 // the demonstrator's) tell where it fails.
                 if random_goal && policy.is_some() && config.failed_goal_episodes > 0.0 {
                     let held = failed_goals.len() as i64;
-                    failed_goals.record(source, goal, episode.outcome == Outcome::Reached);
+                    // Reached by the demonstrator after a takeover is not the policy's.
+                    let reached = episode.outcome == Outcome::Reached && !rescued;
+                    failed_goals.record(source, goal, reached);
                     metrics
                         .failed_goals_held
                         .add(failed_goals.len() as i64 - held);
