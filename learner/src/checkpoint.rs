@@ -26,7 +26,8 @@ use crate::nets::{Temperature, TwinCritic};
 /// 4: the learner config gained `bc_q_filter`.
 /// 5: the learner config gained the learning-rate decay and `policy_average`; an
 ///    `averaged_actor` section where that is above 0.
-pub const CHECKPOINT_VERSION: u32 = 5;
+/// 6: the learner config gained `bc_weight_end`.
+pub const CHECKPOINT_VERSION: u32 = 6;
 const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",

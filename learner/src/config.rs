@@ -125,6 +125,13 @@ pub struct LearnerConfig {
     /// demonstrations", with their Q filter: a demonstrated action is imitated only where the
     /// critics rate it above the policy's). 0 (the default) adds nothing: the paper's method.
     pub bc_weight: f32,
+    /// With a learning-rate decay, the behaviour-cloning weight falls linearly from
+    /// `bc_weight` to this over the same optimiser steps, then stays there; absent (the
+    /// default), it keeps `bc_weight`. A cloned Gaussian mean averages the demonstrator's
+    /// choices where they part (left or right round a stone), which points straight at the
+    /// stone: most misses of runs O–S press against one. Lowering the cloning late hands those
+    /// states to the critics, which rate the push as the worst action.
+    pub bc_weight_end: Option<f32>,
     /// Whether the behaviour-cloning term keeps Nair et al.'s Q filter (true, the default).
     /// Without it every demonstration transition is imitated, whatever the critics think of
     /// the policy's own action there.
@@ -166,6 +173,7 @@ impl Default for LearnerConfig {
             batch_size: 256,
             reward_scale: 1.0,
             bc_weight: 0.0,
+            bc_weight_end: None,
             bc_q_filter: true,
             network_input: NetworkInput::Features,
             obs_dim: OBS_DIM,
@@ -196,6 +204,19 @@ impl LearnerConfig {
         let done = (opt_steps - self.lr_decay_start_opt_step) as f64;
         let fraction = (done / self.lr_decay_opt_steps as f64).min(1.0);
         self.lr + (self.lr_end - self.lr) * fraction
+    }
+
+    /// The behaviour-cloning weight at the optimiser step after `opt_steps` (`bc_weight_end`).
+    pub fn bc_weight_at(&self, opt_steps: u64) -> f32 {
+        let Some(end) = self.bc_weight_end else {
+            return self.bc_weight;
+        };
+        if self.lr_decay_opt_steps == 0 || opt_steps <= self.lr_decay_start_opt_step {
+            return self.bc_weight;
+        }
+        let done = (opt_steps - self.lr_decay_start_opt_step) as f64;
+        let fraction = (done / self.lr_decay_opt_steps as f64).min(1.0) as f32;
+        self.bc_weight + (end - self.bc_weight) * fraction
     }
 
     /// H*: the configured target entropy or −(action dimension).
@@ -255,6 +276,18 @@ impl LearnerConfig {
                 &self.bc_weight,
                 "must be 0 or a positive number",
             );
+        }
+        if let Some(end) = self.bc_weight_end {
+            if !(end.is_finite() && end >= 0.0) {
+                return bad("bc_weight_end", &end, "must be 0 or a positive number");
+            }
+            if self.lr_decay_opt_steps == 0 {
+                return bad(
+                    "bc_weight_end",
+                    &end,
+                    "falls over the learning-rate decay: needs lr_decay_opt_steps > 0",
+                );
+            }
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return bad("gamma", &self.gamma, "must be in (0, 1)");

@@ -288,7 +288,10 @@ impl Learner {
         let actor_opt = &mut self.actor_opt;
         let (obs, actions) = (x.obs.clone(), x.actions);
         let bc = x.demos.map(|(demos, n)| (actions.clone(), demos, n));
-        let (bc_weight, bc_q_filter) = (self.config.bc_weight, self.config.bc_q_filter);
+        let (bc_weight, bc_q_filter) = (
+            self.config.bc_weight_at(self.opt_steps),
+            self.config.bc_q_filter,
+        );
         let critic_side = move || {
             // Target (eqs. 4–6): y = r + γ·mask·(min Q'(s', a') − α log π(a'|s')), a' ~ π(·|s').
             let (mean, log_std) = actor_plain.forward(x.next_obs.clone());
@@ -411,7 +414,7 @@ impl Learner {
                 });
                 loss = loss
                     + behaviour_cloning(action, x.actions, demos, n, filter)
-                        * self.config.bc_weight;
+                        * self.config.bc_weight_at(self.opt_steps);
             }
             actor_loss = Some(self.check("actor loss", loss.clone().into_scalar::<f32>())?);
             let grads = GradientsParams::from_grads(loss.backward(), &self.actor);

@@ -346,6 +346,41 @@ fn the_learning_rate_falls_linearly_between_its_steps() {
     assert!(close(c.lr_at(10_000), 2e-5));
     let constant = LearnerConfig::default();
     assert!(close(constant.lr_at(1_000_000), constant.lr));
+    // The cloning weight falls over the same steps with bc_weight_end, and stays without.
+    let bc = LearnerConfig {
+        bc_weight: 100.0,
+        bc_weight_end: Some(10.0),
+        ..c.clone()
+    };
+    let near = |a: f32, b: f32| (a - b).abs() < 1e-4;
+    assert!(near(bc.bc_weight_at(100), 100.0));
+    assert!(near(bc.bc_weight_at(125), 55.0));
+    assert!(near(bc.bc_weight_at(150), 10.0));
+    assert!(near(bc.bc_weight_at(10_000), 10.0));
+    let kept = LearnerConfig {
+        bc_weight: 100.0,
+        ..c.clone()
+    };
+    assert!(near(kept.bc_weight_at(10_000), 100.0));
+    for (bad, named) in [
+        (
+            LearnerConfig {
+                bc_weight_end: Some(-1.0),
+                ..c.clone()
+            },
+            "bc_weight_end = -1",
+        ),
+        (
+            LearnerConfig {
+                bc_weight_end: Some(1.0),
+                ..LearnerConfig::default()
+            },
+            "needs lr_decay_opt_steps > 0",
+        ),
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains(named), "{e}");
+    }
 
     // After the decay to a rate of 1e-12 an optimiser step moves no weight visibly; at the
     // constant rate the same steps do.
