@@ -196,27 +196,26 @@ pub struct ConfigError {
 }
 
 impl LearnerConfig {
-    /// The learning rate of the actor and the critics at the optimiser step after `opt_steps`.
-    pub fn lr_at(&self, opt_steps: u64) -> f64 {
+    /// How far the decay window (`lr_decay_*`) is at the optimiser step after `opt_steps`: 0
+    /// before it and without one, 1 after it.
+    fn decay_fraction(&self, opt_steps: u64) -> f64 {
         if self.lr_decay_opt_steps == 0 || opt_steps <= self.lr_decay_start_opt_step {
-            return self.lr;
+            return 0.0;
         }
         let done = (opt_steps - self.lr_decay_start_opt_step) as f64;
-        let fraction = (done / self.lr_decay_opt_steps as f64).min(1.0);
-        self.lr + (self.lr_end - self.lr) * fraction
+        (done / self.lr_decay_opt_steps as f64).min(1.0)
+    }
+
+    /// The learning rate of the actor and the critics at the optimiser step after `opt_steps`.
+    pub fn lr_at(&self, opt_steps: u64) -> f64 {
+        self.lr + (self.lr_end - self.lr) * self.decay_fraction(opt_steps)
     }
 
     /// The behaviour-cloning weight at the optimiser step after `opt_steps` (`bc_weight_end`).
     pub fn bc_weight_at(&self, opt_steps: u64) -> f32 {
-        let Some(end) = self.bc_weight_end else {
-            return self.bc_weight;
-        };
-        if self.lr_decay_opt_steps == 0 || opt_steps <= self.lr_decay_start_opt_step {
-            return self.bc_weight;
-        }
-        let done = (opt_steps - self.lr_decay_start_opt_step) as f64;
-        let fraction = (done / self.lr_decay_opt_steps as f64).min(1.0) as f32;
-        self.bc_weight + (end - self.bc_weight) * fraction
+        self.bc_weight_end.map_or(self.bc_weight, |end| {
+            self.bc_weight + (end - self.bc_weight) * self.decay_fraction(opt_steps) as f32
+        })
     }
 
     /// H*: the configured target entropy or −(action dimension).
