@@ -12,10 +12,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use lalb_actor::controller::{Controller, ControllerKind};
-use lalb_actor::evaluate::{run_episode, run_greedy};
+use lalb_actor::evaluate::{Ensemble, Member, run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
-use lalb_proto::{ACTION_DIM, Goal, OBS_DIM, Obs, Outcome, Policy};
+use lalb_proto::{ACTION_DIM, Critics, Goal, OBS_DIM, Obs, Outcome, Policy};
 use serde::Serialize;
 
 use crate::config::RunConfig;
@@ -24,8 +24,15 @@ use crate::run_dir::RunDir;
 #[derive(Args)]
 pub struct EvalArgs {
     /// A run directory (its checkpoints/learner.ckpt and config.toml) or a checkpoint file.
+    /// Given more than once, the checkpoints act as an ensemble: at each env step the action
+    /// run is the candidate that the members' critics rate highest on average (min(Q1, Q2)).
     #[arg(long, required_unless_present_any = ["cluster", "controller"], conflicts_with_all = ["cluster", "controller"])]
-    checkpoint: Option<PathBuf>,
+    checkpoint: Vec<PathBuf>,
+    /// Candidate actions per checkpoint at each env step: its greedy action and, above 1, that
+    /// many minus one drawn as its policy explores (seeded by the target's reset seed); the
+    /// critics choose among them. 1 with one checkpoint is the plain greedy policy.
+    #[arg(long, default_value_t = 1, requires = "checkpoint")]
+    candidates: usize,
     /// Run the set with a hand-written controller instead of a policy: `gait`, the reference
     /// of what rolling toward the target with local obstacle avoidance reaches, `planned`, the
     /// gait along a route planned round the obstacles (the demonstrator), or `random`.
@@ -94,6 +101,9 @@ pub struct EvalReport {
     /// (`learner.policy_average` > 0 without `--online-actor`; offline checkpoints only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub averaged_policy: Option<bool>,
+    /// Several checkpoints, or candidates drawn per step: how the critics chose (offline only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ensemble: Option<EnsembleReport>,
     /// Oldest and newest policy version that ran a target.
     pub policy_versions: Option<[u64; 2]>,
     /// Targets in the set.
@@ -119,6 +129,19 @@ pub struct EvalReport {
     /// Why the report is incomplete, or what an actor refused (cluster only).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub problems: Vec<String>,
+}
+
+/// An evaluation whose critics chose the actions among several checkpoints' or drawn candidates.
+#[derive(Clone, Debug, Serialize)]
+pub struct EnsembleReport {
+    /// Every member's checkpoint file, in the order given (the first is `checkpoint`).
+    pub checkpoints: Vec<PathBuf>,
+    /// Each member's optimiser steps.
+    pub opt_steps: Vec<u64>,
+    /// Candidate actions each member proposed per env step (its greedy action first).
+    pub candidates: usize,
+    /// Share of the env steps at which each member's proposal was run.
+    pub chosen_share: Vec<f64>,
 }
 
 /// Loads the policy and the simulator settings a checkpoint was trained with.
@@ -189,23 +212,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
     };
-    let report = match (&args.checkpoint, args.controller) {
+    if args.candidates == 0 {
+        bail!("--candidates 0: each checkpoint proposes at least its greedy action");
+    }
+    let report = match (args.checkpoint.first(), args.controller) {
+        (Some(_), _) if args.checkpoint.len() > 1 || args.candidates > 1 => {
+            evaluate_ensemble(&args, &layout, &targets)?
+        }
         (Some(checkpoint), _) => {
             let (learner, sim_config, ckpt) = load(checkpoint)?;
             let version = learner.opt_steps();
-            if args.online_actor && !learner.policy_is_averaged() {
-                bail!(
-                    "--online-actor: checkpoint {} keeps no average of the actor's weights (learner.policy_average = 0), so its policy is the actor as trained already",
-                    ckpt.display()
-                );
-            }
-            let weights = if args.online_actor {
-                learner.export_online_policy("eval", version)
-            } else {
-                learner.export_policy("eval", version)
-            };
-            let policy = Policy::new(weights)?;
-            let (mut report, results) = offline(
+            let policy = policy_of(&args, &learner, &ckpt)?;
+            let (mut report, results, _) = offline(
                 &args,
                 Driver::Policy(Box::new(policy), version),
                 sim_config,
@@ -219,7 +237,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         (None, Some(kind)) => {
             let sim_config = RunConfig::load(args.config.as_deref())?.sim;
-            let (mut report, results) = offline(
+            let (mut report, results, _) = offline(
                 &args,
                 Driver::Controller(kind),
                 sim_config,
@@ -253,25 +271,117 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// What drives an offline evaluation: a checkpoint's greedy policy (with its optimiser steps)
-/// or a hand-written controller.
+/// The policy `lalb eval` runs from a checkpoint: the published one (the average of the
+/// actor's weights where one is kept) or, with `--online-actor`, the actor as trained.
+fn policy_of(args: &EvalArgs, learner: &Learner, ckpt: &Path) -> Result<Policy> {
+    let version = learner.opt_steps();
+    if args.online_actor && !learner.policy_is_averaged() {
+        bail!(
+            "--online-actor: checkpoint {} keeps no average of the actor's weights (learner.policy_average = 0), so its policy is the actor as trained already",
+            ckpt.display()
+        );
+    }
+    let weights = if args.online_actor {
+        learner.export_online_policy("eval", version)
+    } else {
+        learner.export_policy("eval", version)
+    };
+    Ok(Policy::new(weights)?)
+}
+
+/// Several checkpoints (or one with drawn candidates) whose critics choose each action. The
+/// members must agree on the simulator, the discount and the reward scale, or their critics'
+/// values would not be comparable.
+fn evaluate_ensemble(
+    args: &EvalArgs,
+    layout: &EnvLayout,
+    targets: &[Goal],
+) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+    let mut members = Vec::new();
+    let mut files = Vec::new();
+    let mut opt_steps = Vec::new();
+    let mut averaged = Vec::new();
+    let mut first: Option<(SimConfig, f32, f32, PathBuf)> = None;
+    for checkpoint in &args.checkpoint {
+        let (learner, sim, ckpt) = load(checkpoint)?;
+        let c = learner.config();
+        match &first {
+            None => first = Some((sim.clone(), c.gamma, c.reward_scale, ckpt.clone())),
+            Some((sim0, gamma0, scale0, ckpt0)) => {
+                if *sim0 != sim {
+                    bail!(
+                        "checkpoints {} and {} were trained with different simulator settings ([sim] of their config.toml), so their critics rate different tasks",
+                        ckpt0.display(),
+                        ckpt.display()
+                    );
+                }
+                if (*gamma0, *scale0) != (c.gamma, c.reward_scale) {
+                    bail!(
+                        "checkpoint {} has gamma {} and reward scale {}, checkpoint {} has {} and {}: their critics' values are not comparable",
+                        ckpt0.display(),
+                        gamma0,
+                        scale0,
+                        ckpt.display(),
+                        c.gamma,
+                        c.reward_scale
+                    );
+                }
+            }
+        }
+        members.push(Member {
+            policy: policy_of(args, &learner, &ckpt)?,
+            critics: Critics::new(learner.export_critics())?,
+            td3_noise_std: c.td3.exploration_noise,
+        });
+        opt_steps.push(learner.opt_steps());
+        averaged.push(learner.policy_is_averaged());
+        files.push(ckpt);
+    }
+    let (sim_config, ..) = first.expect("at least one checkpoint");
+    let ensemble = Ensemble::new(members, args.candidates);
+    let (mut report, results, chosen) = offline(
+        args,
+        Driver::Ensemble(Box::new(ensemble), opt_steps[0]),
+        sim_config,
+        layout,
+        targets,
+    )?;
+    report.checkpoint = files.first().cloned();
+    report.opt_steps = opt_steps.first().copied();
+    report.averaged_policy = Some(averaged.iter().all(|&a| a) && !args.online_actor);
+    report.ensemble = Some(EnsembleReport {
+        checkpoints: files,
+        opt_steps,
+        candidates: args.candidates,
+        chosen_share: {
+            let total = chosen.iter().sum::<u64>().max(1) as f64;
+            chosen.iter().map(|&c| c as f64 / total).collect()
+        },
+    });
+    Ok((report, results))
+}
+
+/// What drives an offline evaluation: a checkpoint's greedy policy (with its optimiser steps),
+/// an ensemble (with its first member's), or a hand-written controller.
 #[derive(Clone)]
 enum Driver {
     Policy(Box<Policy>, u64),
+    Ensemble(Box<Ensemble>, u64),
     Controller(ControllerKind),
 }
 
-/// Runs every target with `driver` over the machine's cores.
+/// Runs every target with `driver` over the machine's cores. Also returns, for an ensemble,
+/// the env steps at which each member's proposal was run.
 fn offline(
     args: &EvalArgs,
     driver: Driver,
     mut sim_config: SimConfig,
     layout: &EnvLayout,
     targets: &[Goal],
-) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+) -> Result<(EvalReport, Vec<Option<TargetResult>>, Vec<u64>)> {
     sim_config.max_env_steps = args.max_steps;
     let version = match &driver {
-        Driver::Policy(_, version) => *version,
+        Driver::Policy(_, version) | Driver::Ensemble(_, version) => *version,
         // 0: no policy's actions (as in the episodes' own policy_version).
         Driver::Controller(_) => 0,
     };
@@ -282,23 +392,31 @@ fn offline(
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<TargetResult>>> = Mutex::new(vec![None; targets.len()]);
-    std::thread::scope(|scope| -> Result<()> {
+    let chosen = std::thread::scope(|scope| -> Result<Vec<u64>> {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 let (sim_config, layout, mut driver) =
                     (sim_config.clone(), layout.clone(), driver.clone());
                 let (next, done, results) = (&next, &done, &results);
-                scope.spawn(move || -> Result<()> {
+                scope.spawn(move || -> Result<Vec<u64>> {
                     let mut sim = Sim::new(sim_config, layout)?;
                     loop {
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(&goal) = targets.get(i) else {
-                            return Ok(());
+                            return Ok(match &driver {
+                                Driver::Ensemble(e, _) => e.chosen().to_vec(),
+                                _ => Vec::new(),
+                            });
                         };
                         let seed = args.seed.wrapping_add(i as u64);
                         let e = match &mut driver {
                             Driver::Policy(policy, _) => {
                                 run_greedy(&mut sim, policy, goal, seed, None)?
+                            }
+                            Driver::Ensemble(ensemble, _) => {
+                                ensemble.reset(seed);
+                                let mut act = |_: &Sim, obs: &Obs| ensemble.act(obs);
+                                run_episode(&mut sim, &mut act, goal, seed, None)?
                             }
                             Driver::Controller(kind) => {
                                 let mut c = Controller::new(*kind, seed);
@@ -320,11 +438,17 @@ fn offline(
                 })
             })
             .collect();
+        let mut chosen = Vec::new();
         for w in workers {
-            w.join()
+            let c = w
+                .join()
                 .map_err(|_| anyhow::anyhow!("an evaluation thread panicked"))??;
+            chosen.resize(c.len().max(chosen.len()), 0);
+            for (sum, c) in chosen.iter_mut().zip(c) {
+                *sum += c;
+            }
         }
-        Ok(())
+        Ok(chosen)
     })?;
     let results = results.into_inner().unwrap();
     let report = summarise(layout, &results, args.max_steps);
@@ -335,7 +459,7 @@ fn offline(
             report.targets - report.answered
         );
     }
-    Ok((report, results))
+    Ok((report, results, chosen))
 }
 
 /// The Table 4 row over the answered targets; unanswered ones make the report incomplete.
@@ -360,6 +484,7 @@ pub(crate) fn summarise(
         checkpoint: None,
         opt_steps: None,
         averaged_policy: None,
+        ensemble: None,
         policy_versions: versions
             .clone()
             .min()

@@ -379,6 +379,20 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A run of two episodes in one process (`lalb train --sync`) with `config`, written to `run`.
+fn train_two_episodes(config: &std::path::Path, run: &std::path::Path) {
+    lalb_ok(&[
+        "train",
+        "--sync",
+        "--config",
+        config.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+}
+
 #[test]
 fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let dir = fresh_dir("cli-eval");
@@ -390,16 +404,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     )
     .unwrap();
     let run = dir.join("run");
-    lalb_ok(&[
-        "train",
-        "--sync",
-        "--config",
-        config.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--out",
-        run.to_str().unwrap(),
-    ]);
+    train_two_episodes(&config, &run);
     let targets = dir.join("t.csv");
     lalb_ok(&[
         "targets",
@@ -457,16 +462,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let text = std::fs::read_to_string(&config).unwrap();
     std::fs::write(&averaging, format!("{text}policy_average = 0.01\n")).unwrap();
     let averaged_run = dir.join("averaged-run");
-    lalb_ok(&[
-        "train",
-        "--sync",
-        "--config",
-        averaging.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--out",
-        averaged_run.to_str().unwrap(),
-    ]);
+    train_two_episodes(&averaging, &averaged_run);
     let (averaged, set) = (averaged_run.to_str().unwrap(), targets.to_str().unwrap());
     let quick = ["--targets", set, "--max-steps", "5"];
     let v = lalb_json(&[&["eval", "--checkpoint", averaged, "--json"][..], &quick].concat());
@@ -487,6 +483,102 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let o = lalb(&[&refused[..], &quick].concat());
     assert!(!o.status.success());
     assert!(stderr(&o).contains("policy_average = 0"), "{}", stderr(&o));
+
+    // Several checkpoints as an ensemble whose critics choose each action: a checkpoint twice
+    // proposes the same action twice, so the first is taken and the row is the checkpoint's own.
+    let single = dir.join("single");
+    let single_args = [
+        "eval",
+        "--checkpoint",
+        averaged,
+        "--out",
+        single.to_str().unwrap(),
+    ];
+    lalb_ok(&[&single_args[..], &quick].concat());
+    let twice = dir.join("twice");
+    let twice_args = [
+        "eval",
+        "--checkpoint",
+        averaged,
+        "--checkpoint",
+        averaged,
+        "--json",
+        "--out",
+        twice.to_str().unwrap(),
+    ];
+    let v = lalb_json(&[&twice_args[..], &quick].concat());
+    assert_eq!(
+        v["ensemble"]["chosen_share"],
+        serde_json::json!([1.0, 0.0]),
+        "{v}"
+    );
+    let rows = |d: &std::path::Path| std::fs::read_to_string(d.join("eval.csv")).unwrap();
+    assert_eq!(rows(&single), rows(&twice));
+    // Two runs, and drawn candidates: every target answered, the shares sum to 1, and the
+    // draws are seeded, so the same command gives the same rows.
+    let pair = [
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--checkpoint",
+        averaged,
+        "--candidates",
+        "3",
+        "--json",
+    ];
+    let mut outs = Vec::new();
+    for k in 0..2 {
+        let out = dir.join(format!("pair-{k}"));
+        let v = lalb_json(&[&pair[..], &["--out", out.to_str().unwrap()], &quick].concat());
+        assert_eq!(
+            (&v["answered"], &v["complete"]),
+            (&6.into(), &true.into()),
+            "{v}"
+        );
+        let e = &v["ensemble"];
+        assert_eq!(
+            (&e["candidates"], e["checkpoints"].as_array().unwrap().len()),
+            (&3.into(), 2),
+            "{v}"
+        );
+        let shares: f64 = e["chosen_share"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_f64().unwrap())
+            .sum();
+        assert!((shares - 1.0).abs() < 1e-9, "{v}");
+        outs.push(rows(&out));
+    }
+    assert_eq!(outs[0], outs[1]);
+    let o = lalb(
+        &[
+            &["eval", "--checkpoint", averaged, "--candidates", "0"][..],
+            &quick,
+        ]
+        .concat(),
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--candidates 0"), "{}", stderr(&o));
+    // Critics of another discount rate other returns: such a pair is refused, naming both.
+    let discounted = dir.join("discounted.toml");
+    std::fs::write(&discounted, format!("{text}gamma = 0.9\n")).unwrap();
+    let discounted_run = dir.join("discounted-run");
+    train_two_episodes(&discounted, &discounted_run);
+    let mixed = [
+        "eval",
+        "--checkpoint",
+        averaged,
+        "--checkpoint",
+        discounted_run.to_str().unwrap(),
+    ];
+    let o = lalb(&[&mixed[..], &quick].concat());
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("gamma 0.9") && stderr(&o).contains("discounted-run"),
+        "{}",
+        stderr(&o)
+    );
 
     // The hand-written gait as the reference row: targets 0.67-0.72 m from the start, clear of
     // the obstacles, take it 5-20 env steps (measured).

@@ -4,7 +4,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 pub use lalb_proto::policy::fill_standard_normals;
-use lalb_proto::{Algorithm, Batch, BatchError, Dense, PolicyWeights};
+use lalb_proto::{Algorithm, Batch, BatchError, CriticNet, CriticWeights, Dense, PolicyWeights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -473,25 +473,45 @@ impl Learner {
         self.averaged_actor.is_some()
     }
 
-    fn export(&self, actor: &Actor, run_id: &str, policy_version: u64) -> PolicyWeights {
-        let dense = |layer: &burn::nn::Linear| {
-            let [inputs, outputs] = layer.weight.val().dims();
-            Dense {
-                inputs: inputs as u32,
-                outputs: outputs as u32,
-                weights: layer
-                    .weight
-                    .val()
-                    .into_data()
-                    .try_into_vec::<f32>()
-                    .expect("f32 weights"),
-                bias: layer
-                    .bias
-                    .as_ref()
-                    .map(|b| b.val().into_data().try_into_vec::<f32>().expect("f32 bias"))
-                    .unwrap_or_else(|| vec![0.0; outputs]),
-            }
+    /// The online twin critics' weights, for evaluation that lets them choose among candidate
+    /// actions (`lalb_proto::Critics`).
+    pub fn export_critics(&self) -> CriticWeights {
+        let net = |c: &Critic| CriticNet {
+            hidden: c.hidden.iter().map(dense).collect(),
+            out: dense(&c.out),
         };
+        let critics = self.critics.valid();
+        CriticWeights {
+            input: self.config.network_input,
+            q1: net(&critics.q1),
+            q2: net(&critics.q2),
+        }
+    }
+
+    /// min(Q1, Q2) of the online critics for `n` observations and actions, computed by burn:
+    /// the reference exported critics must agree with.
+    pub fn critic_values(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
+        let c = &self.config;
+        let n = obs.len() / c.obs_dim;
+        let plain = self.device.clone().without_autodiff();
+        let input = self.tensor(
+            &c.network_input.encode_rows(obs, c.obs_dim),
+            n,
+            c.input_dim(),
+            &plain,
+        );
+        let actions = self.tensor(actions, n, c.action_dim, &plain);
+        let (q1, q2) = self
+            .critics
+            .valid()
+            .forward(Tensor::cat(vec![input, actions], 1));
+        q1.min_pair(q2)
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor")
+    }
+
+    fn export(&self, actor: &Actor, run_id: &str, policy_version: u64) -> PolicyWeights {
         PolicyWeights {
             run_id: run_id.into(),
             policy_version,
@@ -504,6 +524,26 @@ impl Learner {
             log_std_min: self.config.sac.log_std_min,
             log_std_max: self.config.sac.log_std_max,
         }
+    }
+}
+
+/// A burn layer's weights as the plain layer an exported network carries.
+fn dense(layer: &burn::nn::Linear) -> Dense {
+    let [inputs, outputs] = layer.weight.val().dims();
+    Dense {
+        inputs: inputs as u32,
+        outputs: outputs as u32,
+        weights: layer
+            .weight
+            .val()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 weights"),
+        bias: layer
+            .bias
+            .as_ref()
+            .map(|b| b.val().into_data().try_into_vec::<f32>().expect("f32 bias"))
+            .unwrap_or_else(|| vec![0.0; outputs]),
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod batch;
 pub mod codec;
+pub mod critic;
 pub mod envelope;
 pub mod episode;
 pub mod eval;
@@ -19,6 +20,7 @@ pub mod shutdown;
 
 pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
+pub use critic::{CriticNet, CriticWeights, Critics};
 pub use episode::{Episode, EpisodeError, Outcome};
 pub use eval::{EvalError, EvalReply, EvalRequest, EvalTarget, EvalTargetResult};
 pub use features::{FEATURE_DIM, NetworkInput};

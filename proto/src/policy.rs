@@ -63,27 +63,27 @@ pub struct PolicyWeights {
 /// Why policy weights are refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PolicyError {
-    #[error("policy layer {layer} is {inputs} → {outputs}, expected {expected_inputs} inputs")]
+    #[error("network layer {layer} is {inputs} → {outputs}, expected {expected_inputs} inputs")]
     Chain {
         layer: String,
         inputs: u32,
         outputs: u32,
         expected_inputs: u32,
     },
-    #[error("policy layer {layer} has {outputs} outputs, expected {expected}")]
+    #[error("network layer {layer} has {outputs} outputs, expected {expected}")]
     Outputs {
         layer: String,
         outputs: u32,
         expected: usize,
     },
-    #[error("policy layer {layer} has {found} {what}, expected {expected}")]
+    #[error("network layer {layer} has {found} {what}, expected {expected}")]
     Length {
         layer: String,
         what: &'static str,
         expected: usize,
         found: usize,
     },
-    #[error("policy layer {layer} has a non-finite {what} {value} at index {index}")]
+    #[error("network layer {layer} has a non-finite {what} {value} at index {index}")]
     NonFinite {
         layer: String,
         what: &'static str,
@@ -92,7 +92,7 @@ pub enum PolicyError {
     },
     #[error("policy has {found} hidden layers, at most {MAX_HIDDEN_LAYERS} allowed")]
     Depth { found: usize },
-    #[error("policy layer {layer} is {width} wide, at most {MAX_WIDTH} allowed")]
+    #[error("network layer {layer} is {width} wide, at most {MAX_WIDTH} allowed")]
     Width { layer: String, width: u32 },
     #[error("policy {algorithm:?} {reason}")]
     Heads {
@@ -109,7 +109,7 @@ pub enum PolicyError {
 }
 
 impl Dense {
-    fn check(&self, layer: String, expected_inputs: u32) -> Result<(), PolicyError> {
+    pub(crate) fn check(&self, layer: String, expected_inputs: u32) -> Result<(), PolicyError> {
         if self.inputs != expected_inputs {
             return Err(PolicyError::Chain {
                 layer,
@@ -150,7 +150,7 @@ impl Dense {
 
     /// y = x · W + b, accumulated row by row of W (an axpy per input, which vectorises).
     #[inline]
-    fn forward(&self, x: &[f32], y: &mut [f32]) {
+    pub(crate) fn forward(&self, x: &[f32], y: &mut [f32]) {
         let o = self.outputs as usize;
         y[..o].copy_from_slice(&self.bias);
         for (xi, row) in x.iter().zip(self.weights.chunks_exact(o)) {
