@@ -274,16 +274,7 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
     .unwrap();
     let run = |name: &str| {
         let out = dir.join(name);
-        lalb_ok(&[
-            "train",
-            "--sync",
-            "--config",
-            config.to_str().unwrap(),
-            "--episodes",
-            "3",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        train_sync(&config, 3, &out);
         let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         // Every column but the wall-clock seconds is determined by the seed.
         let wall = csv
@@ -379,15 +370,15 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// A run of two episodes in one process (`lalb train --sync`) with `config`, written to `run`.
-fn train_two_episodes(config: &std::path::Path, run: &std::path::Path) {
+/// A run of `episodes` in one process (`lalb train --sync`) with `config`, written to `run`.
+fn train_sync(config: &std::path::Path, episodes: u32, run: &std::path::Path) {
     lalb_ok(&[
         "train",
         "--sync",
         "--config",
         config.to_str().unwrap(),
         "--episodes",
-        "2",
+        &episodes.to_string(),
         "--out",
         run.to_str().unwrap(),
     ]);
@@ -404,7 +395,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     )
     .unwrap();
     let run = dir.join("run");
-    train_two_episodes(&config, &run);
+    train_sync(&config, 2, &run);
     let targets = dir.join("t.csv");
     lalb_ok(&[
         "targets",
@@ -462,7 +453,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let text = std::fs::read_to_string(&config).unwrap();
     std::fs::write(&averaging, format!("{text}policy_average = 0.01\n")).unwrap();
     let averaged_run = dir.join("averaged-run");
-    train_two_episodes(&averaging, &averaged_run);
+    train_sync(&averaging, 2, &averaged_run);
     let (averaged, set) = (averaged_run.to_str().unwrap(), targets.to_str().unwrap());
     let quick = ["--targets", set, "--max-steps", "5"];
     let v = lalb_json(&[&["eval", "--checkpoint", averaged, "--json"][..], &quick].concat());
@@ -564,7 +555,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let discounted = dir.join("discounted.toml");
     std::fs::write(&discounted, format!("{text}gamma = 0.9\n")).unwrap();
     let discounted_run = dir.join("discounted-run");
-    train_two_episodes(&discounted, &discounted_run);
+    train_sync(&discounted, 2, &discounted_run);
     let mixed = [
         "eval",
         "--checkpoint",
