@@ -212,17 +212,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
     };
-    if args.candidates == 0 {
-        bail!("--candidates 0: each checkpoint proposes at least its greedy action");
-    }
     let report = match (args.checkpoint.first(), args.controller) {
-        (Some(_), _) if args.checkpoint.len() > 1 || args.candidates > 1 => {
+        (Some(_), _) if args.checkpoint.len() > 1 || args.candidates != 1 => {
             evaluate_ensemble(&args, &layout, &targets)?
         }
         (Some(checkpoint), _) => {
             let (learner, sim_config, ckpt) = load(checkpoint)?;
             let version = learner.opt_steps();
-            let policy = policy_of(&args, &learner, &ckpt)?;
+            let policy = policy_of(args.online_actor, &learner, &ckpt)?;
             let (mut report, results, _) = offline(
                 &args,
                 Driver::Policy(Box::new(policy), version),
@@ -273,15 +270,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
 
 /// The policy `lalb eval` runs from a checkpoint: the published one (the average of the
 /// actor's weights where one is kept) or, with `--online-actor`, the actor as trained.
-fn policy_of(args: &EvalArgs, learner: &Learner, ckpt: &Path) -> Result<Policy> {
+fn policy_of(online_actor: bool, learner: &Learner, ckpt: &Path) -> Result<Policy> {
     let version = learner.opt_steps();
-    if args.online_actor && !learner.policy_is_averaged() {
+    if online_actor && !learner.policy_is_averaged() {
         bail!(
             "--online-actor: checkpoint {} keeps no average of the actor's weights (learner.policy_average = 0), so its policy is the actor as trained already",
             ckpt.display()
         );
     }
-    let weights = if args.online_actor {
+    let weights = if online_actor {
         learner.export_online_policy("eval", version)
     } else {
         learner.export_policy("eval", version)
@@ -289,36 +286,50 @@ fn policy_of(args: &EvalArgs, learner: &Learner, ckpt: &Path) -> Result<Policy> 
     Ok(Policy::new(weights)?)
 }
 
-/// Several checkpoints (or one with drawn candidates) whose critics choose each action. The
-/// members must agree on the simulator, the discount and the reward scale, or their critics'
-/// values would not be comparable.
-fn evaluate_ensemble(
-    args: &EvalArgs,
-    layout: &EnvLayout,
-    targets: &[Goal],
-) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+/// Checkpoints loaded as one [`Ensemble`], and what they are.
+pub(crate) struct LoadedEnsemble {
+    pub ensemble: Ensemble,
+    /// The members' common simulator settings.
+    pub sim: SimConfig,
+    pub files: Vec<PathBuf>,
+    pub opt_steps: Vec<u64>,
+    /// Whether every member runs the average of its actor's weights.
+    pub averaged: bool,
+}
+
+/// Loads several checkpoints (or one, to draw candidates) as an ensemble whose critics choose
+/// each action. The members must agree on the simulator, the discount and the reward scale,
+/// or their critics' values would not be comparable.
+pub(crate) fn load_ensemble(
+    checkpoints: &[PathBuf],
+    online_actor: bool,
+    candidates: usize,
+) -> Result<LoadedEnsemble> {
+    if candidates == 0 {
+        bail!("--candidates 0: each checkpoint proposes at least its greedy action");
+    }
     let mut members = Vec::new();
-    let mut files = Vec::new();
+    let mut files: Vec<PathBuf> = Vec::new();
     let mut opt_steps = Vec::new();
-    let mut averaged = Vec::new();
-    let mut first: Option<(SimConfig, f32, f32, PathBuf)> = None;
-    for checkpoint in &args.checkpoint {
+    let mut averaged = true;
+    let mut first: Option<(SimConfig, f32, f32)> = None;
+    for checkpoint in checkpoints {
         let (learner, sim, ckpt) = load(checkpoint)?;
         let c = learner.config();
         match &first {
-            None => first = Some((sim.clone(), c.gamma, c.reward_scale, ckpt.clone())),
-            Some((sim0, gamma0, scale0, ckpt0)) => {
+            None => first = Some((sim, c.gamma, c.reward_scale)),
+            Some((sim0, gamma0, scale0)) => {
                 if *sim0 != sim {
                     bail!(
                         "checkpoints {} and {} were trained with different simulator settings ([sim] of their config.toml), so their critics rate different tasks",
-                        ckpt0.display(),
+                        files[0].display(),
                         ckpt.display()
                     );
                 }
                 if (*gamma0, *scale0) != (c.gamma, c.reward_scale) {
                     bail!(
                         "checkpoint {} has gamma {} and reward scale {}, checkpoint {} has {} and {}: their critics' values are not comparable",
-                        ckpt0.display(),
+                        files[0].display(),
                         gamma0,
                         scale0,
                         ckpt.display(),
@@ -329,29 +340,46 @@ fn evaluate_ensemble(
             }
         }
         members.push(Member {
-            policy: policy_of(args, &learner, &ckpt)?,
+            policy: policy_of(online_actor, &learner, &ckpt)?,
             critics: Critics::new(learner.export_critics())?,
             td3_noise_std: c.td3.exploration_noise,
         });
         opt_steps.push(learner.opt_steps());
-        averaged.push(learner.policy_is_averaged());
+        averaged &= learner.policy_is_averaged() && !online_actor;
         files.push(ckpt);
     }
-    let (sim_config, ..) = first.expect("at least one checkpoint");
-    let ensemble = Ensemble::new(members, args.candidates);
+    let Some((sim, ..)) = first else {
+        bail!("no checkpoint given");
+    };
+    Ok(LoadedEnsemble {
+        ensemble: Ensemble::new(members, candidates),
+        sim,
+        files,
+        opt_steps,
+        averaged,
+    })
+}
+
+/// `lalb eval` with an ensemble: the Table 4 row, and how the critics chose.
+fn evaluate_ensemble(
+    args: &EvalArgs,
+    layout: &EnvLayout,
+    targets: &[Goal],
+) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
+    let loaded = load_ensemble(&args.checkpoint, args.online_actor, args.candidates)?;
     let (mut report, results, chosen) = offline(
         args,
-        Driver::Ensemble(Box::new(ensemble), opt_steps[0]),
-        sim_config,
+        Driver::Ensemble(Box::new(loaded.ensemble), loaded.opt_steps[0]),
+        loaded.sim,
         layout,
         targets,
     )?;
-    report.checkpoint = files.first().cloned();
-    report.opt_steps = opt_steps.first().copied();
-    report.averaged_policy = Some(averaged.iter().all(|&a| a) && !args.online_actor);
+    report.checkpoint = loaded.files.first().cloned();
+    report.opt_steps = loaded.opt_steps.first().copied();
+    report.averaged_policy = Some(loaded.averaged);
     report.ensemble = Some(EnsembleReport {
-        checkpoints: files,
-        opt_steps,
+        checkpoints: loaded.files,
+        opt_steps: loaded.opt_steps,
         candidates: args.candidates,
         chosen_share: {
             let total = chosen.iter().sum::<u64>().max(1) as f64;

@@ -31,9 +31,13 @@ enum PlotCommand {
     },
     /// One greedy evaluation episode's path over the arena (the paper's Figures 3, 4, 6, 7).
     Episode {
-        /// A run directory or a checkpoint file.
-        #[arg(long)]
-        checkpoint: PathBuf,
+        /// A run directory or a checkpoint file; given more than once, the checkpoints act as
+        /// the ensemble of `lalb eval`, their critics choosing each action.
+        #[arg(long, required = true)]
+        checkpoint: Vec<PathBuf>,
+        /// Candidate actions per checkpoint at each env step, as for `lalb eval`.
+        #[arg(long, default_value_t = 1)]
+        candidates: usize,
         /// Environment: a built-in layout or a layout file.
         #[arg(long, default_value = "train")]
         env: String,
@@ -140,17 +144,19 @@ pub fn run(args: PlotArgs) -> Result<()> {
         PlotCommand::Curve { runs, out, window } => curve(&runs, &out, window),
         PlotCommand::Episode {
             checkpoint,
+            candidates,
             env,
             target,
             seed,
             max_steps,
             out,
-        } => episode(&checkpoint, &env, target, seed, max_steps, &out),
+        } => episode(&checkpoint, candidates, &env, target, seed, max_steps, &out),
     }
 }
 
 fn episode(
-    checkpoint: &Path,
+    checkpoints: &[PathBuf],
+    candidates: usize,
     env: &str,
     target: Option<[f32; 2]>,
     seed: u64,
@@ -166,12 +172,23 @@ fn episode(
     if max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
     }
-    let (learner, mut sim_config, _) = crate::eval::load(checkpoint)?;
-    sim_config.max_env_steps = max_steps;
-    let mut policy = lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
-    let mut sim = Sim::new(sim_config, layout.clone())?;
     let mut path = Vec::new();
-    let r = lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?;
+    let r = if let ([checkpoint], 1) = (checkpoints, candidates) {
+        let (learner, mut sim_config, _) = crate::eval::load(checkpoint)?;
+        sim_config.max_env_steps = max_steps;
+        let mut policy =
+            lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
+        let mut sim = Sim::new(sim_config, layout.clone())?;
+        lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?
+    } else {
+        let mut loaded = crate::eval::load_ensemble(checkpoints, false, candidates)?;
+        loaded.sim.max_env_steps = max_steps;
+        let mut sim = Sim::new(loaded.sim, layout.clone())?;
+        let ensemble = &mut loaded.ensemble;
+        ensemble.reset(seed);
+        let mut act = |_: &Sim, obs: &lalb_proto::Obs| ensemble.act(obs);
+        lalb_actor::evaluate::run_episode(&mut sim, &mut act, goal, seed, Some(&mut path))?
+    };
     crate::render::top_view(&layout, &[(&path, goal, r.outcome)], out)?;
     let t = r.term_sums;
     println!(

@@ -671,6 +671,32 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
             .unwrap()
             .contains("<polyline")
     );
+    // An ensemble's episode: a checkpoint given twice draws the checkpoint's own path; a pair
+    // draws one too, and --candidates 0 is refused.
+    let ensemble_picture = dir.join("ensemble.svg");
+    let ensemble = |checkpoints: &[&str], extra: &[&str]| {
+        let mut a = vec!["plot", "episode", "--target=0.5,-0.5", "--max-steps", "10"];
+        for c in checkpoints {
+            a.extend(["--checkpoint", c]);
+        }
+        a.extend(["-o", ensemble_picture.to_str().unwrap()]);
+        a.extend(extra);
+        lalb(&a)
+    };
+    let r = run.to_str().unwrap();
+    assert!(ensemble(&[r, r], &[]).status.success());
+    assert_eq!(
+        std::fs::read_to_string(&picture).unwrap(),
+        std::fs::read_to_string(&ensemble_picture).unwrap()
+    );
+    assert!(
+        ensemble(&[r, averaged], &["--candidates", "2"])
+            .status
+            .success()
+    );
+    let o = ensemble(&[r], &["--candidates", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--candidates 0"), "{}", stderr(&o));
     let o = lalb(&[
         "plot",
         "episode",
