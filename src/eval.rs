@@ -1,9 +1,10 @@
 //! `lalb eval`: run every target of a set with a greedy policy (an episode ends when the target
 //! is reached) and report the paper's Table 4 row: targets, success rate, average steps over the
-//! successes, maximum steps. Offline, the policy is a checkpoint's (or, as a reference, a
-//! hand-written controller drives) and the targets run in parallel over the machine's cores; with `--cluster`, the set goes over Zenoh to the actors of
-//! a running cluster, which run it with their current policy between training episodes
-//! (`crate::eval_cluster`).
+//! successes, maximum steps. Offline, the policy is a checkpoint's, or several checkpoints' as
+//! an ensemble whose critics choose each action (or, as a reference, a hand-written controller
+//! drives), and the targets run in parallel over the machine's cores; with `--cluster`, the set
+//! goes over Zenoh to the actors of a running cluster, which run it with their current policy
+//! between training episodes (`crate::eval_cluster`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
