@@ -98,7 +98,7 @@ pub struct Member {
 
 /// Policies whose critics choose the action: at each env step every member proposes its greedy
 /// action and `candidates − 1` actions drawn as it explores, and the candidate with the highest
-/// mean over the members of min(Q1, Q2) is run. One member with one candidate is its greedy
+/// sum over the members of min(Q1, Q2) is run. One member with one candidate is its greedy
 /// policy. The draws are seeded by [`Ensemble::reset`], so an evaluation is reproducible.
 #[derive(Clone, Debug)]
 pub struct Ensemble {

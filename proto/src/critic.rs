@@ -4,7 +4,7 @@
 
 use crate::features::NetworkInput;
 use crate::layout::{ACTION_DIM, OBS_DIM, Obs};
-use crate::policy::{Dense, PolicyError};
+use crate::policy::{Dense, PolicyError, relu_layers};
 
 /// One critic: ReLU hidden layers, then one output, reading the network input and the action.
 #[derive(Clone, Debug, PartialEq)]
@@ -85,16 +85,8 @@ impl Critics {
 }
 
 fn forward(net: &CriticNet, input: &[f32], a: &mut Vec<f32>, b: &mut Vec<f32>) -> f32 {
-    let mut width = input.len();
-    a[..width].copy_from_slice(input);
-    for layer in &net.hidden {
-        layer.forward(&a[..width], b);
-        width = layer.outputs as usize;
-        for v in &mut b[..width] {
-            *v = v.max(0.0);
-        }
-        std::mem::swap(a, b);
-    }
+    a[..input.len()].copy_from_slice(input);
+    let width = relu_layers(&net.hidden, a, b, input.len());
     let mut out = [0.0];
     net.out.forward(&a[..width], &mut out);
     out[0]

@@ -222,6 +222,25 @@ impl PolicyWeights {
     }
 }
 
+/// Runs the first `width` values of `a` through ReLU `layers`, leaving the result in `a` (`b` is
+/// scratch); returns its width. Both buffers must hold the widest layer.
+pub(crate) fn relu_layers(
+    layers: &[Dense],
+    a: &mut Vec<f32>,
+    b: &mut Vec<f32>,
+    mut width: usize,
+) -> usize {
+    for layer in layers {
+        layer.forward(&a[..width], b);
+        width = layer.outputs as usize;
+        for v in &mut b[..width] {
+            *v = v.max(0.0);
+        }
+        std::mem::swap(a, b);
+    }
+    width
+}
+
 /// The actor network's output for one observation, before squashing.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PolicyOutput {
@@ -271,15 +290,7 @@ impl Policy {
     pub fn forward(&mut self, obs: &Obs) -> PolicyOutput {
         let w = &self.weights;
         w.input.encode_into(obs, &mut self.a);
-        let mut width = w.input.dim(OBS_DIM);
-        for layer in &w.hidden {
-            layer.forward(&self.a[..width], &mut self.b);
-            width = layer.outputs as usize;
-            for v in &mut self.b[..width] {
-                *v = v.max(0.0);
-            }
-            std::mem::swap(&mut self.a, &mut self.b);
-        }
+        let width = relu_layers(&w.hidden, &mut self.a, &mut self.b, w.input.dim(OBS_DIM));
         let x = &self.a[..width];
         let mut out = PolicyOutput {
             mean: [0.0; ACTION_DIM],
