@@ -285,6 +285,14 @@ impl RunConfig {
         }
     }
 
+    /// One seed for every random choice of a run: the actors' (`train.seed`), the learner's
+    /// (`learner.seed`) and the replay server's (`replay.seed`).
+    pub fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+        self.learner.seed = seed;
+        self.replay.seed = seed;
+    }
+
     /// Reads and checks a run config; `None` gives the defaults.
     pub fn load(path: Option<&Path>) -> Result<Self> {
         let Some(path) = path else {

@@ -346,9 +346,7 @@ fn run_one(
                 eprintln!("{}, seed {seed}: training in {}", v.label, dir.display());
                 let mut cfg = base.clone();
                 (v.apply)(&mut cfg);
-                cfg.train.seed = seed;
-                cfg.learner.seed = seed;
-                cfg.replay.seed = seed;
+                cfg.set_seed(seed);
                 cfg.train.env_steps = common.env_steps;
                 // The env-step budget alone ends the run.
                 cfg.train.episodes = u64::MAX;

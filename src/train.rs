@@ -37,6 +37,10 @@ pub struct TrainArgs {
     /// Env steps to run in all (overrides [train] env_steps; with --resume, the new total).
     #[arg(long)]
     env_steps: Option<u64>,
+    /// One seed for the actors, the learner and the replay server (overrides [train] seed,
+    /// [learner] seed and [replay] seed; a resumed run keeps its own).
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
     /// Run directory: resolved config, metrics CSV, checkpoint, replay snapshot, report.
     #[arg(long, conflicts_with = "resume")]
     out: Option<PathBuf>,
@@ -82,6 +86,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     if let Some(n) = args.env_steps {
         cfg.train.env_steps = n;
+    }
+    if let Some(seed) = args.seed {
+        cfg.set_seed(seed);
     }
     if let Some(n) = args.actors {
         cfg.service.actors = n;

@@ -269,12 +269,21 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
     std::fs::write(
         &config,
         "[train]\nseed = 3\n[sim]\nmax_env_steps = 40\n[replay]\ncapacity = 20000\n\
-         warmup_episodes = 1\n[learner]\nhidden = [16, 16]\nbatch_size = 16\n",
+         warmup_episodes = 1\nseed = 3\n[learner]\nhidden = [16, 16]\nbatch_size = 16\nseed = 3\n",
     )
     .unwrap();
-    let run = |name: &str| {
+    // The same settings with no seeds: the defaults, or --seed.
+    let unseeded = dir.join("unseeded.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let text: String = text
+        .lines()
+        .filter(|l| !l.starts_with("seed"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&unseeded, text).unwrap();
+    let run = |name: &str, config: &std::path::Path, extra: &[&str]| {
         let out = dir.join(name);
-        train_sync(&config, 3, &out);
+        train_sync(config, 3, &out, extra);
         let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         // Every column but the wall-clock seconds is determined by the seed.
         let wall = csv
@@ -294,8 +303,27 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
             .collect();
         (csv, rows)
     };
-    let ((a, rows_a), (_, rows_b)) = (run("a"), run("b"));
+    let ((a, rows_a), (_, rows_b)) = (run("a", &config, &[]), run("b", &config, &[]));
     assert_eq!(rows_a, rows_b, "two runs of one seed differ");
+    // --seed sets the actors', the learner's and the replay server's seeds at once.
+    let (_, rows_c) = run("c", &unseeded, &["--seed", "3"]);
+    assert_eq!(
+        rows_a, rows_c,
+        "--seed 3 differs from the three seeds set to 3"
+    );
+    let (_, rows_d) = run("d", &unseeded, &[]);
+    assert_ne!(rows_a, rows_d, "the seed changed nothing");
+    let resolved = std::fs::read_to_string(dir.join("c").join("config.toml")).unwrap();
+    assert_eq!(resolved.matches("seed = 3").count(), 3, "{resolved}");
+    let o = lalb(&[
+        "train",
+        "--resume",
+        dir.join("c").to_str().unwrap(),
+        "--seed",
+        "4",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--seed"), "{}", stderr(&o));
     let rows: Vec<&str> = a.lines().collect();
     assert_eq!(rows.len(), 4, "{a}");
     assert!(rows[0].starts_with("episode,actor,env_steps,return"), "{a}");
@@ -370,18 +398,22 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// A run of `episodes` in one process (`lalb train --sync`) with `config`, written to `run`.
-fn train_sync(config: &std::path::Path, episodes: u32, run: &std::path::Path) {
-    lalb_ok(&[
+/// A run of `episodes` in one process (`lalb train --sync`) with `config` and the `extra`
+/// arguments, written to `run`.
+fn train_sync(config: &std::path::Path, episodes: u32, run: &std::path::Path, extra: &[&str]) {
+    let episodes = episodes.to_string();
+    let mut args = vec![
         "train",
         "--sync",
         "--config",
         config.to_str().unwrap(),
         "--episodes",
-        &episodes.to_string(),
+        &episodes,
         "--out",
         run.to_str().unwrap(),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    lalb_ok(&args);
 }
 
 #[test]
@@ -395,7 +427,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     )
     .unwrap();
     let run = dir.join("run");
-    train_sync(&config, 2, &run);
+    train_sync(&config, 2, &run, &[]);
     let targets = dir.join("t.csv");
     lalb_ok(&[
         "targets",
@@ -453,7 +485,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let text = std::fs::read_to_string(&config).unwrap();
     std::fs::write(&averaging, format!("{text}policy_average = 0.01\n")).unwrap();
     let averaged_run = dir.join("averaged-run");
-    train_sync(&averaging, 2, &averaged_run);
+    train_sync(&averaging, 2, &averaged_run, &[]);
     let (averaged, set) = (averaged_run.to_str().unwrap(), targets.to_str().unwrap());
     let quick = ["--targets", set, "--max-steps", "5"];
     let v = lalb_json(&[&["eval", "--checkpoint", averaged, "--json"][..], &quick].concat());
@@ -555,7 +587,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let discounted = dir.join("discounted.toml");
     std::fs::write(&discounted, format!("{text}gamma = 0.9\n")).unwrap();
     let discounted_run = dir.join("discounted-run");
-    train_sync(&discounted, 2, &discounted_run);
+    train_sync(&discounted, 2, &discounted_run, &[]);
     let mixed = [
         "eval",
         "--checkpoint",
