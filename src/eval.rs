@@ -82,6 +82,8 @@ pub struct TargetResult {
     pub episode_return: f64,
     /// Distance in the x–y plane from the body centre to the target at the end, m.
     pub final_distance_m: f32,
+    /// The body centre's (x, y) at the end, m.
+    pub final_position: [f32; 2],
     /// The policy version that ran it (offline: the checkpoint's optimiser steps).
     pub policy_version: u64,
     /// The actor that ran it (`None` offline).
@@ -459,6 +461,7 @@ fn offline(
                             steps: e.steps,
                             episode_return: e.episode_return,
                             final_distance_m: e.final_distance_m,
+                            final_position: e.final_position,
                             policy_version: version,
                             actor: None,
                         });
@@ -555,12 +558,13 @@ fn write_report(
 ) -> Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let mut csv =
-            String::from("target,x,y,outcome,steps,return,final_distance_m,policy_version,actor\n");
+        let mut csv = String::from(
+            "target,x,y,outcome,steps,return,final_distance_m,final_x,final_y,policy_version,actor\n",
+        );
         for (i, (goal, r)) in targets.iter().zip(results).enumerate() {
             let row = match r {
                 Some(r) => format!(
-                    "{},{},{},{},{},{},{},{},{}",
+                    "{},{},{},{},{},{},{},{},{},{},{}",
                     i + 1,
                     goal[0],
                     goal[1],
@@ -568,10 +572,12 @@ fn write_report(
                     r.steps,
                     r.episode_return,
                     r.final_distance_m,
+                    r.final_position[0],
+                    r.final_position[1],
                     r.policy_version,
                     r.actor.map_or(String::new(), |a| a.to_string())
                 ),
-                None => format!("{},{},{},not_run,,,,,", i + 1, goal[0], goal[1]),
+                None => format!("{},{},{},not_run,,,,,,,", i + 1, goal[0], goal[1]),
             };
             csv.push_str(&row);
             csv.push('\n');

@@ -257,6 +257,7 @@ impl Round<'_> {
                                 steps: t.steps,
                                 episode_return: t.episode_return,
                                 final_distance_m: t.final_distance_m,
+                                final_position: t.final_position,
                                 policy_version: t.policy_version,
                                 actor: Some(actor),
                             });

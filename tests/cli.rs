@@ -476,6 +476,10 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         // The success radius is 0.15 m: a reached target ends nearer, any other farther.
         let distance: f32 = cols[6].parse().unwrap();
         assert_eq!(cols[3] == "reached", distance <= 0.15, "{l}");
+        // The final position is where that distance was measured from.
+        let at = |c: usize| cols[c].parse::<f32>().unwrap();
+        let from_goal = (at(7) - at(1)).hypot(at(8) - at(2));
+        assert!((from_goal - distance).abs() < 1e-4, "{l}");
     }
     assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
 

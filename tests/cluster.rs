@@ -294,7 +294,11 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         let cols: Vec<&str> = row.split(',').collect();
         let steps: u32 = cols[4].parse().unwrap();
         assert!((1..=10).contains(&steps), "{row}");
-        assert!(cols[8] == "0" || cols[8] == "1", "{row}");
+        assert!(cols[10] == "0" || cols[10] == "1", "{row}");
+        // The actors' final position is where the final distance was measured from.
+        let at = |c: usize| cols[c].parse::<f32>().unwrap();
+        let from_goal = (at(7) - at(1)).hypot(at(8) - at(2));
+        assert!((from_goal - at(6)).abs() < 1e-4, "{row}");
     }
     let reached = rows.iter().filter(|r| r.contains(",reached,")).count();
     assert_eq!(report["reached"], reached, "{report}");

@@ -19,6 +19,8 @@ pub struct GreedyEpisode {
     pub episode_return: f64,
     /// Distance in the x–y plane from the body centre to the goal when the episode ended, m.
     pub final_distance_m: f32,
+    /// Where the body centre ended, (x, y) in m: beside a stone, off the arena, near the goal.
+    pub final_position: [f32; 2],
     /// Sums of R1 … R6 over the episode: which terms made the return.
     pub term_sums: [f64; 6],
 }
@@ -83,6 +85,7 @@ pub fn run_episode(
         steps,
         episode_return,
         final_distance_m: (p[0] - goal[0]).hypot(p[1] - goal[1]),
+        final_position: [p[0], p[1]],
         term_sums,
     })
 }

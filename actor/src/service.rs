@@ -447,6 +447,7 @@ fn serve_evaluations(
                 steps: e.steps,
                 episode_return: e.episode_return,
                 final_distance_m: e.final_distance_m,
+                final_position: e.final_position,
                 actor_id: config.actor_id,
                 policy_version: version,
             });

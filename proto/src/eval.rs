@@ -61,6 +61,8 @@ pub struct EvalTargetResult {
     pub episode_return: f64,
     /// Distance in the x–y plane from the body centre to the goal at the end, m.
     pub final_distance_m: f32,
+    /// The body centre's (x, y) at the end, m.
+    pub final_position: [f32; 2],
     pub actor_id: u32,
     pub policy_version: u64,
 }
@@ -82,6 +84,8 @@ pub enum EvalError {
     NonFinite { index: u32, x: f32, y: f32 },
     #[error("evaluation result for target {index}: final distance {distance} m")]
     Distance { index: u32, distance: f32 },
+    #[error("evaluation result for target {index}: final position ({x}, {y}) is not finite")]
+    Position { index: u32, x: f32, y: f32 },
     #[error("evaluation result for target {index}: {steps} env steps")]
     Steps { index: u32, steps: u32 },
 }
@@ -130,6 +134,13 @@ impl EvalReply {
                     return Err(EvalError::Distance {
                         index: r.index,
                         distance: r.final_distance_m,
+                    });
+                }
+                if !r.final_position.iter().all(|v| v.is_finite()) {
+                    return Err(EvalError::Position {
+                        index: r.index,
+                        x: r.final_position[0],
+                        y: r.final_position[1],
                     });
                 }
                 if r.steps == 0 {
@@ -186,6 +197,7 @@ mod tests {
                 steps: 41,
                 episode_return: 612.5,
                 final_distance_m: 0.12,
+                final_position: [-1.41, 0.17],
                 actor_id: 3,
                 policy_version: 1200,
             }),
@@ -231,5 +243,36 @@ mod tests {
             decode::<EvalRequest>(&encode(&reply)),
             Err(DecodeError::Kind { .. })
         ));
+    }
+    #[test]
+    fn bad_replies_are_refused_by_what_is_wrong() {
+        let good = EvalTargetResult {
+            index: 4,
+            goal: [1.0, 2.0],
+            outcome: Outcome::Truncated,
+            steps: 500,
+            episode_return: -6_000.0,
+            final_distance_m: 1.5,
+            final_position: [1.0, 0.5],
+            actor_id: 1,
+            policy_version: 9,
+        };
+        assert!(decode::<EvalReply>(&encode(&EvalReply::Target(good))).is_ok());
+        let mut distance = good;
+        distance.final_distance_m = f32::NAN;
+        let mut position = good;
+        position.final_position[1] = f32::INFINITY;
+        let mut steps = good;
+        steps.steps = 0;
+        for (bad, says) in [
+            (distance, "final distance NaN"),
+            (position, "final position (1, inf)"),
+            (steps, "0 env steps"),
+        ] {
+            let err = decode::<EvalReply>(&encode(&EvalReply::Target(bad))).unwrap_err();
+            assert!(matches!(err, DecodeError::Eval(_)), "{err}");
+            assert!(err.to_string().contains("target 4"), "{err}");
+            assert!(err.to_string().contains(says), "{err}");
+        }
     }
 }
