@@ -45,6 +45,13 @@ pub struct TrainConfig {
     /// default, so their run directories (whose config.toml has no such key) resume as they
     /// started.
     pub demonstrator: Demonstrator,
+    /// Share of the demonstrations aimed at a target drawn uniformly over the arena; the
+    /// others aim at the layout's training target, the paper's single goal. 1 (the default):
+    /// all drawn, as in runs C–T and `configs/demonstrations.toml`. Below 1, with
+    /// `random_goal_episodes = 0`, the buffer's original goals are mostly the training target,
+    /// as in the paper's runs, where look-back's goals from other episodes are the only variety
+    /// besides look-ahead's (learnability.md, ninth round).
+    pub drawn_goal_demonstrations: f64,
     /// Share of the training episodes that are not demonstrations (the random warm-up's
     /// included) aimed at a target drawn uniformly over the arena
     /// (`TargetSampler`, the test sets' distribution) instead of the layout's training target.
@@ -97,6 +104,7 @@ impl Default for TrainConfig {
             policy_refresh_opt_steps: 1,
             gait_episodes: 0.0,
             demonstrator: Demonstrator::default(),
+            drawn_goal_demonstrations: 1.0,
             random_goal_episodes: 0.0,
             demonstration_takeover_steps: 0,
             failed_goal_episodes: 0.0,
@@ -273,6 +281,7 @@ impl RunConfig {
             td3_noise_std: self.learner.td3.exploration_noise,
             gait_episodes: self.train.gait_episodes,
             demonstrator: self.train.demonstrator,
+            drawn_goal_demonstrations: self.train.drawn_goal_demonstrations,
             random_goal_episodes: self.train.random_goal_episodes,
             demonstration_takeover_steps: self.train.demonstration_takeover_steps,
             failed_goal_episodes: self.train.failed_goal_episodes,
@@ -314,6 +323,10 @@ impl RunConfig {
         self.service.validate()?;
         for (field, share) in [
             ("gait_episodes", self.train.gait_episodes),
+            (
+                "drawn_goal_demonstrations",
+                self.train.drawn_goal_demonstrations,
+            ),
             ("random_goal_episodes", self.train.random_goal_episodes),
             ("failed_goal_episodes", self.train.failed_goal_episodes),
         ] {
@@ -423,6 +436,10 @@ mod tests {
         );
         assert!(refused("[service]\nsample_queries_in_flight = 0\n").contains("in_flight"));
         assert!(refused("[train]\ngait_episodes = 1.5\n").contains("gait_episodes = 1.5"));
+        assert!(
+            refused("[train]\ndrawn_goal_demonstrations = 2\n")
+                .contains("drawn_goal_demonstrations = 2")
+        );
         assert!(
             refused("[train]\nrandom_goal_episodes = -0.1\n")
                 .contains("random_goal_episodes = -0.1")

@@ -56,6 +56,7 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         td3_noise_std: 0.1,
         gait_episodes: 0.0,
         demonstrator: Demonstrator::Planned,
+        drawn_goal_demonstrations: 1.0,
         random_goal_episodes: 0.0,
         demonstration_takeover_steps: 0,
         failed_goal_episodes: 0.0,
@@ -235,6 +236,32 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
 
+    // Demonstrations toward the training target (train.drawn_goal_demonstrations = 0), with
+    // the late actor's seed, whose demonstration aimed at a drawn target.
+    let aimed_episodes = rogue_session
+        .declare_subscriber(keys::episodes(&run, 6))
+        .await
+        .unwrap();
+    let aimed = actor::run(
+        rogue_session.clone(),
+        ActorServiceConfig {
+            gait_episodes: 1.0,
+            drawn_goal_demonstrations: 0.0,
+            max_episodes: Some(2),
+            ..actor_config(&run, 6, 2, 40)
+        },
+        ActorMetrics::register(&Registry::new()).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(aimed.episodes, 2);
+    for _ in 0..2 {
+        let e = next_episode(&aimed_episodes, "the training-target demonstrator").await;
+        assert!(e.demonstration && e.policy_version == 0, "{e:?}");
+        assert_eq!(e.goal, EnvLayout::load("train").unwrap().target);
+    }
+
     // An actor whose policy episodes all aim at drawn targets (train.random_goal_episodes).
     let drawn_episodes = rogue_session
         .declare_subscriber(keys::episodes(&run, 2))
@@ -387,8 +414,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // Every episode the actor published was stored, none twice, the rogue's none.
     assert_eq!(
         r.episodes,
-        a.episodes + 12,
-        "{r:?} vs {a:?} and twelve late episodes"
+        a.episodes + 14,
+        "{r:?} vs {a:?} and fourteen late episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

@@ -56,6 +56,9 @@ pub struct ActorServiceConfig {
     pub gait_episodes: f64,
     /// Which controller drives the demonstrations.
     pub demonstrator: Demonstrator,
+    /// Share of the demonstrations aimed at a uniformly drawn target; the others aim at the
+    /// layout's training target. 1: all drawn.
+    pub drawn_goal_demonstrations: f64,
     /// Share of the episodes that are not demonstrations (warm-up included) aimed at a
     /// uniformly drawn target instead of the layout's training target; 0 is the paper's method.
     pub random_goal_episodes: f64,
@@ -567,8 +570,13 @@ pub async fn run(
                 // An own copy: the forward pass keeps scratch buffers.
                 let mut policy = newest.current().map(|(v, p)| (v, Policy::clone(&p)));
                 let version = policy.as_ref().map_or(0, |(v, _)| *v);
-                // A demonstration: the demonstrator toward a target anywhere in the arena.
+                // A demonstration: the demonstrator toward a target anywhere in the arena, or
+                // toward the training target for a share of them. (No draw at a share of 1:
+                // older runs keep their random stream.)
                 let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
+                let drawn_demo = demo
+                    && (config.drawn_goal_demonstrations >= 1.0
+                        || rng.random::<f64>() < config.drawn_goal_demonstrations);
                 // A share of the other episodes (warm-up included) toward a target anywhere in
                 // the arena. (No draw at a share of 0: the paper's runs keep their random stream.)
                 let random_goal = !demo
@@ -576,7 +584,7 @@ pub async fn run(
                     && rng.random::<f64>() < config.random_goal_episodes;
                 // Near a remembered failure for a share of the drawn goals. (No draw at a share
                 // of 0: older runs keep their random stream.)
-                let near_failure = (demo || random_goal)
+                let near_failure = (drawn_demo || random_goal)
                     && config.failed_goal_episodes > 0.0
                     && rng.random::<f64>() < config.failed_goal_episodes;
                 let (goal, source) = match near_failure
@@ -588,7 +596,7 @@ pub async fn run(
                         metrics.failed_goal_episodes.inc();
                         (goal, GoalSource::Failure(failed))
                     }
-                    None if demo || random_goal => (
+                    None if drawn_demo || random_goal => (
                         sampler
                             .sample(&mut rng)
                             .context("drawing a training target")?,
