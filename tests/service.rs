@@ -82,6 +82,27 @@ async fn next_episode(
         .unwrap();
     lalb_proto::decode(&sample.payload().to_bytes()).unwrap()
 }
+/// Runs one more actor with `config` on `session` until its `max_episodes`, subscribed first
+/// to the episodes it publishes: its report, and the subscriber that holds them in order.
+async fn side_actor(
+    session: &zenoh::Session,
+    config: ActorServiceConfig,
+    metrics: std::sync::Arc<ActorMetrics>,
+    shutdown: Shutdown,
+) -> (
+    actor::ActorReport,
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) {
+    let episodes = session
+        .declare_subscriber(keys::episodes(&config.run_id, config.actor_id))
+        .await
+        .unwrap();
+    let report = actor::run(session.clone(), config, metrics, shutdown)
+        .await
+        .unwrap();
+    (report, episodes)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let _ = tracing_subscriber::fmt()
@@ -212,13 +233,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
 
     // A late-joining actor gets the current weights at once, not at the next publication. It
     // runs gait demonstrations only: toward a drawn target, marked as no policy's actions.
-    let late_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 1))
-        .await
-        .unwrap();
     let late_registry = Registry::new();
-    let late = actor::run(
-        rogue_session.clone(),
+    let (late, late_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             gait_episodes: 1.0,
             max_episodes: Some(1),
@@ -227,8 +244,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ActorMetrics::register(&late_registry).unwrap(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert!(late.joined_with_policy_version > 0, "{late:?}");
     assert_eq!(late.episodes, 1);
     let demo = next_episode(&late_episodes, "the late actor").await;
@@ -238,12 +254,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
 
     // Demonstrations toward the training target (train.drawn_goal_demonstrations = 0), with
     // the late actor's seed, whose demonstration aimed at a drawn target.
-    let aimed_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 6))
-        .await
-        .unwrap();
-    let aimed = actor::run(
-        rogue_session.clone(),
+    let (aimed, aimed_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             gait_episodes: 1.0,
             drawn_goal_demonstrations: 0.0,
@@ -253,8 +265,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ActorMetrics::register(&Registry::new()).unwrap(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert_eq!(aimed.episodes, 2);
     for _ in 0..2 {
         let e = next_episode(&aimed_episodes, "the training-target demonstrator").await;
@@ -263,12 +274,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     }
 
     // An actor whose policy episodes all aim at drawn targets (train.random_goal_episodes).
-    let drawn_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 2))
-        .await
-        .unwrap();
-    let drawn = actor::run(
-        rogue_session.clone(),
+    let (drawn, drawn_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             random_goal_episodes: 1.0,
             max_episodes: Some(1),
@@ -277,8 +284,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ActorMetrics::register(&Registry::new()).unwrap(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert_eq!(drawn.episodes, 1);
     let e = next_episode(&drawn_episodes, "the drawn-goal actor").await;
     assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
@@ -286,12 +292,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
 
     // An actor whose demonstrations the demonstrator takes over from the policy after 0 to 10
     // env steps (train.demonstration_takeover_steps).
-    let takeover_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 3))
-        .await
-        .unwrap();
-    let takeover = actor::run(
-        rogue_session.clone(),
+    let (takeover, takeover_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             gait_episodes: 1.0,
             demonstration_takeover_steps: 10,
@@ -301,8 +303,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ActorMetrics::register(&Registry::new()).unwrap(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert_eq!(takeover.episodes, 4);
     let mut taken_over = 0;
     for _ in 0..4 {
@@ -322,13 +323,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // An actor that aims every drawn goal near one its policy failed to reach
     // (train.failed_goal_episodes): in 5 env steps it reaches none, so its first goal is
     // uniform and remembered, and the next three lie within the radius of it.
-    let retry_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 4))
-        .await
-        .unwrap();
     let retry_metrics = ActorMetrics::register(&Registry::new()).unwrap();
-    let retry = actor::run(
-        rogue_session.clone(),
+    let (retry, retry_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             random_goal_episodes: 1.0,
             failed_goal_episodes: 1.0,
@@ -339,8 +336,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         retry_metrics.clone(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert_eq!(
         (retry.episodes, retry.failed_goal_episodes),
         (4, 3),
@@ -370,12 +366,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         let a = i as f32 * std::f32::consts::TAU / 5.0;
         stone.centre = [0.55 * a.cos(), 0.55 * a.sin()];
     }
-    let rescue_episodes = rogue_session
-        .declare_subscriber(keys::episodes(&run, 5))
-        .await
-        .unwrap();
-    let rescue = actor::run(
-        rogue_session.clone(),
+    let (rescue, rescue_episodes) = side_actor(
+        &rogue_session,
         ActorServiceConfig {
             layout: ringed,
             random_goal_episodes: 1.0,
@@ -386,8 +378,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ActorMetrics::register(&Registry::new()).unwrap(),
         actor_tx.subscribe().into(),
     )
-    .await
-    .unwrap();
+    .await;
     assert!(rescue.collision_takeovers >= 1, "{rescue:?}");
     let mut rescued = 0;
     for _ in 0..2 {
