@@ -407,7 +407,11 @@ mod tests {
 
     #[test]
     fn the_shipped_run_configs_load() {
-        for name in ["throughput.toml", "demonstrations.toml"] {
+        for name in [
+            "throughput.toml",
+            "demonstrations.toml",
+            "demonstrations-long.toml",
+        ] {
             let path = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("configs")
                 .join(name);
@@ -416,6 +420,27 @@ mod tests {
         let demos = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demonstrations.toml");
         let cfg = RunConfig::load(Some(&demos)).unwrap();
         assert!(cfg.train.gait_episodes > 0.0 && cfg.learner.bc_weight > 0.0);
+        // The long schedule is demonstrations.toml with the decay and the budget doubled.
+        let long = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demonstrations-long.toml");
+        let mut long = RunConfig::load(Some(&long)).unwrap();
+        assert_eq!(
+            (
+                long.learner.lr_decay_start_opt_step,
+                long.learner.lr_decay_opt_steps
+            ),
+            (
+                2 * cfg.learner.lr_decay_start_opt_step,
+                2 * cfg.learner.lr_decay_opt_steps
+            )
+        );
+        assert_eq!(long.train.env_steps, 430_000);
+        long.learner.lr_decay_start_opt_step = cfg.learner.lr_decay_start_opt_step;
+        long.learner.lr_decay_opt_steps = cfg.learner.lr_decay_opt_steps;
+        long.train.env_steps = cfg.train.env_steps;
+        assert_eq!(
+            long, cfg,
+            "demonstrations-long.toml differs in more than the schedule"
+        );
     }
 
     #[test]
