@@ -407,22 +407,17 @@ mod tests {
 
     #[test]
     fn the_shipped_run_configs_load() {
-        for name in [
-            "throughput.toml",
-            "demonstrations.toml",
-            "demonstrations-long.toml",
-        ] {
+        let load = |name: &str| {
             let path = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("configs")
                 .join(name);
-            RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{name}: {e:#}"));
-        }
-        let demos = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demonstrations.toml");
-        let cfg = RunConfig::load(Some(&demos)).unwrap();
+            RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{name}: {e:#}"))
+        };
+        load("throughput.toml");
+        let cfg = load("demonstrations.toml");
         assert!(cfg.train.gait_episodes > 0.0 && cfg.learner.bc_weight > 0.0);
         // The long schedule is demonstrations.toml with the decay and the budget doubled.
-        let long = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demonstrations-long.toml");
-        let mut long = RunConfig::load(Some(&long)).unwrap();
+        let mut long = load("demonstrations-long.toml");
         assert_eq!(
             (
                 long.learner.lr_decay_start_opt_step,
