@@ -7,6 +7,7 @@ mod config;
 mod eval;
 mod eval_cluster;
 mod experiment;
+mod font;
 mod net;
 mod plot;
 mod render;

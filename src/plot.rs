@@ -292,32 +292,52 @@ fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
         format!("mean return of each episode and the {window} before it"),
         false,
     ));
-    for (i, (name, curve)) in curves.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
+    for (i, (_, curve)) in curves.iter().enumerate() {
         shapes.push(Shape::Polyline {
             points: curve
                 .iter()
                 .enumerate()
                 .map(|(e, v)| [x_of(e as f64), y_of(*v)])
                 .collect(),
-            stroke: colour,
+            stroke: COLOURS[i % COLOURS.len()],
             width_m: 2.0,
         });
-        let y = bottom + plot_h - 20.0 * (i as f32 + 1.0);
+    }
+    // The legend, on a white box in the top right corner so the curves do not cross its
+    // names: a sample line and the run's name per run, the box as wide as the longest name
+    // (about 9 px a character at 14 px).
+    let longest = curves
+        .iter()
+        .map(|(n, _)| n.chars().count())
+        .max()
+        .unwrap_or(0);
+    let (legend_w, top_y) = (50.0 + 9.0 * longest as f32, bottom + plot_h - 6.0);
+    let legend_x = left + plot_w - legend_w - 8.0;
+    let legend_bottom = top_y - 20.0 * curves.len() as f32 - 8.0;
+    shapes.push(Shape::Polygon {
+        points: vec![
+            [legend_x, legend_bottom],
+            [legend_x + legend_w, legend_bottom],
+            [legend_x + legend_w, top_y],
+            [legend_x, top_y],
+        ],
+        fill: Rgb(255, 255, 255),
+        stroke: Some(grid),
+    });
+    for (i, (name, _)) in curves.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let y = top_y - 20.0 * (i as f32 + 1.0);
         shapes.push(Shape::Polyline {
-            points: vec![
-                [left + plot_w - 220.0, y + 5.0],
-                [left + plot_w - 190.0, y + 5.0],
-            ],
+            points: vec![[legend_x + 8.0, y + 5.0], [legend_x + 38.0, y + 5.0]],
             stroke: colour,
             width_m: 3.0,
         });
         shapes.push(Shape::Text {
-            at: [left + plot_w - 182.0, y],
+            at: [legend_x + 46.0, y],
             text: name.clone(),
             size_px: 14.0,
             centred: false,
-            colour,
+            colour: ink,
         });
     }
     let frame = Frame {

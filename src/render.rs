@@ -33,9 +33,9 @@ pub(crate) enum Shape {
         fill: Option<Rgb>,
         stroke: Option<Rgb>,
     },
-    /// A label `size_px` high, its left end (or centre, `centred`) at `at`. SVG draws any text;
-    /// PNG draws only labels made of digits, '-', '.', '%' and spaces (a seven-segment stroke
-    /// font), so numbers on axes, not words.
+    /// A label `size_px` high, its left end (or centre, `centred`) at `at`, on its baseline.
+    /// SVG leaves the glyphs to the viewer's sans-serif font; PNG strokes them with
+    /// [`crate::font`], which draws printable ASCII and a box for any other character.
     Text {
         at: [f32; 2],
         text: String,
@@ -264,38 +264,12 @@ fn svg(shapes: &[Shape], f: &Frame, width: u32, height: u32) -> String {
     s + "</svg>\n"
 }
 
-/// Strokes of a seven-segment glyph in a 1 × 2 box (y down from the top), or none.
-fn segments(c: char) -> &'static [[f32; 4]] {
-    const A: [f32; 4] = [0.0, 0.0, 1.0, 0.0];
-    const B: [f32; 4] = [1.0, 0.0, 1.0, 1.0];
-    const C: [f32; 4] = [1.0, 1.0, 1.0, 2.0];
-    const D: [f32; 4] = [0.0, 2.0, 1.0, 2.0];
-    const E: [f32; 4] = [0.0, 1.0, 0.0, 2.0];
-    const F: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
-    const G: [f32; 4] = [0.0, 1.0, 1.0, 1.0];
-    match c {
-        '0' => &[A, B, C, D, E, F],
-        '1' => &[B, C],
-        '2' => &[A, B, G, E, D],
-        '3' => &[A, B, G, C, D],
-        '4' => &[F, G, B, C],
-        '5' => &[A, F, G, C, D],
-        '6' => &[A, F, G, E, C, D],
-        '7' => &[A, B, C],
-        '8' => &[A, B, C, D, E, F, G],
-        '9' => &[A, B, C, D, F, G],
-        '-' => &[G],
-        '.' => &[[0.4, 2.0, 0.6, 2.0]],
-        '%' => &[
-            [0.0, 2.0, 1.0, 0.0],
-            [0.0, 0.2, 0.2, 0.2],
-            [0.8, 1.8, 1.0, 1.8],
-        ],
-        _ => &[],
-    }
+fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Result<()> {
+    raster(shapes, f, width, height)?.save_png(out)?;
+    Ok(())
 }
 
-fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Result<()> {
+fn raster(shapes: &[Shape], f: &Frame, width: u32, height: u32) -> Result<tiny_skia::Pixmap> {
     use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
     let mut pixmap = Pixmap::new(width, height)
         .ok_or_else(|| anyhow::anyhow!("picture of {width}x{height} px"))?;
@@ -388,26 +362,32 @@ fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Resu
                 centred,
                 colour,
             } => {
-                // Only labels the stroke font can draw whole (numbers); words are SVG's.
-                if text.chars().any(|c| c != ' ' && segments(c).is_empty()) {
-                    continue;
-                }
-                // Glyphs half as wide as high, a quarter-height gap, baseline at `at`.
-                let (h, w) = (size_px * 0.7, size_px * 0.35);
-                let advance = w * 1.5;
+                // The stroke font's grid scaled so a capital is 0.7 of the size, a glyph's
+                // box plus 1.5 units of gap per character, baseline at `at`.
+                let unit = size_px * 0.7 / crate::font::CAP_UNITS;
+                let advance = unit * (crate::font::WIDTH_UNITS + 1.5);
                 let (mut x, y) = f.px(*at);
                 if *centred {
                     x -= advance * text.chars().count() as f32 / 2.0;
                 }
+                let top = y - unit * crate::font::CAP_UNITS;
                 let st = Stroke {
                     width: (size_px / 10.0).max(1.0),
+                    line_cap: tiny_skia::LineCap::Round,
+                    line_join: tiny_skia::LineJoin::Round,
                     ..Stroke::default()
                 };
                 for ch in text.chars() {
                     let mut pb = PathBuilder::new();
-                    for seg in segments(ch) {
-                        pb.move_to(x + seg[0] * w, y - h + seg[1] * h / 2.0);
-                        pb.line_to(x + seg[2] * w, y - h + seg[3] * h / 2.0);
+                    for line in crate::font::strokes(ch) {
+                        for (i, p) in line.iter().enumerate() {
+                            let (px, py) = (x + p[0] * unit, top + p[1] * unit);
+                            if i == 0 {
+                                pb.move_to(px, py);
+                            } else {
+                                pb.line_to(px, py);
+                            }
+                        }
                     }
                     if let Some(path) = pb.finish() {
                         pixmap.stroke_path(
@@ -423,6 +403,50 @@ fn png(shapes: &[Shape], f: &Frame, width: u32, height: u32, out: &Path) -> Resu
             }
         }
     }
-    pixmap.save_png(out)?;
-    Ok(())
+    Ok(pixmap)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rasterises one black label of `text` at (10, 10) on a 300 × 40 white picture and
+    /// returns the picture's pixels that are not white.
+    fn inked(text: &str) -> Vec<usize> {
+        let frame = Frame {
+            x0: 0.0,
+            y1: 40.0,
+            scale: 1.0,
+            margin: 0.0,
+        };
+        let label = Shape::Text {
+            at: [10.0, 10.0],
+            text: text.into(),
+            size_px: 20.0,
+            centred: false,
+            colour: Rgb(0, 0, 0),
+        };
+        let pixmap = raster(&[label], &frame, 300, 40).unwrap();
+        pixmap
+            .pixels()
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.red() < 250)
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    #[test]
+    fn a_png_label_draws_words_not_only_numbers() {
+        let words = inked("run d3");
+        assert!(words.len() > 50, "{} pixels inked", words.len());
+        assert_ne!(words, inked("run d4"), "a different name draws differently");
+        assert!(inked("   ").is_empty());
+        // The label stays within its line: 14 px of glyph above the baseline at y = 30 and
+        // descenders below it.
+        let rows: Vec<usize> = inked("Rg").iter().map(|i| i / 300).collect();
+        let (top, bottom) = (rows.iter().min().unwrap(), rows.iter().max().unwrap());
+        assert!(*top >= 14 && *bottom <= 37, "rows {top}..{bottom}");
+        assert!(*bottom > 30, "the g's descender goes below the baseline");
+    }
 }
