@@ -304,11 +304,17 @@ fn run_one(
     let eval_dir = dir.join("eval");
     let eval_path = eval_dir.join("eval.json");
     // Trained: its metrics CSV has the budget's env steps (the budget counts published
-    // episodes, so a run stopped by it has them on record however it was stopped after).
+    // episodes, so a run stopped by it has them on record however it was stopped after),
+    // none of them recorded after the learner checkpoint (a run killed between checkpoints
+    // is resumed, which runs those again).
     // Evaluated: on the checkpoint written since, with this target set and these settings.
     let trained = || -> Result<bool> {
-        Ok(RunDir::csv_path(dir).exists()
-            && crate::run_dir::Progress::read(dir)?.env_steps >= common.env_steps)
+        if !RunDir::csv_path(dir).exists() {
+            return Ok(false);
+        }
+        let p = crate::run_dir::Progress::read(dir)?;
+        Ok(p.env_steps >= common.env_steps
+            && p.last_opt_steps <= RunDir::checkpointed_opt_steps(dir)?)
     };
     let evaluated = || -> Result<bool> {
         if !eval_path.exists() {

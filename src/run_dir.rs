@@ -45,6 +45,73 @@ impl RunDir {
     pub fn csv_path(dir: &Path) -> PathBuf {
         dir.join("metrics.csv")
     }
+    /// Where a resumed run keeps the CSV rows it set aside (`set_aside_after_checkpoint`).
+    pub fn after_checkpoint_path(dir: &Path) -> PathBuf {
+        dir.join("metrics-after-checkpoint.csv")
+    }
+
+    /// The optimiser steps of the run's learner checkpoint: what a resumed learner starts
+    /// from (0 where there is none yet, as a learner resumed without one starts afresh).
+    pub fn checkpointed_opt_steps(dir: &Path) -> Result<u64> {
+        let path = Self::checkpoint_path(dir);
+        if !path.exists() {
+            return Ok(0);
+        }
+        Ok(lalb_learner::checkpoint::checkpoint_opt_steps(&path)?)
+    }
+
+    /// Before a resume: moves the metrics CSV's rows recorded after the learner checkpoint
+    /// (a larger `opt_steps` than the checkpoint's, as a run killed between checkpoints
+    /// leaves) to `metrics-after-checkpoint.csv`, appended under one header, so the resumed
+    /// run counts its budget from what its learner has learned from and runs those episodes
+    /// again. A row cut short by the crash goes with them. The moved rows are written and
+    /// synced first, then the CSV is replaced whole by a rename: a crash in between leaves a
+    /// row in both files, never in neither. Returns how many rows moved.
+    pub fn set_aside_after_checkpoint(dir: &Path) -> Result<usize> {
+        let path = Self::csv_path(dir);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        let opt_steps = Self::checkpointed_opt_steps(dir)?;
+        let columns = CSV_HEADER.split(',').count();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or("");
+        let (mut kept, mut moved) = (String::new(), String::new());
+        for line in lines {
+            let f: Vec<&str> = line.split(',').collect();
+            let before = f.len() == columns && f[7].parse::<u64>().is_ok_and(|o| o <= opt_steps);
+            let to = if before && moved.is_empty() {
+                &mut kept
+            } else {
+                &mut moved
+            };
+            to.push_str(line);
+            to.push('\n');
+        }
+        if moved.is_empty() {
+            return Ok(0);
+        }
+        let n = moved.lines().count();
+        let aside = Self::after_checkpoint_path(dir);
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&aside)
+            .with_context(|| format!("opening {}", aside.display()))?;
+        if file.metadata()?.len() == 0 {
+            writeln!(file, "{header}")?;
+        }
+        file.write_all(moved.as_bytes())?;
+        file.sync_all()
+            .with_context(|| format!("writing {}", aside.display()))?;
+        let tmp = dir.join("metrics.csv.tmp");
+        std::fs::write(&tmp, format!("{header}\n{kept}"))
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("replacing {}", path.display()))?;
+        Ok(n)
+    }
 
     /// Creates (or, resuming, reopens for appending) the run directory and writes the config.
     pub fn open(dir: &Path, cfg: &RunConfig, resume: bool) -> Result<Self> {
@@ -112,6 +179,9 @@ pub struct Progress {
     pub episodes: u64,
     pub env_steps: u64,
     pub wall_s: f64,
+    /// The optimiser steps of the last row: above the checkpoint's where the run was
+    /// stopped between checkpoints.
+    pub last_opt_steps: u64,
     /// Episodes recorded per actor id.
     pub per_actor: std::collections::BTreeMap<u32, u64>,
 }
@@ -151,8 +221,63 @@ impl Progress {
             p.episodes += 1;
             *p.per_actor.entry(num(1)? as u32).or_default() += 1;
             p.env_steps = num(2)? as u64;
+            p.last_opt_steps = num(7)? as u64;
             p.wall_s = num(9)?;
         }
         Ok(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(episode: u64, env_steps: u64, opt_steps: u64) -> String {
+        format!("{episode},0,{env_steps},-5.0,10,truncated,1,{opt_steps},100,1.000,0\n")
+    }
+
+    #[test]
+    fn rows_after_the_checkpoint_are_set_aside_not_lost() {
+        let dir = std::env::temp_dir().join(format!("lalb-run-dir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(
+            RunDir::set_aside_after_checkpoint(&dir).unwrap(),
+            0,
+            "no CSV"
+        );
+        // No checkpoint yet: a resumed learner starts at 0 optimiser steps, so only the
+        // warm-up's rows (0 of them) stay; the rest and a line cut by the crash move.
+        let csv = format!(
+            "{CSV_HEADER}\n{}{}{}{}5,0,12",
+            row(0, 10, 0),
+            row(1, 20, 0),
+            row(2, 30, 40),
+            row(3, 40, 90)
+        );
+        std::fs::write(RunDir::csv_path(&dir), &csv).unwrap();
+        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap(), 3);
+        let p = Progress::read(&dir).unwrap();
+        assert_eq!((p.episodes, p.env_steps, p.last_opt_steps), (2, 20, 0));
+        let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
+        assert_eq!(
+            aside,
+            format!("{CSV_HEADER}\n{}{}5,0,12\n", row(2, 30, 40), row(3, 40, 90))
+        );
+        assert_eq!(
+            RunDir::set_aside_after_checkpoint(&dir).unwrap(),
+            0,
+            "done once"
+        );
+        // A second crash appends under the same header.
+        let mut again = std::fs::read_to_string(RunDir::csv_path(&dir)).unwrap();
+        again += &row(2, 35, 7);
+        std::fs::write(RunDir::csv_path(&dir), again).unwrap();
+        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap(), 1);
+        let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
+        assert_eq!(aside.matches("episode,").count(), 1, "{aside}");
+        assert!(aside.ends_with(&row(2, 35, 7)), "{aside}");
+        assert_eq!(Progress::read(&dir).unwrap().episodes, 2);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

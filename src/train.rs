@@ -169,7 +169,17 @@ async fn embedded(
     listen: Vec<String>,
 ) -> Result<()> {
     let done = match (&out, resume) {
-        (Some(dir), true) => Progress::read(dir)?,
+        (Some(dir), true) => {
+            let moved = RunDir::set_aside_after_checkpoint(dir)?;
+            if moved > 0 {
+                eprintln!(
+                    "lalb train: the learner checkpoint is at {} optimiser steps; the {moved} episode(s) recorded after it (a run stopped between checkpoints) are not in what the learner resumes from, so they are moved to {} and run again",
+                    RunDir::checkpointed_opt_steps(dir)?,
+                    RunDir::after_checkpoint_path(dir).display()
+                );
+            }
+            Progress::read(dir)?
+        }
         _ => Progress::default(),
     };
     let remaining = cfg.train.episodes.saturating_sub(done.episodes);

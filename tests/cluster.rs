@@ -431,7 +431,26 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         "{report}"
     );
 
-    // Resume with a budget of two more episodes.
+    // A run killed between checkpoints has CSV rows its checkpoint has not learned from:
+    // two such rows, copies of the last with more optimiser steps than the checkpoint's.
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    let ckpt_opt_steps = report["opt_steps"].as_u64().unwrap();
+    let mut ahead = String::new();
+    for k in 1..=2u64 {
+        let mut f = last.clone();
+        let (episode, opt) = (
+            (before as u64 + k - 1).to_string(),
+            (ckpt_opt_steps + 100 * k).to_string(),
+        );
+        f[0] = &episode;
+        f[7] = &opt;
+        ahead += &(f.join(",") + "\n");
+    }
+    std::fs::write(out.join("metrics.csv"), csv.clone() + &ahead).unwrap();
+
+    // Resume with a budget of two more episodes: the two rows ahead of the checkpoint are
+    // set aside, not counted, and their episodes run again.
     let total = (before + 2).to_string();
     let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
         .args([
@@ -444,7 +463,24 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!(
+            "checkpoint is at {ckpt_opt_steps} optimiser steps"
+        )) && err.contains("the 2 episode(s) recorded after it"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("metrics-after-checkpoint.csv")).unwrap(),
+        format!("{}\n{ahead}", csv.lines().next().unwrap())
+    );
     assert_eq!(rows(), before + 2);
+    assert!(
+        std::fs::read_to_string(out.join("metrics.csv"))
+            .unwrap()
+            .starts_with(&csv),
+        "the rows before the checkpoint stay as they were"
+    );
     let resumed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(resumed["stopped_by"], "budget", "{resumed}");
     assert!(

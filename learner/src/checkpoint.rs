@@ -143,7 +143,7 @@ impl Learner {
             reason,
         };
         let (bytes, payload) = envelope::read_checked(path, KIND)?;
-        let mut rest = &bytes[payload];
+        let (header, mut rest) = read_header(path, &bytes[payload])?;
         let mut take = |n: usize| -> Result<&[u8], CheckpointError> {
             if rest.len() < n {
                 return Err(malformed(format!("{n} bytes wanted, {} left", rest.len())));
@@ -152,17 +152,6 @@ impl Learner {
             rest = tail;
             Ok(head)
         };
-        let header_len = u64::from_le_bytes(take(8)?.try_into().expect("8 bytes")) as usize;
-        let (header, used): (Header, usize) =
-            bincode::serde::decode_from_slice(take(header_len)?, bincode::config::standard())
-                .map_err(|e| malformed(format!("header: {e}")))?;
-        if used != header_len {
-            return Err(malformed("header has trailing bytes".into()));
-        }
-        header
-            .config
-            .validate()
-            .map_err(|e| malformed(format!("its config is invalid: {e}")))?;
         let mut sections = std::collections::HashMap::new();
         for (name, len) in &header.sections {
             sections.insert(name.clone(), take(*len as usize)?.to_vec());
@@ -253,4 +242,45 @@ impl Learner {
             pool: thread_pool(config_threads),
         })
     }
+}
+
+/// The optimiser steps a checkpoint was written at, read from its header without building
+/// the networks (the file's checksum is still verified).
+pub fn checkpoint_opt_steps(path: &Path) -> Result<u64, CheckpointError> {
+    let (bytes, payload) = envelope::read_checked(path, KIND)?;
+    Ok(read_header(path, &bytes[payload])?.0.opt_steps)
+}
+
+/// Splits a checkpoint's payload into its validated header and the section bytes after it.
+fn read_header<'a>(path: &Path, payload: &'a [u8]) -> Result<(Header, &'a [u8]), CheckpointError> {
+    let malformed = |reason: String| CheckpointError::Malformed {
+        path: path.into(),
+        reason,
+    };
+    if payload.len() < 8 {
+        return Err(malformed(format!(
+            "{} bytes, too short for a header length",
+            payload.len()
+        )));
+    }
+    let (len, rest) = payload.split_at(8);
+    let header_len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
+    if rest.len() < header_len {
+        return Err(malformed(format!(
+            "{header_len} bytes wanted, {} left",
+            rest.len()
+        )));
+    }
+    let (head, rest) = rest.split_at(header_len);
+    let (header, used): (Header, usize) =
+        bincode::serde::decode_from_slice(head, bincode::config::standard())
+            .map_err(|e| malformed(format!("header: {e}")))?;
+    if used != header_len {
+        return Err(malformed("header has trailing bytes".into()));
+    }
+    header
+        .config
+        .validate()
+        .map_err(|e| malformed(format!("its config is invalid: {e}")))?;
+    Ok((header, rest))
 }

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use lalb_learner::checkpoint::CheckpointError;
+use lalb_learner::checkpoint::{CheckpointError, checkpoint_opt_steps};
 use lalb_learner::synthetic::batch;
 use lalb_learner::{Backend, Learner, LearnerConfig, UpdateError};
 use lalb_proto::envelope::EnvelopeError;
@@ -130,6 +130,11 @@ fn a_checkpoint_resumes_training_exactly() {
         let path = d.join(format!("{}.ckpt", algorithm.name()));
         let info = learner.save_checkpoint(&path).unwrap();
         assert_eq!(info.opt_steps, 5);
+        assert_eq!(
+            checkpoint_opt_steps(&path).unwrap(),
+            5,
+            "read from the header alone"
+        );
         let mut resumed = Learner::load_checkpoint(&path).unwrap();
         assert_eq!(resumed.opt_steps(), 5);
         assert_eq!(resumed.config(), learner.config());
@@ -175,6 +180,8 @@ fn bad_checkpoints_are_refused_and_left_untouched() {
         std::fs::write(&path, &content).unwrap();
         let err = Learner::load_checkpoint(&path).err().expect("refused");
         assert!(err.to_string().contains(name), "{err}");
+        let header_err = checkpoint_opt_steps(&path).expect_err("refused");
+        assert_eq!(header_err.to_string(), err.to_string());
         assert!(
             matches!(
                 err,
