@@ -247,7 +247,7 @@ mod tests {
             "no CSV"
         );
         // No checkpoint yet: a resumed learner starts at 0 optimiser steps, so only the
-        // warm-up's rows (0 of them) stay; the rest and a line cut by the crash move.
+        // warm-up's rows (at 0 optimiser steps) stay; the rest and a crash-cut line move.
         let csv = format!(
             "{CSV_HEADER}\n{}{}{}{}5,0,12",
             row(0, 10, 0),
