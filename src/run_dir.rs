@@ -66,12 +66,13 @@ impl RunDir {
     /// run counts its budget from what its learner has learned from and runs those episodes
     /// again. A row cut short by the crash goes with them. The moved rows are written and
     /// synced first, then the CSV is replaced whole by a rename: a crash in between leaves a
-    /// row in both files, never in neither. Returns how many rows moved.
-    pub fn set_aside_after_checkpoint(dir: &Path) -> Result<usize> {
+    /// row in both files, never in neither. Returns how many rows moved and the
+    /// checkpoint's optimiser steps.
+    pub fn set_aside_after_checkpoint(dir: &Path) -> Result<(usize, u64)> {
         let path = Self::csv_path(dir);
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((0, 0)),
             Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
         };
         let opt_steps = Self::checkpointed_opt_steps(dir)?;
@@ -91,7 +92,7 @@ impl RunDir {
             to.push('\n');
         }
         if moved.is_empty() {
-            return Ok(0);
+            return Ok((0, opt_steps));
         }
         let n = moved.lines().count();
         let aside = Self::after_checkpoint_path(dir);
@@ -110,7 +111,7 @@ impl RunDir {
         std::fs::write(&tmp, format!("{header}\n{kept}"))
             .with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, &path).with_context(|| format!("replacing {}", path.display()))?;
-        Ok(n)
+        Ok((n, opt_steps))
     }
 
     /// Creates (or, resuming, reopens for appending) the run directory and writes the config.
@@ -242,7 +243,7 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         assert_eq!(
-            RunDir::set_aside_after_checkpoint(&dir).unwrap(),
+            RunDir::set_aside_after_checkpoint(&dir).unwrap().0,
             0,
             "no CSV"
         );
@@ -256,7 +257,7 @@ mod tests {
             row(3, 40, 90)
         );
         std::fs::write(RunDir::csv_path(&dir), &csv).unwrap();
-        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap(), 3);
+        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap().0, 3);
         let p = Progress::read(&dir).unwrap();
         assert_eq!((p.episodes, p.env_steps, p.last_opt_steps), (2, 20, 0));
         let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
@@ -265,7 +266,7 @@ mod tests {
             format!("{CSV_HEADER}\n{}{}5,0,12\n", row(2, 30, 40), row(3, 40, 90))
         );
         assert_eq!(
-            RunDir::set_aside_after_checkpoint(&dir).unwrap(),
+            RunDir::set_aside_after_checkpoint(&dir).unwrap().0,
             0,
             "done once"
         );
@@ -273,7 +274,7 @@ mod tests {
         let mut again = std::fs::read_to_string(RunDir::csv_path(&dir)).unwrap();
         again += &row(2, 35, 7);
         std::fs::write(RunDir::csv_path(&dir), again).unwrap();
-        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap(), 1);
+        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap().0, 1);
         let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
         assert_eq!(aside.matches("episode,").count(), 1, "{aside}");
         assert!(aside.ends_with(&row(2, 35, 7)), "{aside}");

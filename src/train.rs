@@ -170,11 +170,10 @@ async fn embedded(
 ) -> Result<()> {
     let done = match (&out, resume) {
         (Some(dir), true) => {
-            let moved = RunDir::set_aside_after_checkpoint(dir)?;
+            let (moved, opt_steps) = RunDir::set_aside_after_checkpoint(dir)?;
             if moved > 0 {
                 eprintln!(
-                    "lalb train: the learner checkpoint is at {} optimiser steps; the {moved} episode(s) recorded after it (a run stopped between checkpoints) are not in what the learner resumes from, so they are moved to {} and run again",
-                    RunDir::checkpointed_opt_steps(dir)?,
+                    "lalb train: the learner checkpoint is at {opt_steps} optimiser steps; the {moved} episode(s) recorded after it (a run stopped between checkpoints) are not in what the learner resumes from, so they are moved to {} and run again",
                     RunDir::after_checkpoint_path(dir).display()
                 );
             }
