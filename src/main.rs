@@ -3,6 +3,7 @@
 mod bench;
 mod bench_learner;
 mod bench_replay;
+mod buffer_cmd;
 mod config;
 mod eval;
 mod eval_cluster;
@@ -56,6 +57,9 @@ enum Command {
     Actor(roles::ActorArgs),
     /// Run the replay server: store episodes with their relabels, serve minibatches.
     Replay(roles::ReplayArgs),
+    /// Summarise a run's replay snapshot by transition kind: shares, goal distances, goals
+    /// reached, goals kept.
+    Buffer(buffer_cmd::BufferArgs),
     /// Run the learner: SAC or TD3 updates on sampled minibatches, publish the policy.
     Learner(roles::LearnerArgs),
 }
@@ -72,6 +76,7 @@ fn main() -> ExitCode {
         Command::Targets(args) => targets::run(args),
         Command::Actor(args) => roles::run_actor(args),
         Command::Replay(args) => roles::run_replay(args),
+        Command::Buffer(args) => buffer_cmd::run(args),
         Command::Learner(args) => roles::run_learner(args),
     };
     match result {

@@ -864,6 +864,57 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     let (stored, per_step) = look_back_of("sac-lalb-seed0");
     assert!(stored > 0 && per_step > 0.0, "{stored} {per_step}");
     assert_eq!(look_back_of("td3-her-seed0"), (0, 0.0));
+    // `lalb buffer` reads the run's replay snapshot: its kinds are the counts the run reported.
+    for name in ["sac-lalb-seed0", "td3-her-seed0"] {
+        let run_dir = out.join(name);
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run_dir.join("report.json")).unwrap())
+                .unwrap();
+        let s = lalb_json(&["buffer", run_dir.to_str().unwrap(), "--json"]);
+        assert_eq!(s["transitions"], r["replay_transitions"], "{s}");
+        let kinds = s["kinds"].as_array().unwrap();
+        for (kind, field) in [
+            ("original", "stored_original"),
+            ("look_ahead", "stored_look_ahead"),
+            ("look_back", "stored_look_back"),
+        ] {
+            let k = kinds.iter().find(|k| k["kind"] == kind).unwrap();
+            assert_eq!(k["transitions"], r[field], "{name} {kind}: {s}");
+        }
+        let original = kinds.iter().find(|k| k["kind"] == "original").unwrap();
+        assert_eq!(original["own_goal"], 1.0, "{s}");
+        let table =
+            String::from_utf8(lalb_ok(&["buffer", run_dir.to_str().unwrap()]).stdout).unwrap();
+        assert!(table.contains("| look_back |"), "{table}");
+    }
+    // Not a run directory, or one without a snapshot: named.
+    let missing = dir.join("no-such-run");
+    let o = lalb(&["buffer", missing.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no-such-run"), "{}", stderr(&o));
+    let bare = dir.join("bare-run");
+    std::fs::create_dir_all(&bare).unwrap();
+    std::fs::copy(
+        out.join("sac-her-seed0").join("config.toml"),
+        bare.join("config.toml"),
+    )
+    .unwrap();
+    let o = lalb(&["buffer", bare.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bare-run") && stderr(&o).contains("replay.snapshot"),
+        "{}",
+        stderr(&o)
+    );
+    // A file that is not a snapshot is refused, naming it, and left as it was.
+    std::fs::write(bare.join("replay.snapshot"), b"not a snapshot").unwrap();
+    let o = lalb(&["buffer", bare.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("replay.snapshot"), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read(bare.join("replay.snapshot")).unwrap(),
+        b"not a snapshot"
+    );
     assert!(
         report.contains("look-back relabels per env step"),
         "{report}"

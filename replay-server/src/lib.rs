@@ -13,6 +13,7 @@ pub mod limiter;
 pub mod service;
 pub mod snapshot;
 pub mod store;
+pub mod summary;
 pub mod synthetic;
 
 pub use buffer::{
