@@ -39,7 +39,7 @@ services:
     <<: *lalb
     command:
       - replay
-      - --config=/configs/${LALB_CONFIG:-demonstrations.toml}
+      - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=router
       - --listen=tcp/0.0.0.0:7447
       - --metrics=0.0.0.0:9464
@@ -54,7 +54,7 @@ services:
     <<: [*lalb, *client]
     command:
       - learner
-      - --config=/configs/${LALB_CONFIG:-demonstrations.toml}
+      - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=client
       - --connect=tcp/replay:7447
       - --connect-timeout-s=60
@@ -66,7 +66,7 @@ services:
     <<: [*lalb, *client]
     command:
       - actor
-      - --config=/configs/${LALB_CONFIG:-demonstrations.toml}
+      - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=client
       - --connect=tcp/replay:7447
       - --connect-timeout-s=60
@@ -77,7 +77,7 @@ services:
     <<: [*lalb, *client]
     command:
       - actor
-      - --config=/configs/${LALB_CONFIG:-demonstrations.toml}
+      - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=client
       - --connect=tcp/replay:7447
       - --connect-timeout-s=60
