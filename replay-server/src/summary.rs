@@ -5,6 +5,7 @@
 use std::collections::HashSet;
 
 use lalb_proto::layout::{body_position, goal_of};
+use lalb_proto::reward::reached as goal_reached;
 use serde::Serialize;
 
 use crate::{ReplayBuffer, TransitionKind};
@@ -48,7 +49,7 @@ pub struct BufferSummary {
 
 /// Summarises every stored transition; O(len).
 pub fn summarise(buffer: &ReplayBuffer) -> BufferSummary {
-    let radius = buffer.reward_params().success_radius_m;
+    let params = buffer.reward_params();
     let mut distances: [Vec<f32>; 3] = Default::default();
     let mut reached = [0u64; 3];
     let mut own = [0u64; 3];
@@ -60,9 +61,9 @@ pub fn summarise(buffer: &ReplayBuffer) -> BufferSummary {
             .expect("every kind is in ALL");
         let xy = |p: [f32; 3]| [p[0], p[1]];
         let start = xy(body_position(&t.obs));
-        let next = xy(body_position(&t.next_obs));
         distances[k].push(planar(start, t.goal));
-        reached[k] += u64::from(planar(next, t.goal) <= radius);
+        // The reward's own test, so "reached" means R5 was paid.
+        reached[k] += u64::from(goal_reached(params, &t.next_obs, t.goal));
         own[k] += u64::from(planar(goal_of(&t.obs), t.goal) <= SAME_GOAL_M);
         cells[k].insert(cell(t.goal));
     }
@@ -95,7 +96,7 @@ pub fn summarise(buffer: &ReplayBuffer) -> BufferSummary {
     BufferSummary {
         transitions: total,
         episodes: buffer.counters().episodes,
-        success_radius_m: radius,
+        success_radius_m: params.success_radius_m,
         kinds,
     }
 }
@@ -200,7 +201,8 @@ mod tests {
             assert!(planar(goal_of(&moved), t.goal) < 1e-4);
             n += 1;
             sum += f64::from((p[0] - t.goal[0]).hypot(p[1] - t.goal[1]));
-            reached += u64::from((q[0] - t.goal[0]).hypot(q[1] - t.goal[1]) <= 0.15);
+            let (dx, dy) = (q[0] - t.goal[0], q[1] - t.goal[1]);
+            reached += u64::from((dx * dx + dy * dy).sqrt() <= 0.15);
             own += u64::from(goal_of(&t.obs) == t.goal);
             cells.insert((
                 (t.goal[0] / 0.25).floor() as i32,
