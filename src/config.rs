@@ -137,6 +137,10 @@ pub struct ServiceConfig {
     /// Seconds between learner checkpoints (one is always written at shutdown).
     pub checkpoint_interval_s: f64,
     /// Seconds between replay snapshots (one is always written at shutdown); 0: only then.
+    /// The checkpoints' 600 by default: a run killed between the two then resumes its learner
+    /// and its buffer from about the same moment (at 1800 a kill could cost up to half an hour
+    /// of stored episodes, or all of them before the first snapshot, as run DL1 lost its).
+    /// Freezing a full buffer takes microseconds under the lock, writing it 25–123 ms outside.
     pub snapshot_interval_s: f64,
     /// Seconds between progress lines of `lalb train`.
     pub progress_interval_s: f64,
@@ -152,7 +156,7 @@ impl Default for ServiceConfig {
             sample_timeout_s: 5.0,
             latest_policy_timeout_s: 2.0,
             checkpoint_interval_s: 600.0,
-            snapshot_interval_s: 1800.0,
+            snapshot_interval_s: 600.0,
             progress_interval_s: 10.0,
         }
     }
