@@ -55,8 +55,8 @@ pub fn run(args: BufferArgs) -> Result<()> {
 fn table(s: &BufferSummary) -> String {
     let mut out = format!(
         "{} transitions from {} episodes; reached: the next body position within {} m of the goal\n\n\
-         | kind | transitions | share | goal distance, mean / median / p90 (m) | reached | episode's own goal | goal cells ({cell} m) |\n\
-         |---|---|---|---|---|---|---|\n",
+         | kind | transitions | share | goal distance, mean / median / p90 (m) | reached | episode's own goal | goal cells ({cell} m) | cells no other kind's goals cover |\n\
+         |---|---|---|---|---|---|---|---|\n",
         s.transitions,
         s.episodes,
         s.success_radius_m,
@@ -64,7 +64,7 @@ fn table(s: &BufferSummary) -> String {
     );
     for k in &s.kinds {
         out += &format!(
-            "| {} | {} | {:.1} % | {:.2} / {:.2} / {:.2} | {:.1} % | {:.1} % | {} |\n",
+            "| {} | {} | {:.1} % | {:.2} / {:.2} / {:.2} | {:.1} % | {:.1} % | {} | {} |\n",
             k.kind,
             k.transitions,
             100.0 * k.share,
@@ -73,7 +73,8 @@ fn table(s: &BufferSummary) -> String {
             k.goal_distance_p90_m,
             100.0 * k.reached,
             100.0 * k.own_goal,
-            k.goal_cells
+            k.goal_cells,
+            k.goal_cells_only
         );
     }
     out

@@ -36,6 +36,9 @@ pub struct KindSummary {
     /// Distinct [`GOAL_CELL_M`] × [`GOAL_CELL_M`] x–y cells holding at least one of this
     /// kind's goals: how much of the arena its goals cover.
     pub goal_cells: u64,
+    /// Of those cells, the ones no other kind's goal falls in: the places only this kind
+    /// brings as goals.
+    pub goal_cells_only: u64,
 }
 
 /// The whole buffer's figures: one entry per kind, in [`TransitionKind::ALL`]'s order.
@@ -90,6 +93,10 @@ pub fn summarise(buffer: &ReplayBuffer) -> BufferSummary {
                 reached: share(reached[k], n),
                 own_goal: share(own[k], n),
                 goal_cells: cells[k].len() as u64,
+                goal_cells_only: cells[k]
+                    .iter()
+                    .filter(|c| (0..cells.len()).all(|o| o == k || !cells[o].contains(c)))
+                    .count() as u64,
             }
         })
         .collect();
@@ -173,6 +180,24 @@ mod tests {
         // is among them, so some are reached, and none is the training target.
         assert!(ahead.reached > 0.0 && ahead.reached < 1.0, "{ahead:?}");
         assert_eq!(ahead.own_goal, 0.0);
+        // The cells only one kind covers are among its cells, and no cell is another's too.
+        let kinds = &s.kinds;
+        for k in kinds {
+            assert!(k.goal_cells_only <= k.goal_cells, "{k:?}");
+        }
+        let cells_of = |kind: TransitionKind| {
+            b.transitions()
+                .filter(|t| t.kind == kind)
+                .map(|t| cell(t.goal))
+                .collect::<HashSet<_>>()
+        };
+        let [o, a, l] = TransitionKind::ALL.map(cells_of);
+        assert_eq!(
+            back.goal_cells_only,
+            l.iter()
+                .filter(|c| !o.contains(c) && !a.contains(c))
+                .count() as u64
+        );
         for k in &s.kinds {
             assert!(
                 k.goal_distance_mean_m >= 0.0 && k.goal_distance_median_m <= k.goal_distance_p90_m,
@@ -232,7 +257,7 @@ mod tests {
                 ),
                 (0.0, 0.0, 0.0, 0.0)
             );
-            assert_eq!((k.transitions, k.goal_cells), (0, 0));
+            assert_eq!((k.transitions, k.goal_cells, k.goal_cells_only), (0, 0, 0));
         }
     }
 
