@@ -9,7 +9,6 @@ use clap::Args;
 use lalb_replay::ReplayBuffer;
 use lalb_replay::summary::{BufferSummary, GOAL_CELL_M, summarise};
 
-use crate::config::RunConfig;
 use crate::run_dir::RunDir;
 
 #[derive(Args)]
@@ -26,13 +25,7 @@ pub fn run(args: BufferArgs) -> Result<()> {
     if !dir.is_dir() {
         bail!("{}: no such run directory", dir.display());
     }
-    let config_path = RunDir::config_path(dir);
-    if !config_path.exists() {
-        bail!(
-            "{}: no config.toml there, so it is not a run directory",
-            dir.display()
-        );
-    }
+    let config = RunDir::load_config(dir)?;
     let snapshot = RunDir::snapshot_path(dir);
     if !snapshot.exists() {
         bail!(
@@ -40,7 +33,6 @@ pub fn run(args: BufferArgs) -> Result<()> {
             dir.display()
         );
     }
-    let config = RunConfig::load(Some(&config_path))?;
     let buffer = ReplayBuffer::restore(&snapshot, config.replay, config.sim.reward)
         .with_context(|| format!("reading the replay snapshot {}", snapshot.display()))?;
     let summary = summarise(&buffer);

@@ -36,6 +36,17 @@ impl RunDir {
     pub fn config_path(dir: &Path) -> PathBuf {
         dir.join("config.toml")
     }
+    /// The run's resolved config; a directory without one is not a run directory.
+    pub fn load_config(dir: &Path) -> Result<RunConfig> {
+        let path = Self::config_path(dir);
+        if !path.exists() {
+            bail!(
+                "{}: no config.toml there, so it is not a run directory",
+                dir.display()
+            );
+        }
+        RunConfig::load(Some(&path))
+    }
     pub fn checkpoint_path(dir: &Path) -> PathBuf {
         dir.join("checkpoints").join("learner.ckpt")
     }

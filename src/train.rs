@@ -65,16 +65,11 @@ pub struct TrainArgs {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let (mut cfg, out, resume) = match &args.resume {
-        Some(dir) => {
-            let path = RunDir::config_path(dir);
-            if !path.exists() {
-                bail!(
-                    "--resume {}: no config.toml there, so it is not a run directory",
-                    dir.display()
-                );
-            }
-            (RunConfig::load(Some(&path))?, Some(dir.clone()), true)
-        }
+        Some(dir) => (
+            RunDir::load_config(dir).context("--resume")?,
+            Some(dir.clone()),
+            true,
+        ),
         None => (
             RunConfig::load(args.config.as_deref())?,
             args.out.clone(),
