@@ -935,3 +935,23 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     assert!(csv.lines().next().unwrap().ends_with(",demonstration"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_directory_without_a_config_is_refused_as_a_run_directory_by_name() {
+    let dir = fresh_dir("bare-run-dir");
+    let path = dir.to_str().unwrap();
+    for args in [vec!["buffer", path], vec!["train", "--resume", path]] {
+        let o = lalb(&args);
+        assert!(
+            !o.status.success(),
+            "{args:?} succeeded on a bare directory"
+        );
+        let err = stderr(&o);
+        assert!(
+            err.contains(path)
+                && err.contains("no config.toml there, so it is not a run directory"),
+            "{args:?}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
