@@ -432,7 +432,10 @@ mod tests {
                 2 * cfg.learner.lr_decay_opt_steps
             )
         );
-        assert_eq!(long.train.env_steps, 430_000);
+        assert_eq!(
+            (long.train.env_steps, cfg.train.env_steps),
+            (430_000, 215_000)
+        );
         long.learner.lr_decay_start_opt_step = cfg.learner.lr_decay_start_opt_step;
         long.learner.lr_decay_opt_steps = cfg.learner.lr_decay_opt_steps;
         long.train.env_steps = cfg.train.env_steps;

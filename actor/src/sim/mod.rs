@@ -26,7 +26,8 @@ pub use robot::{Part, RobotConfig, RobotHandles};
 /// Chosen for speed without failing the stability checks (rest steady to 1 cm, joints within
 /// 5 mm of their travel under random commands), measured with `lalb bench sim` and the sweep in
 /// ARCHITECTURE.md: impulse joints (multibody joints were 8x slower in the prototype), 1/72 s
-/// physics steps, 5 solver iterations of 2 PGS sweeps each, joints warm-started. With 4 iterations
+/// physics steps, 6 solver iterations of 2 PGS sweeps each (`solver_iterations`: 5 were enough at
+/// the speed anchors' 1/24 s env step), joints warm-started. With 4 iterations
 /// of 1 sweep (rapier's default) the 40:1 mass ratio of body to leg segment left the joint limits
 /// 1–1.5 cm soft and the resting body bobbing by 1 cm.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
