@@ -156,12 +156,20 @@ pub(crate) fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
         } else {
             SimConfig::default()
         };
-        (RunDir::checkpoint_path(checkpoint), sim)
+        let ckpt = RunDir::checkpoint_path(checkpoint);
+        if !ckpt.exists() {
+            bail!(
+                "{} holds no checkpoint ({} does not exist): give a run directory or a checkpoint file",
+                checkpoint.display(),
+                ckpt.display()
+            );
+        }
+        (ckpt, sim)
     } else {
         (checkpoint.to_owned(), SimConfig::default())
     };
-    let learner = Learner::load_checkpoint(&ckpt)
-        .with_context(|| format!("loading the checkpoint {}", ckpt.display()))?;
+    // Every checkpoint error names the file.
+    let learner = Learner::load_checkpoint(&ckpt).context("loading the checkpoint")?;
     let c = learner.config();
     if (c.obs_dim, c.action_dim) != (OBS_DIM, ACTION_DIM) {
         bail!(
@@ -201,20 +209,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("--connect and --listen need --cluster: an offline evaluation uses no network");
     }
     let layout = EnvLayout::load(&args.env)?;
-    let targets = match crate::targets::read(&args.targets, &layout)? {
-        Ok(t) => t,
-        Err(problems) => {
-            for p in &problems {
-                eprintln!("{}: {}: {}", args.targets.display(), p.place, p.reason);
-            }
-            bail!(
-                "{}: {} bad target(s) for {}; nothing was run",
-                args.targets.display(),
-                problems.len(),
-                layout.name
-            );
-        }
-    };
+    let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
     let report = match (args.checkpoint.first(), args.controller) {
         (Some(_), _) if args.checkpoint.len() > 1 || args.candidates != 1 => {
             evaluate_ensemble(&args, &layout, &targets)?

@@ -207,9 +207,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     // Read once: what a run's evaluation must have been made on to count.
     let layout = lalb_actor::sim::EnvLayout::load(&common.env)?;
     let set = EvalSet {
-        targets: crate::targets::read(&targets, &layout)?
-            .map_err(|p| anyhow::anyhow!("{}: {} bad target(s)", targets.display(), p.len()))?
-            .len(),
+        targets: crate::targets::read_usable(&targets, &layout, "; no run was started")?.len(),
         env: layout.name,
         path: targets.clone(),
     };

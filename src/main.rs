@@ -82,8 +82,54 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", describe(&e));
             ExitCode::from(2)
         }
+    }
+}
+
+/// An error and its causes, joined by ": ", leaving out a cause the link above already spells
+/// out (an error that prints its source in its own message, as `"{path}: {source}"` does).
+fn describe(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    let mut above = String::new();
+    for link in e.chain() {
+        let this = link.to_string();
+        if !above.is_empty() && above.contains(&this) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&this);
+        above = this;
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::describe;
+    use anyhow::Context;
+
+    #[test]
+    fn a_cause_is_named_once() {
+        // The envelope error spells out its io::Error, which is also its source.
+        let e = Err::<(), _>(lalb_proto::envelope::EnvelopeError::Io {
+            path: "/x/learner.ckpt".into(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        })
+        .context("loading the checkpoint /x")
+        .unwrap_err();
+        assert_eq!(e.chain().count(), 3);
+        assert_eq!(
+            describe(&e),
+            "loading the checkpoint /x: /x/learner.ckpt: no such file"
+        );
+        // A cause the message does not spell out is kept.
+        let e = Err::<(), _>(std::io::Error::other("disk full"))
+            .context("writing report.json")
+            .unwrap_err();
+        assert_eq!(describe(&e), "writing report.json: disk full");
     }
 }

@@ -100,6 +100,34 @@ pub fn read(
     })
 }
 
+/// Reads a target set that must be usable in `layout`. Every problem is printed to stderr with
+/// its line or element; the error then says how many targets were bad, `then` appended.
+pub fn read_usable(path: &Path, layout: &EnvLayout, then: &str) -> Result<Vec<Goal>> {
+    let problems = match read(path, layout)? {
+        Ok(targets) => return Ok(targets),
+        Err(problems) => problems,
+    };
+    for p in &problems {
+        eprintln!("{}: {}: {}", path.display(), p.place, p.reason);
+    }
+    // A problem of the whole file ("holds no targets") is said as it is, not counted as a target.
+    let mut said: Vec<String> = problems
+        .iter()
+        .filter(|p| p.place == "file")
+        .map(|p| p.reason.clone())
+        .collect();
+    let bad = problems.len() - said.len();
+    if bad > 0 {
+        said.insert(0, format!("{bad} bad target(s)"));
+    }
+    bail!(
+        "{}: not a target set for {}: {}{then}",
+        path.display(),
+        layout.name,
+        said.join(", ")
+    )
+}
+
 type Parsed = std::result::Result<(String, [f32; 2]), Problem>;
 
 fn number(place: &str, column: &str, field: &str) -> std::result::Result<f32, Problem> {
@@ -230,28 +258,14 @@ pub fn run(args: TargetsArgs) -> Result<()> {
         }
         TargetsCommand::Check { file, env } => {
             let layout = EnvLayout::load(&env)?;
-            match read(&file, &layout)? {
-                Ok(targets) => {
-                    println!(
-                        "{}: {} targets, all usable in {}",
-                        file.display(),
-                        targets.len(),
-                        layout.name
-                    );
-                    Ok(())
-                }
-                Err(problems) => {
-                    for p in &problems {
-                        eprintln!("{}: {}: {}", file.display(), p.place, p.reason);
-                    }
-                    bail!(
-                        "{}: {} bad target(s) for {}",
-                        file.display(),
-                        problems.len(),
-                        layout.name
-                    )
-                }
-            }
+            let targets = read_usable(&file, &layout, "")?;
+            println!(
+                "{}: {} targets, all usable in {}",
+                file.display(),
+                targets.len(),
+                layout.name
+            );
+            Ok(())
         }
     }
 }

@@ -381,6 +381,7 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
         );
     }
     assert!(!err.contains("line 2:"), "{err}");
+    assert!(err.contains("bad target(s)"), "{err}");
     let empty = dir.join("empty.csv");
     std::fs::write(&empty, "x,y\n").unwrap();
     let o = lalb(&[
@@ -392,6 +393,7 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no targets"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("bad target"), "{}", stderr(&o));
     let o = lalb(&["targets", "check", "/nonexistent/t.csv", "--env", "train"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("/nonexistent/t.csv"), "{}", stderr(&o));
@@ -668,6 +670,20 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("/nonexistent/run"), "{}", stderr(&o));
+    // A directory that is no run: named with what it lacks.
+    let o = lalb(&[
+        "eval",
+        "--checkpoint",
+        dir.to_str().unwrap(),
+        "--targets",
+        targets.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("holds no checkpoint") && stderr(&o).contains("learner.ckpt"),
+        "{}",
+        stderr(&o)
+    );
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "x,y\n99,99\n").unwrap();
     let o = lalb(&[
