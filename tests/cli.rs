@@ -953,6 +953,37 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
 }
 
 #[test]
+fn an_experiment_given_a_bad_target_set_names_its_lines_and_starts_no_run() {
+    let dir = fresh_dir("experiment-bad-targets");
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "x,y\n0.5,-0.5\n99,99\n").unwrap();
+    let out = dir.join("ablation");
+    let o = lalb(&[
+        "experiment",
+        "ablation",
+        "--out",
+        out.to_str().unwrap(),
+        "--env-steps",
+        "50",
+        "--targets",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("line 3") && err.contains("outside the arena"),
+        "{err}"
+    );
+    assert!(
+        err.contains("1 bad target(s)") && err.contains("no run was started"),
+        "{err}"
+    );
+    let left: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
+    assert!(left.is_empty(), "{left:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn a_directory_without_a_config_is_refused_as_a_run_directory_by_name() {
     let dir = fresh_dir("bare-run-dir");
     let path = dir.to_str().unwrap();
