@@ -44,6 +44,10 @@ enum TargetsCommand {
 /// Most targets a set may hold.
 pub const MAX_TARGETS: usize = 1_000_000;
 
+/// The place of a problem of the whole file (empty, too many targets, not a JSON array), not of
+/// one line or element.
+const WHOLE_FILE: &str = "file";
+
 /// One problem of a target set, at its line (CSV) or element (JSON), counted from 1.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Problem {
@@ -83,13 +87,13 @@ pub fn read(
     }
     if targets.is_empty() && problems.is_empty() {
         problems.push(Problem {
-            place: "file".into(),
+            place: WHOLE_FILE.into(),
             reason: "holds no targets".into(),
         });
     }
     if targets.len() + problems.len() > MAX_TARGETS {
         problems.push(Problem {
-            place: "file".into(),
+            place: WHOLE_FILE.into(),
             reason: format!("holds more than {MAX_TARGETS} targets"),
         });
     }
@@ -113,7 +117,7 @@ pub fn read_usable(path: &Path, layout: &EnvLayout, then: &str) -> Result<Vec<Go
     // A problem of the whole file ("holds no targets") is said as it is, not counted as a target.
     let mut said: Vec<String> = problems
         .iter()
-        .filter(|p| p.place == "file")
+        .filter(|p| p.place == WHOLE_FILE)
         .map(|p| p.reason.clone())
         .collect();
     let bad = problems.len() - said.len();
@@ -184,7 +188,7 @@ fn parse_json(text: &str) -> Vec<Parsed> {
     };
     let Some(items) = value.as_array() else {
         return vec![Err(Problem {
-            place: "file".into(),
+            place: WHOLE_FILE.into(),
             reason: "must be a JSON array of [x, y] or {\"x\": .., \"y\": ..}".into(),
         })];
     };
