@@ -93,6 +93,15 @@ pub struct TrainConfig {
     /// step), a state demonstrations from the reset never visit. 0 (the default): never, as
     /// in runs C–Q. At most `sim.max_env_steps`.
     pub collision_takeover_steps: u32,
+    /// Share of the env steps the policy drives in training (not the demonstrator's, not an
+    /// evaluation's) at which the actor takes an action drawn uniformly from [-1, 1] per leg
+    /// instead of the policy's exploring one: DDPG + HER's random actions (Andrychowicz et al.
+    /// 2017; 0.3 in Plappert et al. 2018's multi-goal runs), for TD3, whose Gaussian noise
+    /// about a deterministic action explores this robot little (learnability.md, fifteenth and
+    /// sixteenth rounds). It lives here, not in `[learner.td3]`, because it is the actors'
+    /// choice and the learner's config is part of every checkpoint. Applies to SAC too. 0 (the
+    /// default): the paper's exploration, every policy step the policy's.
+    pub random_action_share: f64,
 }
 
 impl Default for TrainConfig {
@@ -111,6 +120,7 @@ impl Default for TrainConfig {
             failed_goal_memory: 100,
             failed_goal_radius_m: 0.3,
             collision_takeover_steps: 0,
+            random_action_share: 0.0,
         }
     }
 }
@@ -292,6 +302,7 @@ impl RunConfig {
             failed_goal_memory: self.train.failed_goal_memory,
             failed_goal_radius_m: self.train.failed_goal_radius_m,
             collision_takeover_steps: self.train.collision_takeover_steps,
+            random_action_share: self.train.random_action_share,
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -333,6 +344,7 @@ impl RunConfig {
             ),
             ("random_goal_episodes", self.train.random_goal_episodes),
             ("failed_goal_episodes", self.train.failed_goal_episodes),
+            ("random_action_share", self.train.random_action_share),
         ] {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
@@ -471,6 +483,10 @@ mod tests {
             refused("[train]\nrandom_goal_episodes = -0.1\n")
                 .contains("random_goal_episodes = -0.1")
         );
+        assert!(
+            refused("[train]\nrandom_action_share = 1.5\n").contains("random_action_share = 1.5")
+        );
+        assert!(refused("[train]\nrandom_action_share = nan\n").contains("share in [0, 1]"));
         assert!(
             refused("[train]\ndemonstration_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
                 .contains("demonstration_takeover_steps = 201")

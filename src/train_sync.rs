@@ -45,6 +45,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed);
     let batch_size = cfg.learner.batch_size;
     let td3_noise = cfg.learner.td3.exploration_noise;
+    let random_action_share = cfg.train.random_action_share;
     let mut batch = Batch::with_capacity(batch_size);
     let mut policy: Option<Policy> = None;
     let mut policy_version = 0;
@@ -68,7 +69,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
         loop {
             // Algorithm 1, line 7: random actions during the warm-up, then the policy.
             let acting = policy.as_mut().filter(|_| !warm_up);
-            let action = explore_action(acting, &obs, &mut rng, td3_noise);
+            let action = explore_action(acting, &obs, &mut rng, td3_noise, random_action_share);
             let s = sim.step(&action)?;
             env_steps += 1;
             obs = s.obs;

@@ -63,6 +63,7 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         failed_goal_memory: 100,
         failed_goal_radius_m: 0.3,
         collision_takeover_steps: 0,
+        random_action_share: 0.0,
         first_episode_id: 0,
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),

@@ -98,13 +98,18 @@ impl EpisodeRecorder {
 }
 
 /// The action of one env step: uniform in [-1, 1] per leg without a policy (the paper's warm-up,
-/// Algorithm 1 line 7), otherwise the policy's exploring action on noise drawn from `rng`.
+/// Algorithm 1 line 7), otherwise the policy's exploring action on noise drawn from `rng`, or,
+/// at a share `random_action_share` of the env steps, a uniform one (DDPG + HER's random
+/// actions). At a share of 0 nothing more is drawn, so such runs keep their random stream.
 pub fn explore_action(
     policy: Option<&mut Policy>,
     obs: &Obs,
     rng: &mut impl Rng,
     td3_noise_std: f32,
+    random_action_share: f64,
 ) -> [f32; ACTION_DIM] {
+    let policy = policy
+        .filter(|_| !(random_action_share > 0.0 && rng.random::<f64>() < random_action_share));
     match policy {
         Some(p) => {
             let mut noise = [0.0; ACTION_DIM];
@@ -112,5 +117,71 @@ pub fn explore_action(
             p.explore(obs, &noise, td3_noise_std)
         }
         None => std::array::from_fn(|_| rng.random_range(-1.0..=1.0)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lalb_proto::{Algorithm, Dense, NetworkInput, OBS_DIM, PolicyWeights};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// A TD3 policy whose every output is 0: with no noise its action is all zeros, so any
+    /// other action was drawn uniformly.
+    fn still_policy() -> Policy {
+        let zeros = |inputs: usize, outputs: usize| Dense {
+            inputs: inputs as u32,
+            outputs: outputs as u32,
+            weights: vec![0.0; inputs * outputs],
+            bias: vec![0.0; outputs],
+        };
+        Policy::new(PolicyWeights {
+            run_id: "test".into(),
+            policy_version: 1,
+            opt_steps: 1,
+            algorithm: Algorithm::Td3,
+            input: NetworkInput::Observation,
+            hidden: vec![zeros(OBS_DIM, 8)],
+            mean: zeros(8, ACTION_DIM),
+            log_std: None,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_share_of_the_policy_steps_takes_uniform_actions() {
+        let (mut policy, obs) = (still_policy(), [0.1; OBS_DIM]);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let steps = 20_000;
+        let random = (0..steps)
+            .filter(|_| {
+                let a = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.3);
+                assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)), "{a:?}");
+                a != [0.0; ACTION_DIM]
+            })
+            .count();
+        let share = random as f64 / steps as f64;
+        // 0.3 ± 4.4 standard deviations of a binomial share over 20,000 draws.
+        assert!((share - 0.3).abs() < 0.014, "{share}");
+    }
+
+    #[test]
+    fn at_a_share_of_0_the_policy_acts_and_the_random_stream_is_kept() {
+        let (mut policy, obs) = (still_policy(), [0.1; OBS_DIM]);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut before = rng.clone();
+        for _ in 0..100 {
+            let a = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.0);
+            assert_eq!(a, [0.0; ACTION_DIM]);
+            // What the actors drew before the share existed: the noise only.
+            fill_standard_normals(&mut before, &mut [0.0; ACTION_DIM]);
+        }
+        assert_eq!(rng.random::<u64>(), before.random::<u64>());
+        // Without a policy (the warm-up) every action is uniform, whatever the share.
+        let a = explore_action(None, &obs, &mut rng, 0.0, 0.0);
+        assert_ne!(a, [0.0; ACTION_DIM]);
     }
 }

@@ -76,6 +76,9 @@ pub struct ActorServiceConfig {
     /// After this many env steps in a row of a policy episode touching an obstacle, the
     /// demonstrator takes over for the rest of it; 0: never.
     pub collision_takeover_steps: u32,
+    /// Share of the policy's env steps that take a uniformly random action instead
+    /// (`explore_action`); 0: none.
+    pub random_action_share: f64,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -642,7 +645,13 @@ pub async fn run(
                         demonstrator.act(&sim)
                     } else {
                         let p = policy.as_mut().map(|(_, p)| p);
-                        explore_action(p, &obs, &mut rng, config.td3_noise_std)
+                        explore_action(
+                            p,
+                            &obs,
+                            &mut rng,
+                            config.td3_noise_std,
+                            config.random_action_share,
+                        )
                     };
                     let step = sim.step(&action)?;
                     metrics.env_steps.inc();
