@@ -164,7 +164,7 @@ mod tests {
             })
             .count();
         let share = random as f64 / steps as f64;
-        // 0.3 ± 4.4 standard deviations of a binomial share over 20,000 draws.
+        // Within 4.3 standard deviations of 0.3 for a binomial share over 20,000 draws.
         assert!((share - 0.3).abs() < 0.014, "{share}");
     }
 
