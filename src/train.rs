@@ -140,6 +140,9 @@ struct Report {
     /// Policy episodes the demonstrator took over, stuck against an obstacle
     /// (`train.collision_takeover_steps`), since this process started.
     collision_takeovers: u64,
+    /// The policy's training env steps that took a uniform action instead
+    /// (`train.random_action_share`), since this process started.
+    random_actions: u64,
     checkpoint: Option<PathBuf>,
     replay_snapshot: Option<PathBuf>,
 }
@@ -473,6 +476,7 @@ async fn embedded(
         look_back_per_env_step: replay_report.look_back_per_env_step,
         failed_goal_episodes: reports.iter().map(|r| r.failed_goal_episodes).sum(),
         collision_takeovers: reports.iter().map(|r| r.collision_takeovers).sum(),
+        random_actions: reports.iter().map(|r| r.random_actions).sum(),
         checkpoint: learner_report.checkpoint,
         replay_snapshot: replay_report.snapshot,
     };

@@ -69,7 +69,8 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
         loop {
             // Algorithm 1, line 7: random actions during the warm-up, then the policy.
             let acting = policy.as_mut().filter(|_| !warm_up);
-            let action = explore_action(acting, &obs, &mut rng, td3_noise, random_action_share);
+            let action =
+                explore_action(acting, &obs, &mut rng, td3_noise, random_action_share).action;
             let s = sim.step(&action)?;
             env_steps += 1;
             obs = s.obs;

@@ -394,6 +394,34 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     }
     assert_eq!(rescued, rescue.collision_takeovers);
 
+    // An actor whose policy gives way to a uniform action at half its env steps
+    // (train.random_action_share), counted in its report and its metric.
+    let random_metrics = ActorMetrics::register(&Registry::new()).unwrap();
+    let (random, random_episodes) = side_actor(
+        &rogue_session,
+        ActorServiceConfig {
+            random_goal_episodes: 1.0,
+            random_action_share: 0.5,
+            max_episodes: Some(2),
+            ..actor_config(&run, 7, 7, 40)
+        },
+        random_metrics.clone(),
+        actor_tx.subscribe().into(),
+    )
+    .await;
+    let mut policy_steps = 0;
+    for _ in 0..2 {
+        let e = next_episode(&random_episodes, "the random-action actor").await;
+        assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
+        policy_steps += e.steps() as u64;
+    }
+    assert_eq!(random_metrics.random_actions.get(), random.random_actions);
+    assert!(
+        random.random_actions > 0 && random.random_actions < policy_steps,
+        "{} random actions in {policy_steps} policy env steps",
+        random.random_actions
+    );
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -403,11 +431,12 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert!(l.opt_steps >= 20, "{l:?}");
     replay_tx.send(true).unwrap();
     let r = replay_task.await.unwrap().unwrap();
-    // Every episode the actor published was stored, none twice, the rogue's none.
+    // Every episode the actor published was stored, none twice, the rogue's none; the side
+    // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too.
     assert_eq!(
         r.episodes,
-        a.episodes + 14,
-        "{r:?} vs {a:?} and fourteen late episodes"
+        a.episodes + 16,
+        "{r:?} vs {a:?} and sixteen side-actor episodes"
     );
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();

@@ -97,6 +97,14 @@ impl EpisodeRecorder {
     }
 }
 
+/// One env step's exploring action, and whether a uniform action took the policy's place in
+/// it (`random_action_share`; never in the warm-up, which has no policy to replace).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Explored {
+    pub action: [f32; ACTION_DIM],
+    pub replaced_policy: bool,
+}
+
 /// The action of one env step: uniform in [-1, 1] per leg without a policy (the paper's warm-up,
 /// Algorithm 1 line 7), otherwise the policy's exploring action on noise drawn from `rng`, or,
 /// at a share `random_action_share` of the env steps, a uniform one (DDPG + HER's random
@@ -107,16 +115,20 @@ pub fn explore_action(
     rng: &mut impl Rng,
     td3_noise_std: f32,
     random_action_share: f64,
-) -> [f32; ACTION_DIM] {
-    let policy = policy
-        .filter(|_| !(random_action_share > 0.0 && rng.random::<f64>() < random_action_share));
-    match policy {
+) -> Explored {
+    let replaced_policy =
+        policy.is_some() && random_action_share > 0.0 && rng.random::<f64>() < random_action_share;
+    let action = match policy.filter(|_| !replaced_policy) {
         Some(p) => {
             let mut noise = [0.0; ACTION_DIM];
             fill_standard_normals(rng, &mut noise);
             p.explore(obs, &noise, td3_noise_std)
         }
         None => std::array::from_fn(|_| rng.random_range(-1.0..=1.0)),
+    };
+    Explored {
+        action,
+        replaced_policy,
     }
 }
 
@@ -158,9 +170,11 @@ mod tests {
         let steps = 20_000;
         let random = (0..steps)
             .filter(|_| {
-                let a = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.3);
-                assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)), "{a:?}");
-                a != [0.0; ACTION_DIM]
+                let e = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.3);
+                assert!(e.action.iter().all(|v| (-1.0..=1.0).contains(v)), "{e:?}");
+                // The still policy's action is all zeros, so a replaced one is any other.
+                assert_eq!(e.replaced_policy, e.action != [0.0; ACTION_DIM], "{e:?}");
+                e.replaced_policy
             })
             .count();
         let share = random as f64 / steps as f64;
@@ -174,14 +188,18 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let mut before = rng.clone();
         for _ in 0..100 {
-            let a = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.0);
-            assert_eq!(a, [0.0; ACTION_DIM]);
+            let e = explore_action(Some(&mut policy), &obs, &mut rng, 0.0, 0.0);
+            assert_eq!((e.action, e.replaced_policy), ([0.0; ACTION_DIM], false));
             // What the actors drew before the share existed: the noise only.
             fill_standard_normals(&mut before, &mut [0.0; ACTION_DIM]);
         }
         assert_eq!(rng.random::<u64>(), before.random::<u64>());
-        // Without a policy (the warm-up) every action is uniform, whatever the share.
-        let a = explore_action(None, &obs, &mut rng, 0.0, 0.0);
-        assert_ne!(a, [0.0; ACTION_DIM]);
+        // Without a policy (the warm-up) every action is uniform, whatever the share, and none
+        // replaces a policy's.
+        for share in [0.0, 1.0] {
+            let e = explore_action(None, &obs, &mut rng, 0.0, share);
+            assert_ne!(e.action, [0.0; ACTION_DIM]);
+            assert!(!e.replaced_policy);
+        }
     }
 }

@@ -105,6 +105,7 @@ pub struct ActorMetrics {
     pub failed_goal_episodes: IntCounter,
     pub failed_goals_held: IntGauge,
     pub collision_takeovers: IntCounter,
+    pub random_actions: IntCounter,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -188,6 +189,10 @@ impl ActorMetrics {
                 "Policy episodes the demonstrator took over, stuck against an obstacle \
                  (train.collision_takeover_steps)",
             )?,
+            random_actions: IntCounter::new(
+                "lalb_actor_random_actions_total",
+                "Policy env steps that took a uniform action instead (train.random_action_share)",
+            )?,
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
         };
         registry.register(Box::new(m.env_steps.clone()))?;
@@ -206,6 +211,7 @@ impl ActorMetrics {
         registry.register(Box::new(m.failed_goal_episodes.clone()))?;
         registry.register(Box::new(m.failed_goals_held.clone()))?;
         registry.register(Box::new(m.collision_takeovers.clone()))?;
+        registry.register(Box::new(m.random_actions.clone()))?;
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
             m.eval_targets.with_label_values(&[o.name()]);
@@ -251,6 +257,8 @@ pub struct ActorReport {
     pub failed_goal_episodes: u64,
     /// Policy episodes the demonstrator took over, stuck against an obstacle.
     pub collision_takeovers: u64,
+    /// The policy's env steps that took a uniform action instead (`random_action_share`).
+    pub random_actions: u64,
 }
 
 /// The newest policy weights received, and their version.
@@ -645,13 +653,18 @@ pub async fn run(
                         demonstrator.act(&sim)
                     } else {
                         let p = policy.as_mut().map(|(_, p)| p);
-                        explore_action(
+                        let explored = explore_action(
                             p,
                             &obs,
                             &mut rng,
                             config.td3_noise_std,
                             config.random_action_share,
-                        )
+                        );
+                        if explored.replaced_policy {
+                            report.random_actions += 1;
+                            metrics.random_actions.inc();
+                        }
+                        explored.action
                     };
                     let step = sim.step(&action)?;
                     metrics.env_steps.inc();
