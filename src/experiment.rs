@@ -5,6 +5,9 @@
 //! - `grid` (Table 3): k in {5, 10, 15} × k_h in {30, 40, 50} with SAC+LALB-HER: the time until
 //!   the training episodes' success over the last 100 reaches a threshold, and the final success.
 //!
+//! The ablation's report also sets each algorithm's LALB-HER runs against its HER runs, seed
+//! by seed, with `lalb compare`'s statistics (Welch's t, the targets only one reaches).
+//!
 //! Every run gets the same budget in env steps. The runs go one after another, each a child
 //! `lalb train` process with the machine to itself, in `OUT/<run>/`. Running the command again
 //! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
@@ -574,6 +577,29 @@ fn write_report(
                     mine.len()
                 )?
             }
+        }
+    }
+    if threshold.is_none() {
+        // Each algorithm's LALB-HER runs against its HER runs, paired by seed (both variants
+        // run the seeds in one order).
+        for (a, name) in [("sac", "SAC"), ("td3", "TD3")] {
+            let runs = |h: &str| -> Result<Vec<crate::compare::Evaluated>> {
+                rows.iter()
+                    .filter(|(v, _, _)| v.name == format!("{a}-{h}"))
+                    .map(|(v, seed, _)| {
+                        crate::compare::Evaluated::load(
+                            &common.out.join(format!("{}-seed{seed}", v.name)),
+                        )
+                    })
+                    .collect()
+            };
+            let (her, lalb) = (runs("her")?, runs("lalb")?);
+            if her.is_empty() || lalb.is_empty() {
+                continue;
+            }
+            let names = [format!("{name}+HER"), format!("{name}+LALB-HER")];
+            let c = crate::compare::Comparison::new(names, &her, &lalb)?;
+            writeln!(md, "\n## LALB-HER against HER, {name}\n\n{}", c.markdown())?;
         }
     }
     let path = common.out.join("report.md");

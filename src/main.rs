@@ -4,6 +4,7 @@ mod bench;
 mod bench_learner;
 mod bench_replay;
 mod buffer_cmd;
+mod compare;
 mod config;
 mod eval;
 mod eval_cluster;
@@ -46,6 +47,9 @@ enum Command {
     /// Evaluate a greedy policy on a target set (the paper's Table 4 row): a checkpoint's, or
     /// with --cluster the running actors' current one.
     Eval(eval::EvalArgs),
+    /// Set two variants' evaluated runs side by side, seed by seed: who leads, Welch's t, the
+    /// targets only one reaches, how many runs would settle it.
+    Compare(compare::CompareArgs),
     /// Run the paper's comparisons (ablation, k × k_h grid) as budgeted, resumable training
     /// runs, and report them beside the paper's figures.
     Experiment(experiment::ExperimentArgs),
@@ -71,6 +75,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Compare(args) => compare::run(args),
         Command::Experiment(args) => experiment::run(args),
         Command::Plot(args) => plot::run(args),
         Command::Targets(args) => targets::run(args),

@@ -935,6 +935,245 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         report.contains("look-back relabels per env step"),
         "{report}"
     );
+    for name in ["SAC", "TD3"] {
+        assert!(
+            report.contains(&format!("## LALB-HER against HER, {name}"))
+                && report.contains(&format!("{name}+LALB-HER − {name}+HER, points")),
+            "{report}"
+        );
+    }
+    // `lalb compare` on the ablation's runs: its rates are the evaluations', its per-target
+    // counts the CSVs'.
+    let reached = |run: &str| -> Vec<bool> {
+        std::fs::read_to_string(out.join(run).join("eval/eval.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.contains(",reached,") || l.ends_with(",reached"))
+            .collect()
+    };
+    let rate = |run: &str| {
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(run).join("eval/eval.json")).unwrap(),
+        )
+        .unwrap();
+        r["success_rate"].as_f64().unwrap()
+    };
+    let runs = |names: &[&str]| {
+        names
+            .iter()
+            .map(|n| out.join(n).to_str().unwrap().to_owned())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let (baseline, candidate) = (
+        ["sac-her-seed0", "td3-her-seed0"],
+        ["sac-lalb-seed0", "td3-lalb-seed0"],
+    );
+    let c = lalb_json(&[
+        "compare",
+        "--baseline",
+        &runs(&baseline),
+        "--candidate",
+        &runs(&candidate),
+        "--names",
+        "HER,LALB-HER",
+        "--json",
+    ]);
+    assert_eq!(c["names"], serde_json::json!(["HER", "LALB-HER"]), "{c}");
+    for (i, (b, k)) in baseline.iter().zip(candidate).enumerate() {
+        assert_eq!(c["baseline"][i]["success_rate"], rate(b), "{c}");
+        assert_eq!(c["candidate"][i]["success_rate"], rate(k), "{c}");
+        let (rb, rk) = (reached(b), reached(k));
+        let only = |x: &[bool], y: &[bool]| x.iter().zip(y).filter(|&(&p, &q)| p && !q).count();
+        assert_eq!(
+            c["pairs"][i]["reached_only_by_candidate"],
+            only(&rk, &rb),
+            "{c}"
+        );
+        assert_eq!(
+            c["pairs"][i]["reached_only_by_baseline"],
+            only(&rb, &rk),
+            "{c}"
+        );
+    }
+    let mean = |names: &[&str]| names.iter().map(|n| rate(n)).sum::<f64>() / 2.0;
+    let difference = c["mean_difference"].as_f64().unwrap();
+    assert!(
+        (difference - (mean(&candidate) - mean(&baseline))).abs() < 1e-12,
+        "{c}"
+    );
+    let table = String::from_utf8(
+        lalb_ok(&[
+            "compare",
+            "--baseline",
+            &runs(&baseline[..1]),
+            "--candidate",
+            &runs(&candidate[..1]),
+        ])
+        .stdout,
+    )
+    .unwrap();
+    assert!(
+        table.contains("| 1 |") && table.contains("No t test: it needs at least two runs"),
+        "{table}"
+    );
+    // Evaluations with known outcomes (the real files, outcomes rewritten): targets first..=last
+    // reached, every other truncated. SciPy gives the statistics: `ttest_ind([.2, .4], [.1, .2],
+    // equal_var=False)` t 1.3416407864998738, df 1.4705882352941175, p 0.3498855927709403;
+    // `ttest_rel([.2, .4], [.1, .2])` t 3, p 0.20483276469913342.
+    let source = out.join("sac-her-seed0/eval");
+    let forge = |name: &str, reached: std::ops::RangeInclusive<usize>| {
+        let d = dir.join("forged").join(name).join("eval");
+        std::fs::create_dir_all(&d).unwrap();
+        let csv = std::fs::read_to_string(source.join("eval.csv")).unwrap();
+        let mut lines = vec![csv.lines().next().unwrap().to_owned()];
+        for (i, line) in csv.lines().skip(1).enumerate() {
+            let mut cols: Vec<&str> = line.split(',').collect();
+            cols[3] = if reached.contains(&(i + 1)) {
+                "reached"
+            } else {
+                "truncated"
+            };
+            lines.push(cols.join(","));
+        }
+        std::fs::write(d.join("eval.csv"), lines.join("\n") + "\n").unwrap();
+        let mut r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(source.join("eval.json")).unwrap())
+                .unwrap();
+        let count = reached.count();
+        r["reached"] = count.into();
+        r["success_rate"] = (count as f64 / 100.0).into();
+        std::fs::write(d.join("eval.json"), r.to_string()).unwrap();
+        d.parent().unwrap().to_str().unwrap().to_owned()
+    };
+    let (b1, b2, c1, c2) = (
+        forge("b1", 1..=10),
+        forge("b2", 1..=20),
+        forge("c1", 6..=25),
+        forge("c2", 1..=40),
+    );
+    let c = lalb_json(&[
+        "compare",
+        "--baseline",
+        &format!("{b1},{b2}"),
+        "--candidate",
+        &format!("{c1},{c2}"),
+        "--json",
+    ]);
+    let close = |v: &serde_json::Value, x: f64| (v.as_f64().unwrap() - x).abs() < 1e-9;
+    assert!(close(&c["welch"]["t"], 1.341_640_786_499_873_8), "{c}");
+    assert!(close(&c["welch"]["df"], 1.470_588_235_294_117_5), "{c}");
+    assert!(close(&c["welch"]["p"], 0.349_885_592_770_940_3), "{c}");
+    assert!(
+        close(&c["paired"]["t"], 3.0) && close(&c["paired"]["p"], 0.204_832_764_699_133_42),
+        "{c}"
+    );
+    assert_eq!(c["pairs"][0]["reached_only_by_candidate"], 15, "{c}");
+    assert_eq!(c["pairs"][0]["reached_only_by_baseline"], 5, "{c}");
+    assert_eq!(c["pairs"][1]["reached_only_by_candidate"], 20, "{c}");
+    assert_eq!(c["pairs"][1]["reached_only_by_baseline"], 0, "{c}");
+    assert_eq!(
+        (&c["candidate_ahead"], &c["baseline_ahead"]),
+        (&2.into(), &0.into()),
+        "{c}"
+    );
+    // 2 (1.96 + 0.84)² σ² / δ² with σ² = (0.005 + 0.02) / 2 and δ = 0.15: 8.7, so 9.
+    assert_eq!(c["runs_for_significance"], 9, "{c}");
+    let table = String::from_utf8(
+        lalb_ok(&[
+            "compare",
+            "--baseline",
+            &format!("{b1},{b2}"),
+            "--candidate",
+            &format!("{c1},{c2}"),
+            "--names",
+            "HER,LALB-HER",
+        ])
+        .stdout,
+    )
+    .unwrap();
+    for line in [
+        "| 1 | 10.0 %",
+        "| +10.0 | 15 / 5 |",
+        "LALB-HER 30.0 % ± 14.1 (2 runs) against HER 15.0 % ± 7.1 (2 runs) on 100 targets",
+        "LALB-HER ahead in 2 of 2 pairs, HER in 0.",
+        "reaches 35 targets that HER misses and misses 5 that HER reaches.",
+        "Welch's t = 1.34 (1.5 degrees of freedom), two-sided p = 0.350: not significant",
+        "Paired by seed, t = 3.00 (1 degrees of freedom), two-sided p = 0.205",
+        "About 9 runs a variant",
+    ] {
+        assert!(table.contains(line), "no {line:?} in\n{table}");
+    }
+    // Refused, each naming what is wrong: a forged evaluation whose JSON does not match its
+    // CSV, one that timed out half-answered, a directory without an evaluation, not two names,
+    // another target set.
+    let refused = |args: &[&str], wants: &[&str]| {
+        let o = lalb(&[&["compare"], args].concat());
+        assert!(!o.status.success(), "{args:?} succeeded");
+        for w in wants {
+            assert!(
+                stderr(&o).contains(w),
+                "{args:?}: no {w:?} in {}",
+                stderr(&o)
+            );
+        }
+    };
+    let d = dir.join("forged/b1/eval");
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("eval.json")).unwrap()).unwrap();
+    r["reached"] = 11.into();
+    std::fs::write(d.join("eval.json"), r.to_string()).unwrap();
+    let one_pair = ["--baseline", &b1, "--candidate", &c1];
+    refused(
+        &one_pair,
+        &["b1/eval/eval.csv (100 targets, 10 reached) disagrees"],
+    );
+    r["reached"] = 10.into();
+    r["complete"] = false.into();
+    r["answered"] = 60.into();
+    std::fs::write(d.join("eval.json"), r.to_string()).unwrap();
+    refused(
+        &one_pair,
+        &["an incomplete evaluation (60 of 100 targets answered)"],
+    );
+    let (baseline, candidate) = (runs(&baseline), runs(&candidate));
+    let missing = missing.to_str().unwrap();
+    refused(
+        &["--baseline", missing, "--candidate", &candidate],
+        &["no-such-run", "no evaluation"],
+    );
+    refused(
+        &[
+            "--baseline",
+            &baseline,
+            "--candidate",
+            &candidate,
+            "--names",
+            "HER",
+        ],
+        &["--names HER"],
+    );
+    // The first target moved: another set.
+    let other = dir.join("other-set");
+    std::fs::create_dir_all(&other).unwrap();
+    let csv = std::fs::read_to_string(source.join("eval.csv")).unwrap();
+    let mut rows: Vec<String> = csv.lines().map(str::to_owned).collect();
+    let mut first: Vec<&str> = rows[1].split(',').collect();
+    let moved = format!("{}1", first[1]);
+    first[1] = &moved;
+    rows[1] = first.join(",");
+    std::fs::write(other.join("eval.csv"), rows.join("\n") + "\n").unwrap();
+    std::fs::copy(source.join("eval.json"), other.join("eval.json")).unwrap();
+    refused(
+        &[
+            "--baseline",
+            other.to_str().unwrap(),
+            "--candidate",
+            &candidate,
+        ],
+        &["different target sets", "target 1 differs"],
+    );
     // Again with the same budget: every run is done and skipped.
     let o = run("150");
     assert_eq!(

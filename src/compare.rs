@@ -1,0 +1,611 @@
+//! `lalb compare`: the evaluated runs of two variants side by side, a baseline (say HER) and a
+//! candidate (say LALB-HER), each over seeds, with what tells a lead from seed noise: in how
+//! many seed pairs the candidate leads, Welch's t with its two-sided p, the targets each
+//! variant reaches that the other misses, and about how many runs a variant would make a lead
+//! of the measured size significant. `lalb experiment ablation` writes the same comparison for
+//! HER against LALB-HER into its report.
+//!
+//! A run's evaluation is what `lalb eval --out DIR` wrote (`eval.json`, `eval.csv`); only
+//! complete evaluations of one target set, in one environment, are compared.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::Serialize;
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// The baseline's runs, comma-separated, in seed order: run directories evaluated with
+    /// `lalb eval --out RUN/eval`, or evaluation directories themselves.
+    #[arg(long, value_delimiter = ',', required = true)]
+    baseline: Vec<PathBuf>,
+    /// The candidate's runs in the same seed order: the i-th is paired with the baseline's
+    /// i-th.
+    #[arg(long, value_delimiter = ',', required = true)]
+    candidate: Vec<PathBuf>,
+    /// The two variants' names in the report: BASELINE,CANDIDATE.
+    #[arg(long, value_delimiter = ',', default_value = "baseline,candidate")]
+    names: Vec<String>,
+    /// Print the comparison as JSON instead of Markdown.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: CompareArgs) -> Result<()> {
+    let [baseline_name, candidate_name] = args.names.as_slice() else {
+        bail!(
+            "--names {}: give two names, the baseline's and the candidate's, comma-separated",
+            args.names.join(",")
+        );
+    };
+    let load = |dirs: &[PathBuf]| {
+        dirs.iter()
+            .map(|d| Evaluated::load(d))
+            .collect::<Result<Vec<_>>>()
+    };
+    let c = Comparison::new(
+        [baseline_name.clone(), candidate_name.clone()],
+        &load(&args.baseline)?,
+        &load(&args.candidate)?,
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&c)?);
+    } else {
+        print!("{}", c.markdown());
+    }
+    Ok(())
+}
+
+/// One run's complete evaluation on a target set.
+pub struct Evaluated {
+    /// The evaluation directory (holding eval.json and eval.csv).
+    dir: PathBuf,
+    env: String,
+    success_rate: f64,
+    avg_steps: Option<f64>,
+    max_steps: Option<u64>,
+    /// Each target's place as eval.csv writes it, in the set's order.
+    targets: Vec<String>,
+    reached: Vec<bool>,
+}
+
+impl Evaluated {
+    /// Reads `dir/eval.json` and `dir/eval.csv`, or the same under `dir/eval/` (a run
+    /// directory evaluated with `--out RUN/eval`). Refused, naming the file: no evaluation, an
+    /// incomplete one, or a CSV that disagrees with its JSON.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let eval_dir = if dir.join("eval.json").is_file() {
+            dir.to_path_buf()
+        } else {
+            dir.join("eval")
+        };
+        let json_path = eval_dir.join("eval.json");
+        if !json_path.is_file() {
+            bail!(
+                "{}: no evaluation there (neither eval.json nor eval/eval.json); \
+                 `lalb eval --checkpoint RUN --targets FILE --out RUN/eval` writes one",
+                dir.display()
+            );
+        }
+        let text = std::fs::read_to_string(&json_path)
+            .with_context(|| format!("reading {}", json_path.display()))?;
+        let report: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not JSON", json_path.display()))?;
+        let field = |name: &str| {
+            report.get(name).with_context(|| {
+                format!(
+                    "{}: no field `{name}`; not an evaluation report",
+                    json_path.display()
+                )
+            })
+        };
+        let targets = field("targets")?.as_u64().unwrap_or(0);
+        let answered = field("answered")?.as_u64().unwrap_or(0);
+        if field("complete")?.as_bool() != Some(true) {
+            bail!(
+                "{}: an incomplete evaluation ({answered} of {targets} targets answered); \
+                 only complete ones are compared",
+                json_path.display()
+            );
+        }
+        let success_rate = field("success_rate")?
+            .as_f64()
+            .with_context(|| format!("{}: `success_rate` is not a number", json_path.display()))?;
+        let env = field("env")?
+            .as_str()
+            .with_context(|| format!("{}: `env` is not a name", json_path.display()))?
+            .to_owned();
+
+        let csv_path = eval_dir.join("eval.csv");
+        let csv = std::fs::read_to_string(&csv_path)
+            .with_context(|| format!("reading {}", csv_path.display()))?;
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let column = |name: &str| {
+            header.iter().position(|h| *h == name).with_context(|| {
+                format!(
+                    "{}: no column `{name}` in its header; not an eval.csv",
+                    csv_path.display()
+                )
+            })
+        };
+        let (x, y, outcome) = (column("x")?, column("y")?, column("outcome")?);
+        let mut places = Vec::new();
+        let mut reached = Vec::new();
+        for (i, line) in lines.enumerate() {
+            let cols: Vec<&str> = line.split(',').collect();
+            let [Some(cx), Some(cy), Some(co)] = [x, y, outcome].map(|c| cols.get(c)) else {
+                bail!(
+                    "{} line {}: fewer columns than its header",
+                    csv_path.display(),
+                    i + 2
+                );
+            };
+            places.push(format!("{cx},{cy}"));
+            reached.push(*co == "reached");
+        }
+        let reached_count = reached.iter().filter(|&&r| r).count() as u64;
+        if places.len() as u64 != targets || Some(reached_count) != report["reached"].as_u64() {
+            bail!(
+                "{} ({} targets, {reached_count} reached) disagrees with {} ({targets} targets, \
+                 {} reached)",
+                csv_path.display(),
+                places.len(),
+                json_path.display(),
+                report["reached"]
+            );
+        }
+        Ok(Self {
+            dir: eval_dir,
+            env,
+            success_rate,
+            avg_steps: report["avg_steps"].as_f64(),
+            max_steps: report["max_steps"].as_u64(),
+            targets: places,
+            reached,
+        })
+    }
+}
+
+/// One run's row.
+#[derive(Serialize)]
+pub struct RunRow {
+    evaluation: PathBuf,
+    success_rate: f64,
+    avg_steps: Option<f64>,
+    max_steps: Option<u64>,
+}
+
+/// The i-th candidate run against the i-th baseline run.
+#[derive(Serialize)]
+pub struct Pair {
+    /// Candidate's success rate minus the baseline's.
+    difference: f64,
+    /// Targets the candidate reached and the baseline missed.
+    reached_only_by_candidate: usize,
+    /// Targets the baseline reached and the candidate missed.
+    reached_only_by_baseline: usize,
+}
+
+/// A t statistic with its degrees of freedom and two-sided p: Welch's unequal-variances test
+/// of the candidate's success rates against the baseline's, or the paired test.
+#[derive(Serialize, Debug, PartialEq)]
+pub struct TTest {
+    t: f64,
+    /// Welch–Satterthwaite degrees of freedom (pairs − 1 for the paired test).
+    df: f64,
+    /// Two-sided p-value from Student's t distribution with `df` degrees of freedom.
+    p: f64,
+}
+
+#[derive(Serialize)]
+pub struct Comparison {
+    /// The baseline's and the candidate's names.
+    names: [String; 2],
+    env: String,
+    targets: usize,
+    baseline: Vec<RunRow>,
+    candidate: Vec<RunRow>,
+    /// Mean and sample standard deviation of the success rates over each variant's runs.
+    baseline_mean: f64,
+    baseline_sd: Option<f64>,
+    candidate_mean: f64,
+    candidate_sd: Option<f64>,
+    /// Candidate mean minus baseline mean.
+    mean_difference: f64,
+    /// As many pairs as the shorter list has runs.
+    pairs: Vec<Pair>,
+    candidate_ahead: usize,
+    baseline_ahead: usize,
+    /// With at least two runs a variant and some spread.
+    welch: Option<TTest>,
+    /// The paired t test on the seed pairs' differences, with at least two pairs and some
+    /// spread in their differences: the test to read when a seed means the same thing in both
+    /// variants (same initial weights, same first goals).
+    paired: Option<TTest>,
+    /// Runs a variant for 80 % power to find a difference of `mean_difference` at a two-sided
+    /// 5 % level, by the normal approximation with the pooled standard deviation.
+    runs_for_significance: Option<u64>,
+}
+
+impl Comparison {
+    /// Compares the candidate's runs with the baseline's; every run must be an evaluation of
+    /// the same targets in the same environment.
+    pub fn new(
+        names: [String; 2],
+        baseline: &[Evaluated],
+        candidate: &[Evaluated],
+    ) -> Result<Self> {
+        let Some(first) = baseline.first() else {
+            bail!("no baseline runs to compare");
+        };
+        if candidate.is_empty() {
+            bail!("no candidate runs to compare");
+        }
+        for e in baseline.iter().chain(candidate) {
+            if e.env != first.env {
+                bail!(
+                    "{} was evaluated in `{}`, {} in `{}`: compare evaluations in one environment",
+                    e.dir.display(),
+                    e.env,
+                    first.dir.display(),
+                    first.env
+                );
+            }
+            if let Some(i) = (0..e.targets.len().max(first.targets.len()))
+                .find(|&i| e.targets.get(i) != first.targets.get(i))
+            {
+                bail!(
+                    "{} and {} were evaluated on different target sets ({} and {} targets; \
+                     target {} differs): compare evaluations of one set",
+                    first.dir.display(),
+                    e.dir.display(),
+                    first.targets.len(),
+                    e.targets.len(),
+                    i + 1
+                );
+            }
+        }
+        let rates = |runs: &[Evaluated]| runs.iter().map(|e| e.success_rate).collect::<Vec<_>>();
+        let (b, c) = (rates(baseline), rates(candidate));
+        let rows = |runs: &[Evaluated]| {
+            runs.iter()
+                .map(|e| RunRow {
+                    evaluation: e.dir.clone(),
+                    success_rate: e.success_rate,
+                    avg_steps: e.avg_steps,
+                    max_steps: e.max_steps,
+                })
+                .collect()
+        };
+        let pairs: Vec<Pair> = baseline
+            .iter()
+            .zip(candidate)
+            .map(|(b, c)| {
+                let only = |x: &Evaluated, y: &Evaluated| {
+                    x.reached
+                        .iter()
+                        .zip(&y.reached)
+                        .filter(|&(&r, &s)| r && !s)
+                        .count()
+                };
+                Pair {
+                    difference: c.success_rate - b.success_rate,
+                    reached_only_by_candidate: only(c, b),
+                    reached_only_by_baseline: only(b, c),
+                }
+            })
+            .collect();
+        let (baseline_mean, baseline_sd) = mean_sd(&b);
+        let (candidate_mean, candidate_sd) = mean_sd(&c);
+        let mean_difference = candidate_mean - baseline_mean;
+        let runs_for_significance = match (baseline_sd, candidate_sd) {
+            (Some(sb), Some(sc)) if mean_difference != 0.0 && sb + sc > 0.0 => {
+                // z for a two-sided 5 % level and for 80 % power.
+                let (z_alpha, z_power) = (1.959_964, 0.841_621);
+                let pooled = ((sb * sb + sc * sc) / 2.0).sqrt();
+                let n = 2.0 * ((z_alpha + z_power) * pooled / mean_difference).powi(2);
+                Some(n.ceil().max(2.0) as u64)
+            }
+            _ => None,
+        };
+        Ok(Self {
+            names,
+            env: first.env.clone(),
+            targets: first.targets.len(),
+            baseline: rows(baseline),
+            candidate: rows(candidate),
+            baseline_mean,
+            baseline_sd,
+            candidate_mean,
+            candidate_sd,
+            mean_difference,
+            candidate_ahead: pairs.iter().filter(|p| p.difference > 0.0).count(),
+            baseline_ahead: pairs.iter().filter(|p| p.difference < 0.0).count(),
+            paired: paired_t(&pairs.iter().map(|p| p.difference).collect::<Vec<_>>()),
+            pairs,
+            welch: welch(&b, &c),
+            runs_for_significance,
+        })
+    }
+
+    /// The comparison as Markdown: a table of the seed pairs, then the summary.
+    pub fn markdown(&self) -> String {
+        let [bn, cn] = &self.names;
+        let pct = |v: f64| format!("{:.1} %", 100.0 * v);
+        let points = |v: f64| format!("{:+.1}", 100.0 * v).replace('-', "−");
+        let steps = |r: &RunRow| {
+            let avg = r.avg_steps.map_or("—".to_owned(), |a| format!("{a:.1}"));
+            let max = r.max_steps.map_or("—".to_owned(), |m| m.to_string());
+            format!("{avg} / {max}")
+        };
+        let mut md = String::new();
+        let _ = writeln!(
+            md,
+            "| pair | {bn} (avg / max steps) | {cn} (avg / max steps) | {cn} − {bn}, points | reached only by {cn} / only by {bn} |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|");
+        let n = self.baseline.len().max(self.candidate.len());
+        for i in 0..n {
+            let cell = |r: Option<&RunRow>| {
+                r.map_or("—".to_owned(), |r| {
+                    format!("{} ({})", pct(r.success_rate), steps(r))
+                })
+            };
+            let (diff, only) =
+                self.pairs
+                    .get(i)
+                    .map_or(("—".to_owned(), "—".to_owned()), |p| {
+                        (
+                            points(p.difference),
+                            format!(
+                                "{} / {}",
+                                p.reached_only_by_candidate, p.reached_only_by_baseline
+                            ),
+                        )
+                    });
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {diff} | {only} |",
+                i + 1,
+                cell(self.baseline.get(i)),
+                cell(self.candidate.get(i))
+            );
+        }
+        let spread = |mean: f64, sd: Option<f64>, runs: usize| match sd {
+            Some(sd) => format!("{} ± {:.1} ({runs} runs)", pct(mean), 100.0 * sd),
+            None => format!("{} ({runs} run)", pct(mean)),
+        };
+        let _ = writeln!(
+            md,
+            "\n{cn} {} against {bn} {} on {} targets in `{}`: {} points on average; {cn} ahead in \
+             {} of {} pairs, {bn} in {}.",
+            spread(self.candidate_mean, self.candidate_sd, self.candidate.len()),
+            spread(self.baseline_mean, self.baseline_sd, self.baseline.len()),
+            self.targets,
+            self.env,
+            points(self.mean_difference),
+            self.candidate_ahead,
+            self.pairs.len(),
+            self.baseline_ahead
+        );
+        let (only_c, only_b) = self.pairs.iter().fold((0, 0), |(c, b), p| {
+            (
+                c + p.reached_only_by_candidate,
+                b + p.reached_only_by_baseline,
+            )
+        });
+        let _ = writeln!(
+            md,
+            "Summed over the pairs, {cn} reaches {only_c} targets that {bn} misses and misses \
+             {only_b} that {bn} reaches."
+        );
+        let verdict = |p: f64| {
+            if p < 0.05 {
+                "significant at the 5 % level"
+            } else {
+                "not significant at the 5 % level"
+            }
+        };
+        match &self.welch {
+            Some(w) => {
+                let _ = writeln!(
+                    md,
+                    "Welch's t = {:.2} ({:.1} degrees of freedom), two-sided p = {:.3}: {}.",
+                    w.t,
+                    w.df,
+                    w.p,
+                    verdict(w.p)
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    md,
+                    "No t test: it needs at least two runs a variant, with some spread."
+                );
+            }
+        }
+        if let Some(w) = &self.paired {
+            let _ = writeln!(
+                md,
+                "Paired by seed, t = {:.2} ({} degrees of freedom), two-sided p = {:.3}: {}.",
+                w.t,
+                w.df,
+                w.p,
+                verdict(w.p)
+            );
+        }
+        if let Some(n) = self.runs_for_significance {
+            let _ = writeln!(
+                md,
+                "About {n} runs a variant would find a difference of this size at the 5 % level \
+                 with 80 % power (normal approximation, the pooled spread)."
+            );
+        }
+        md
+    }
+}
+
+/// Mean and sample standard deviation (`None` below two values).
+fn mean_sd(xs: &[f64]) -> (f64, Option<f64>) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let sd = (xs.len() > 1)
+        .then(|| (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+    (mean, sd)
+}
+
+/// Welch's t test of `b`'s mean against `a`'s (positive when `b` is larger); `None` below two
+/// values in either, or with no spread in both.
+pub fn welch(a: &[f64], b: &[f64]) -> Option<TTest> {
+    let (ma, sa) = mean_sd(a);
+    let (mb, sb) = mean_sd(b);
+    let (va, vb) = (sa? * sa? / a.len() as f64, sb? * sb? / b.len() as f64);
+    if va + vb == 0.0 {
+        return None;
+    }
+    let t = (mb - ma) / (va + vb).sqrt();
+    let df =
+        (va + vb).powi(2) / (va * va / (a.len() as f64 - 1.0) + vb * vb / (b.len() as f64 - 1.0));
+    Some(TTest {
+        t,
+        df,
+        p: student_t_two_sided_p(t, df),
+    })
+}
+
+/// The paired t test of differences against zero; `None` below two differences or with no
+/// spread in them.
+pub fn paired_t(differences: &[f64]) -> Option<TTest> {
+    let (mean, sd) = mean_sd(differences);
+    let sd = sd.filter(|&sd| sd > 0.0)?;
+    let t = mean / (sd / (differences.len() as f64).sqrt());
+    let df = differences.len() as f64 - 1.0;
+    Some(TTest {
+        t,
+        df,
+        p: student_t_two_sided_p(t, df),
+    })
+}
+
+/// P(|T| ≥ |t|) for Student's t with `df` degrees of freedom: I_{df/(df+t²)}(df/2, 1/2).
+fn student_t_two_sided_p(t: f64, df: f64) -> f64 {
+    regularized_incomplete_beta(df / 2.0, 0.5, df / (df + t * t))
+}
+
+/// ln Γ(x) for x > 0, by Lanczos' approximation (g = 7, nine terms; about 15 digits).
+fn ln_gamma(x: f64) -> f64 {
+    const COEFFICIENTS: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    if x < 0.5 {
+        // Reflection: Γ(x) Γ(1 − x) = π / sin(πx).
+        return (std::f64::consts::PI / (std::f64::consts::PI * x).sin()).ln() - ln_gamma(1.0 - x);
+    }
+    let x = x - 1.0;
+    let t = x + 7.5;
+    let sum = COEFFICIENTS[1..]
+        .iter()
+        .enumerate()
+        .fold(COEFFICIENTS[0], |s, (i, c)| s + c / (x + i as f64 + 1.0));
+    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + sum.ln()
+}
+
+/// The regularised incomplete beta function I_x(a, b), from its continued fraction (evaluated
+/// by Lentz's method) on the side of x where it converges fast.
+fn regularized_incomplete_beta(a: f64, b: f64, x: f64) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    if x >= 1.0 {
+        return 1.0;
+    }
+    let front =
+        (ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * (1.0 - x).ln()).exp();
+    if x < (a + 1.0) / (a + b + 2.0) {
+        front * beta_continued_fraction(a, b, x) / a
+    } else {
+        1.0 - front * beta_continued_fraction(b, a, 1.0 - x) / b
+    }
+}
+
+fn beta_continued_fraction(a: f64, b: f64, x: f64) -> f64 {
+    const TINY: f64 = 1e-300;
+    let guard = |v: f64| if v.abs() < TINY { TINY } else { v };
+    let mut c = 1.0;
+    let mut d = 1.0 / guard(1.0 - (a + b) * x / (a + 1.0));
+    let mut h = d;
+    for m in 1..=300 {
+        let m = f64::from(m);
+        // The even and the odd term of the fraction.
+        for coefficient in [
+            m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m)),
+            -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0)),
+        ] {
+            d = 1.0 / guard(1.0 + coefficient * d);
+            c = guard(1.0 + coefficient / c);
+            h *= d * c;
+        }
+        if (d * c - 1.0).abs() < 1e-15 {
+            break;
+        }
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn student_t_p_values_match_the_closed_forms_and_the_tables() {
+        for t in [0.0_f64, 0.3, 1.0, 2.5, 7.0, -1.7] {
+            // One degree of freedom is Cauchy's distribution: p = 1 − (2/π) atan|t|.
+            let cauchy = 1.0 - 2.0 / std::f64::consts::PI * f64::atan(t.abs());
+            assert!(
+                (student_t_two_sided_p(t, 1.0) - cauchy).abs() < 1e-10,
+                "t {t}"
+            );
+            // Two: p = 1 − |t| / sqrt(t² + 2).
+            let two = 1.0 - t.abs() / (t * t + 2.0).sqrt();
+            assert!((student_t_two_sided_p(t, 2.0) - two).abs() < 1e-10, "t {t}");
+        }
+        // Tables: t_{0.975} is 2.228139 at 10 degrees of freedom and 1.959964 at infinity.
+        assert!((student_t_two_sided_p(2.228_139, 10.0) - 0.05).abs() < 1e-6);
+        assert!((student_t_two_sided_p(1.959_964, 1e7) - 0.05).abs() < 1e-5);
+        // Γ(5) = 24, Γ(1/2) = √π.
+        assert!((ln_gamma(5.0) - 24f64.ln()).abs() < 1e-12);
+        assert!((ln_gamma(0.5) - std::f64::consts::PI.sqrt().ln()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn welch_and_paired_t_match_scipy_and_need_two_runs_with_spread() {
+        // Means 2.5 and 5, variances 5/3 and 20/3: t = 2.5 / sqrt(25/12) = √3,
+        // df = (25/12)² / ((5/12)²/3 + (20/12)²/3) = 75/17.
+        let w = welch(&[1.0, 2.0, 3.0, 4.0], &[2.0, 4.0, 6.0, 8.0]).unwrap();
+        assert!((w.t - 3f64.sqrt()).abs() < 1e-12, "{w:?}");
+        assert!((w.df - 75.0 / 17.0).abs() < 1e-12, "{w:?}");
+        // SciPy's `ttest_ind(b, a, equal_var=False)` gives p = 0.15158050484530375.
+        assert!((w.p - 0.151_580_504_845_303_75).abs() < 1e-9, "{w:?}");
+        assert_eq!(welch(&[0.5], &[0.4, 0.6]), None);
+        assert_eq!(welch(&[0.5, 0.5], &[0.6, 0.6]), None);
+        // SciPy's `ttest_rel([2, 4, 7, 8], [1, 2, 3, 4])`: t = 11/3, p = 0.03508151471548191.
+        let p = paired_t(&[1.0, 2.0, 4.0, 4.0]).unwrap();
+        assert!((p.t - 11.0 / 3.0).abs() < 1e-12 && p.df == 3.0, "{p:?}");
+        assert!((p.p - 0.035_081_514_715_481_91).abs() < 1e-9, "{p:?}");
+        assert_eq!(paired_t(&[0.1]), None);
+        assert_eq!(paired_t(&[0.1, 0.1]), None);
+        let reversed = welch(&[2.0, 4.0, 6.0, 8.0], &[1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert!((reversed.t + w.t).abs() < 1e-12 && (reversed.p - w.p).abs() < 1e-12);
+    }
+}
