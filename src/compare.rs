@@ -449,7 +449,7 @@ impl Comparison {
 }
 
 /// Mean and sample standard deviation (`None` below two values).
-fn mean_sd(xs: &[f64]) -> (f64, Option<f64>) {
+pub fn mean_sd(xs: &[f64]) -> (f64, Option<f64>) {
     let n = xs.len() as f64;
     let mean = xs.iter().sum::<f64>() / n;
     let sd = (xs.len() > 1)

@@ -24,6 +24,7 @@ use clap::{Args, Subcommand};
 use lalb_proto::Algorithm;
 use lalb_replay::LookBackMode;
 
+use crate::compare::mean_sd;
 use crate::config::RunConfig;
 use crate::net;
 use crate::run_dir::RunDir;
@@ -479,12 +480,6 @@ fn write_report(
             format!("{:.2} h", s / 3600.0)
         }
     };
-    let mean_sd = |xs: &[f64]| {
-        let n = xs.len() as f64;
-        let mean = xs.iter().sum::<f64>() / n;
-        let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
-        (mean, sd)
-    };
     match threshold {
         None => {
             writeln!(
@@ -516,11 +511,9 @@ fn write_report(
             continue;
         }
         let rates: Vec<f64> = mine.iter().map(|m| m.success_rate).collect();
-        let (mean, sd) = mean_sd(&rates);
-        let success = if mine.len() > 1 {
-            format!("{} ± {:.1}", pct(mean), 100.0 * sd)
-        } else {
-            pct(mean)
+        let success = match mean_sd(&rates) {
+            (mean, Some(sd)) => format!("{} ± {:.1}", pct(mean), 100.0 * sd),
+            (mean, None) => pct(mean),
         };
         let avg: Vec<f64> = mine.iter().filter_map(|m| m.avg_steps).collect();
         let avg = if avg.is_empty() {
