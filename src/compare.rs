@@ -89,10 +89,7 @@ impl Evaluated {
                 dir.display()
             );
         }
-        let text = std::fs::read_to_string(&json_path)
-            .with_context(|| format!("reading {}", json_path.display()))?;
-        let report: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not JSON", json_path.display()))?;
+        let report = crate::experiment::read_json(&json_path)?;
         let field = |name: &str| {
             report.get(name).with_context(|| {
                 format!(

@@ -286,7 +286,8 @@ fn train(args: &[&str], stop: &lalb_proto::Shutdown) -> Result<()> {
     Ok(())
 }
 
-fn read_json(path: &Path) -> Result<serde_json::Value> {
+/// A JSON file's value; an error names the file.
+pub fn read_json(path: &Path) -> Result<serde_json::Value> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))

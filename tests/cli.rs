@@ -949,7 +949,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             .unwrap()
             .lines()
             .skip(1)
-            .map(|l| l.contains(",reached,") || l.ends_with(",reached"))
+            .map(|l| l.split(',').nth(3) == Some("reached"))
             .collect()
     };
     let rate = |run: &str| {
