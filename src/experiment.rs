@@ -8,11 +8,15 @@
 //! The ablation's report also sets each algorithm's LALB-HER runs against its HER runs, seed
 //! by seed, with `lalb compare`'s statistics (Welch's t, the targets only one reaches).
 //!
-//! Every run gets the same budget in env steps. The runs go one after another, each a child
-//! `lalb train` process with the machine to itself, in `OUT/<run>/`. Running the command again
+//! Every run gets the same budget in env steps. Each run is a child `lalb train` process in
+//! `OUT/<run>/`, seed by seed (every variant of the first seed, then of the next), so a
+//! half-done experiment already has pairs to compare. By default the runs go one after another,
+//! each with the machine to itself; `--jobs N` runs N at once, each on its share of the cores
+//! (its actor threads, unless the config sets them, and its evaluation's threads), with its
+//! output in `OUT/<run>.log`: on a machine of many cores, many seeds. Running the command again
 //! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
-//! an interrupted one is resumed with `lalb train --resume`. Ctrl-C or SIGTERM stops the current
-//! run (it checkpoints) and the command, which says how to go on.
+//! an interrupted one is resumed with `lalb train --resume`. Ctrl-C or SIGTERM stops the runs in
+//! progress (they checkpoint) and the command, which says how to go on.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -73,6 +77,10 @@ struct Common {
     /// Step limit of an evaluation episode.
     #[arg(long, default_value_t = 500)]
     eval_max_steps: u32,
+    /// Runs trained (and evaluated) at once, each on its share of the cores, its output in
+    /// OUT/<run>.log.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
 }
 
 /// One run of an experiment: a name and what it changes in the base config.
@@ -81,7 +89,7 @@ struct Variant {
     label: String,
     /// The paper's figure for this variant, as printed in the report.
     paper: String,
-    apply: Box<dyn Fn(&mut RunConfig)>,
+    apply: Box<dyn Fn(&mut RunConfig) + Send + Sync>,
 }
 
 fn ablation() -> Vec<Variant> {
@@ -184,6 +192,17 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if common.seeds.is_empty() {
         bail!("--seeds: give at least one seed");
     }
+    if common.jobs == 0 {
+        bail!("--jobs 0: give at least 1 run at a time");
+    }
+    if let Some(seed) = common
+        .seeds
+        .iter()
+        .enumerate()
+        .find_map(|(i, s)| common.seeds[..i].contains(s).then_some(s))
+    {
+        bail!("--seeds: seed {seed} is given twice; each variant runs once per seed");
+    }
     let base = RunConfig::load(common.config.as_deref())?;
     std::fs::create_dir_all(&common.out)
         .with_context(|| format!("creating {}", common.out.display()))?;
@@ -224,17 +243,74 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         .build()?;
     let (_signals, stop) = runtime.block_on(async { net::shutdown_on_signals() });
 
-    let mut rows = Vec::new();
-    for v in &variants {
-        for &seed in &common.seeds {
-            if stop.is_set() {
-                bail!("stopped; run the same command again to resume");
-            }
-            let dir = common.out.join(format!("{}-seed{seed}", v.name));
-            let m = run_one(&common, &base, v, seed, &dir, &set, threshold, &stop)?;
-            rows.push((v, seed, m));
-            write_report(&common, title, threshold, &variants, &rows, &targets)?;
+    // Seed by seed, every variant; `done[i]` is what the i-th run measured, so the report
+    // lists (and pairs) the runs in this order whichever finishes first.
+    let runs: Vec<(&Variant, u64)> = common
+        .seeds
+        .iter()
+        .flat_map(|&seed| variants.iter().map(move |v| (v, seed)))
+        .collect();
+    let share = Share::new(&common, &base, runs.len());
+    struct Progress<'a> {
+        next: usize,
+        done: Vec<Option<Measured>>,
+        failed: Vec<(&'a Variant, u64, anyhow::Error)>,
+    }
+    let progress = std::sync::Mutex::new(Progress {
+        next: 0,
+        done: runs.iter().map(|_| None).collect(),
+        failed: Vec::new(),
+    });
+    std::thread::scope(|scope| {
+        for _ in 0..common.jobs.min(runs.len()) {
+            scope.spawn(|| {
+                loop {
+                    let i = {
+                        let mut p = progress.lock().expect("a run's thread panicked");
+                        // After a failure or a stop, no new run starts; those running finish.
+                        if p.next == runs.len() || !p.failed.is_empty() || stop.is_set() {
+                            return;
+                        }
+                        p.next += 1;
+                        p.next - 1
+                    };
+                    let (v, seed) = runs[i];
+                    let dir = common.out.join(format!("{}-seed{seed}", v.name));
+                    let measured = run_one(
+                        &common, &base, v, seed, &dir, &set, threshold, &share, &stop,
+                    );
+                    let mut p = progress.lock().expect("a run's thread panicked");
+                    match measured {
+                        Ok(m) => {
+                            p.done[i] = Some(m);
+                            let rows: Vec<(&Variant, u64, &Measured)> = runs
+                                .iter()
+                                .zip(&p.done)
+                                .filter_map(|(&(v, seed), m)| Some((v, seed, m.as_ref()?)))
+                                .collect();
+                            let written =
+                                write_report(&common, title, threshold, &variants, &rows, &targets);
+                            if let Err(e) = written {
+                                p.failed.push((v, seed, e.context("writing the report")));
+                            }
+                        }
+                        Err(e) => p.failed.push((v, seed, e)),
+                    }
+                }
+            });
         }
+    });
+    let p = progress.into_inner().expect("a run's thread panicked");
+    let mut failed = p.failed.into_iter();
+    if let Some((_, _, first)) = failed.next() {
+        // Runs beside the first that failed are told here; the first is the command's error.
+        for (v, seed, e) in failed {
+            eprintln!("error: {}, seed {seed}: {e:#}", v.label);
+        }
+        return Err(first);
+    }
+    if p.done.iter().any(Option::is_none) {
+        bail!("stopped; run the same command again to resume");
     }
     eprintln!("report in {}", common.out.join("report.md").display());
     Ok(())
@@ -245,11 +321,72 @@ fn path_str(p: &Path) -> Result<&str> {
         .with_context(|| format!("{} is not valid UTF-8", p.display()))
 }
 
+/// What each run gets of the machine: with `--jobs 1` all of it and the terminal; with
+/// `--jobs N` a share of the cores, its output in `OUT/<run>.log`.
+struct Share {
+    /// `lalb train --actors`, unless the config sets its actor threads.
+    actors: Option<usize>,
+    /// `lalb eval --threads`.
+    eval_threads: Option<usize>,
+    log: bool,
+}
+
+impl Share {
+    fn new(common: &Common, base: &RunConfig, runs: usize) -> Share {
+        let jobs = common.jobs.min(runs);
+        if jobs <= 1 {
+            return Share {
+                actors: None,
+                eval_threads: None,
+                log: false,
+            };
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let each = (cores / jobs).max(1);
+        Share {
+            actors: (base.service.actors == 0)
+                .then(|| each.saturating_sub(base.learner.threads).max(1)),
+            eval_threads: Some(each),
+            log: true,
+        }
+    }
+
+    /// Where a run's output goes, for its progress lines: "" when it is the terminal.
+    fn output(&self, log: &Path) -> String {
+        match self.log {
+            true => format!(" (output in {})", log.display()),
+            false => String::new(),
+        }
+    }
+
+    /// This executable with `args`, its output appended to `log` where runs share the machine.
+    fn command(&self, args: &[&str], log: &Path) -> Result<Command> {
+        let exe = std::env::current_exe().context("finding the lalb executable")?;
+        let mut c = Command::new(&exe);
+        c.args(args);
+        if self.log {
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(log)
+                .with_context(|| format!("opening {}", log.display()))?;
+            c.stdout(file.try_clone()?).stderr(file);
+        }
+        Ok(c)
+    }
+}
+
 /// Runs this executable with `args` and waits; an error names the command.
 fn lalb(args: &[&str]) -> Result<()> {
     let exe = std::env::current_exe().context("finding the lalb executable")?;
-    let status = Command::new(&exe)
-        .args(args)
+    let mut c = Command::new(&exe);
+    c.args(args);
+    wait_for(c, args)
+}
+
+/// Runs `c` (this executable with `args`) and waits; an error names the command.
+fn wait_for(mut c: Command, args: &[&str]) -> Result<()> {
+    let status = c
         .status()
         .with_context(|| format!("starting lalb {}", args.join(" ")))?;
     if !status.success() {
@@ -259,11 +396,15 @@ fn lalb(args: &[&str]) -> Result<()> {
 }
 
 /// Runs `lalb train` with `args` until it exits, passing a stop request on as SIGTERM.
-fn train(args: &[&str], stop: &lalb_proto::Shutdown) -> Result<()> {
-    let exe = std::env::current_exe().context("finding the lalb executable")?;
-    let mut child = Command::new(&exe)
-        .arg("train")
-        .args(args)
+fn train(args: &[&str], share: &Share, log: &Path, stop: &lalb_proto::Shutdown) -> Result<()> {
+    let actors = share.actors.map(|n| n.to_string());
+    let mut all = vec!["train"];
+    all.extend_from_slice(args);
+    if let Some(n) = &actors {
+        all.extend(["--actors", n]);
+    }
+    let mut child = share
+        .command(&all, log)?
         .spawn()
         .with_context(|| format!("starting lalb train {}", args.join(" ")))?;
     let mut told = false;
@@ -302,8 +443,10 @@ fn run_one(
     dir: &Path,
     set: &EvalSet,
     threshold: Option<f64>,
+    share: &Share,
     stop: &lalb_proto::Shutdown,
 ) -> Result<Measured> {
+    let log = dir.with_extension("log");
     let eval_dir = dir.join("eval");
     let eval_path = eval_dir.join("eval.json");
     // Trained: its metrics CSV has the budget's env steps (the budget counts published
@@ -336,7 +479,12 @@ fn run_one(
         if !trained()? {
             let budget = common.env_steps.to_string();
             if RunDir::config_path(dir).exists() {
-                eprintln!("{}, seed {seed}: resuming {}", v.label, dir.display());
+                eprintln!(
+                    "{}, seed {seed}: resuming {}{}",
+                    v.label,
+                    dir.display(),
+                    share.output(&log)
+                );
                 let episodes = u64::MAX.to_string();
                 train(
                     &[
@@ -349,10 +497,17 @@ fn run_one(
                         "--episodes",
                         &episodes,
                     ],
+                    share,
+                    &log,
                     stop,
                 )?;
             } else {
-                eprintln!("{}, seed {seed}: training in {}", v.label, dir.display());
+                eprintln!(
+                    "{}, seed {seed}: training in {}{}",
+                    v.label,
+                    dir.display(),
+                    share.output(&log)
+                );
                 let mut cfg = base.clone();
                 (v.apply)(&mut cfg);
                 cfg.set_seed(seed);
@@ -372,6 +527,8 @@ fn run_one(
                         "--out",
                         path_str(dir)?,
                     ],
+                    share,
+                    &log,
                     stop,
                 )?;
             }
@@ -382,7 +539,9 @@ fn run_one(
                 );
             }
         }
-        lalb(&[
+        let max_steps = common.eval_max_steps.to_string();
+        let threads = share.eval_threads.map(|n| n.to_string());
+        let mut args = vec![
             "eval",
             "--checkpoint",
             path_str(dir)?,
@@ -391,10 +550,17 @@ fn run_one(
             "--env",
             &common.env,
             "--max-steps",
-            &common.eval_max_steps.to_string(),
+            &max_steps,
             "--out",
             path_str(&eval_dir)?,
-        ])?;
+        ];
+        if let Some(n) = &threads {
+            args.extend(["--threads", n]);
+        }
+        if share.log {
+            eprintln!("{}, seed {seed}: evaluating", v.label);
+        }
+        wait_for(share.command(&args, &log)?, &args)?;
     }
     let progress = crate::run_dir::Progress::read(dir)?;
     let eval = read_json(&eval_path)?;
@@ -457,7 +623,7 @@ fn write_report(
     title: &str,
     threshold: Option<f64>,
     variants: &[Variant],
-    rows: &[(&Variant, u64, Measured)],
+    rows: &[(&Variant, u64, &Measured)],
     targets: &Path,
 ) -> Result<()> {
     let mut md = String::new();
@@ -506,7 +672,7 @@ fn write_report(
         let mine: Vec<&Measured> = rows
             .iter()
             .filter(|(rv, _, _)| std::ptr::eq(*rv, v))
-            .map(|(_, _, m)| m)
+            .map(|(_, _, m)| *m)
             .collect();
         if mine.is_empty() {
             continue;
@@ -574,23 +740,25 @@ fn write_report(
         }
     }
     if threshold.is_none() {
-        // Each algorithm's LALB-HER runs against its HER runs, paired by seed (both variants
-        // run the seeds in one order).
+        // Each algorithm's LALB-HER runs against its HER runs, paired by seed: the seeds both
+        // have finished, in the order given (with --jobs, one may be ahead of the other).
         for (a, name) in [("sac", "SAC"), ("td3", "TD3")] {
-            let runs = |h: &str| -> Result<Vec<crate::compare::Evaluated>> {
-                rows.iter()
-                    .filter(|(v, _, _)| v.name == format!("{a}-{h}"))
-                    .map(|(v, seed, _)| {
+            let (her, lalb) = (format!("{a}-her"), format!("{a}-lalb"));
+            let seeds = seeds_of_both(rows, &common.seeds, [&her, &lalb]);
+            if seeds.is_empty() {
+                continue;
+            }
+            let runs = |variant: &str| -> Result<Vec<crate::compare::Evaluated>> {
+                seeds
+                    .iter()
+                    .map(|seed| {
                         crate::compare::Evaluated::load(
-                            &common.out.join(format!("{}-seed{seed}", v.name)),
+                            &common.out.join(format!("{variant}-seed{seed}")),
                         )
                     })
                     .collect()
             };
-            let (her, lalb) = (runs("her")?, runs("lalb")?);
-            if her.is_empty() || lalb.is_empty() {
-                continue;
-            }
+            let (her, lalb) = (runs(&her)?, runs(&lalb)?);
             let names = [format!("{name}+HER"), format!("{name}+LALB-HER")];
             let c = crate::compare::Comparison::new(names, &her, &lalb)?;
             writeln!(md, "\n## LALB-HER against HER, {name}\n\n{}", c.markdown())?;
@@ -601,9 +769,50 @@ fn write_report(
     Ok(())
 }
 
+/// The seeds, in the order given, that both variants (by name) have among `rows`.
+fn seeds_of_both(rows: &[(&Variant, u64, &Measured)], seeds: &[u64], names: [&str; 2]) -> Vec<u64> {
+    let done = |name: &str, seed: u64| rows.iter().any(|(v, s, _)| v.name == name && *s == seed);
+    seeds
+        .iter()
+        .copied()
+        .filter(|&s| names.iter().all(|n| done(n, s)))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_pairs_only_the_seeds_both_variants_have_finished() {
+        let variants = ablation();
+        let [sac_her, sac_lalb, td3_her, _] = &variants[..] else {
+            panic!("four variants")
+        };
+        let m = Measured {
+            env_steps: 1,
+            opt_steps: 1,
+            wall_s: 1.0,
+            time_to_threshold_s: None,
+            success_rate: 0.5,
+            avg_steps: None,
+            max_steps: None,
+            look_back_per_env_step: None,
+        };
+        // With --jobs, LALB-HER's seed 2 finished before HER's; TD3's runs do not count.
+        let rows = [
+            (sac_her, 3, &m),
+            (sac_lalb, 1, &m),
+            (sac_lalb, 2, &m),
+            (sac_her, 1, &m),
+            (td3_her, 2, &m),
+            (sac_lalb, 3, &m),
+        ];
+        let names = ["sac-her", "sac-lalb"];
+        assert_eq!(seeds_of_both(&rows, &[3, 1, 2], names), [3, 1]);
+        assert_eq!(seeds_of_both(&rows, &[2], names), Vec::<u64>::new());
+        assert_eq!(seeds_of_both(&rows, &[1, 2], ["sac-lalb", "td3-her"]), [2]);
+    }
 
     #[test]
     fn time_to_threshold_skips_demonstrations_and_needs_a_full_window() {

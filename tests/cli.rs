@@ -829,7 +829,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     )
     .unwrap();
     let out = dir.join("ablation");
-    let run = |budget: &str| {
+    let run = |budget: &str, jobs: &str| {
         lalb_ok(&[
             "experiment",
             "ablation",
@@ -841,10 +841,35 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             config.to_str().unwrap(),
             "--eval-max-steps",
             "5",
+            "--jobs",
+            jobs,
         ])
     };
-    run("150");
+    // Two runs at a time: each one's output goes to its log, the command says where.
+    let o = run("150", "2");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for name in ["sac-her", "sac-lalb", "td3-her", "td3-lalb"] {
+        let log = out.join(format!("{name}-seed0.log"));
+        assert!(
+            stderr(&o).contains(&format!("(output in {})", log.display())),
+            "{}",
+            stderr(&o)
+        );
+        let log = std::fs::read_to_string(&log).unwrap();
+        assert!(
+            log.contains("lalb train:") && log.contains("success"),
+            "{name}: {log}"
+        );
+        // Each run's actor threads are its half of the cores less the learner's one thread.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let config =
+            std::fs::read_to_string(out.join(format!("{name}-seed0/config.toml"))).unwrap();
+        let actors = format!("\nactors = {}\n", (cores / 2).saturating_sub(1).max(1));
+        assert!(
+            config.contains(&actors),
+            "{name}: no {actors:?} in {config}"
+        );
+    }
     for (variant, paper) in [
         ("SAC+HER", "86.1 %"),
         ("SAC+LALB-HER", "94.2 %"),
@@ -1175,7 +1200,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         &["different target sets", "target 1 differs"],
     );
     // Again with the same budget: every run is done and skipped.
-    let o = run("150");
+    let o = run("150", "1");
     assert_eq!(
         stderr(&o).matches("done, skipped").count(),
         4,
@@ -1183,7 +1208,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         stderr(&o)
     );
     // A larger budget resumes every run, from its checkpoint, and evaluates it again.
-    let o = run("300");
+    let o = run("300", "2");
     assert_eq!(stderr(&o).matches("resuming").count(), 4, "{}", stderr(&o));
     assert!(budget_of("td3-her-seed0") >= 270);
     let csv = std::fs::read_to_string(out.join("td3-her-seed0/metrics.csv")).unwrap();
@@ -1192,21 +1217,25 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
 }
 
 #[test]
-fn an_experiment_given_a_bad_target_set_names_its_lines_and_starts_no_run() {
+fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_no_run() {
     let dir = fresh_dir("experiment-bad-targets");
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "x,y\n0.5,-0.5\n99,99\n").unwrap();
     let out = dir.join("ablation");
-    let o = lalb(&[
-        "experiment",
-        "ablation",
-        "--out",
-        out.to_str().unwrap(),
-        "--env-steps",
-        "50",
-        "--targets",
-        bad.to_str().unwrap(),
-    ]);
+    let experiment = |args: &[&str]| {
+        let common = ["experiment", "ablation", "--out", out.to_str().unwrap()];
+        lalb(&[&common[..], &["--env-steps", "50"], args].concat())
+    };
+    for (args, wants) in [
+        (["--jobs", "0"], "--jobs 0"),
+        (["--seeds", "1,2,1"], "seed 1 is given twice"),
+    ] {
+        let o = experiment(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr(&o).contains(wants), "{args:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{args:?} made {}", out.display());
+    }
+    let o = experiment(&["--targets", bad.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = stderr(&o);
     assert!(
