@@ -455,6 +455,16 @@ mod tests {
             long, cfg,
             "demonstrations-long.toml differs in more than the schedule"
         );
+        // The ablation's base without demonstrations is the paper's method with only what its
+        // comment says changed.
+        let mut expected = RunConfig::default();
+        expected.train.env_steps = 200_000;
+        expected.train.random_goal_episodes = 1.0;
+        expected.train.random_action_share = 0.3;
+        expected.sim.max_env_steps = 200;
+        expected.learner.threads = 1;
+        expected.learner.td3.exploration_noise = 0.3;
+        assert_eq!(load("no-demonstrations.toml"), expected);
     }
 
     #[test]
