@@ -361,9 +361,7 @@ impl Share {
 
     /// This executable with `args`, its output appended to `log` where runs share the machine.
     fn command(&self, args: &[&str], log: &Path) -> Result<Command> {
-        let exe = std::env::current_exe().context("finding the lalb executable")?;
-        let mut c = Command::new(&exe);
-        c.args(args);
+        let mut c = lalb_command(args)?;
         if self.log {
             let file = std::fs::OpenOptions::new()
                 .create(true)
@@ -376,12 +374,17 @@ impl Share {
     }
 }
 
-/// Runs this executable with `args` and waits; an error names the command.
-fn lalb(args: &[&str]) -> Result<()> {
+/// This executable with `args`.
+fn lalb_command(args: &[&str]) -> Result<Command> {
     let exe = std::env::current_exe().context("finding the lalb executable")?;
     let mut c = Command::new(&exe);
     c.args(args);
-    wait_for(c, args)
+    Ok(c)
+}
+
+/// Runs this executable with `args` and waits; an error names the command.
+fn lalb(args: &[&str]) -> Result<()> {
+    wait_for(lalb_command(args)?, args)
 }
 
 /// Runs `c` (this executable with `args`) and waits; an error names the command.
