@@ -222,10 +222,15 @@ impl ServiceConfig {
 
     /// Actor threads for `lalb train` on this machine.
     pub fn actor_threads(&self, learner_threads: usize) -> usize {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        self.actor_threads_on(cores, learner_threads)
+    }
+
+    /// Actor threads for `lalb train` given `cores` (all of a machine's, or a share of them).
+    pub fn actor_threads_on(&self, cores: usize, learner_threads: usize) -> usize {
         if self.actors > 0 {
             return self.actors;
         }
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         cores.saturating_sub(learner_threads).max(1)
     }
 }

@@ -324,7 +324,7 @@ fn path_str(p: &Path) -> Result<&str> {
 /// What each run gets of the machine: with `--jobs 1` all of it and the terminal; with
 /// `--jobs N` a share of the cores, its output in `OUT/<run>.log`.
 struct Share {
-    /// `lalb train --actors`, unless the config sets its actor threads.
+    /// `lalb train --actors`: the config's actor threads, or those that fit the share.
     actors: Option<usize>,
     /// `lalb eval --threads`.
     eval_threads: Option<usize>,
@@ -344,8 +344,7 @@ impl Share {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let each = (cores / jobs).max(1);
         Share {
-            actors: (base.service.actors == 0)
-                .then(|| each.saturating_sub(base.learner.threads).max(1)),
+            actors: Some(base.service.actor_threads_on(each, base.learner.threads)),
             eval_threads: Some(each),
             log: true,
         }
