@@ -102,6 +102,12 @@ pub struct TrainConfig {
     /// choice and the learner's config is part of every checkpoint. Applies to SAC too. 0 (the
     /// default): the paper's exploration, every policy step the policy's.
     pub random_action_share: f64,
+    /// The environment the actors train in: a built-in layout (`"train"`, the paper's
+    /// training environment; `"planks"`) or a layout file. `lalb train --env` and
+    /// `lalb actor --env` set it, and a run directory's config.toml keeps it, so a resumed run
+    /// goes on where it started (one written before this key resumes in `"train"`).
+    /// Evaluations name their own environment (`lalb eval --env`).
+    pub env: String,
 }
 
 impl Default for TrainConfig {
@@ -121,6 +127,7 @@ impl Default for TrainConfig {
             failed_goal_radius_m: 0.3,
             collision_takeover_steps: 0,
             random_action_share: 0.0,
+            env: "train".to_owned(),
         }
     }
 }
@@ -354,6 +361,19 @@ impl RunConfig {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
             }
+        }
+        if self.train.env.trim().is_empty() {
+            bail!("train.env = \"\": name a built-in layout (train, planks) or a layout file");
+        }
+        // The learner's sizes are free for its own tests' tasks; a run trains this robot.
+        let (obs, act) = (lalb_proto::layout::OBS_DIM, lalb_proto::layout::ACTION_DIM);
+        if (self.learner.obs_dim, self.learner.action_dim) != (obs, act) {
+            bail!(
+                "learner.obs_dim = {}, learner.action_dim = {}: this robot's observations have \
+                 {obs} values and its actions {act}",
+                self.learner.obs_dim,
+                self.learner.action_dim
+            );
         }
         let stuck = self.train.collision_takeover_steps;
         if stuck > self.sim.max_env_steps {

@@ -111,6 +111,8 @@ pub struct EvalReport {
     pub policy_versions: Option<[u64; 2]>,
     /// Targets in the set.
     pub targets: usize,
+    /// The set's fingerprint (`targets::digest`): which targets, not only how many.
+    pub targets_digest: String,
     /// Targets that ran and were answered. Below `targets`, the report is incomplete.
     pub answered: usize,
     /// Whether every target of the set was answered.
@@ -210,6 +212,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let layout = EnvLayout::load(&args.env)?;
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
+    // Where the results go is settled before anything runs, so no evaluation is lost to a
+    // bad --out after it.
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--out {}: creating it", dir.display()))?;
+        for file in REPORT_FILES {
+            let path = dir.join(file);
+            if path.is_dir() {
+                bail!(
+                    "--out {}: {} is a directory, where the evaluation writes its {file}; nothing was run",
+                    dir.display(),
+                    path.display()
+                );
+            }
+        }
+    }
     let report = match (args.checkpoint.first(), args.controller) {
         (Some(_), _) if args.checkpoint.len() > 1 || args.candidates != 1 => {
             evaluate_ensemble(&args, &layout, &targets)?
@@ -478,7 +496,7 @@ fn offline(
         Ok(chosen)
     })?;
     let results = results.into_inner().unwrap();
-    let report = summarise(layout, &results, args.max_steps);
+    let report = summarise(layout, targets, &results, args.max_steps);
     // Every target has run here: a missing result is a bug, and never counts as a success.
     if !report.complete {
         bail!(
@@ -492,6 +510,7 @@ fn offline(
 /// The Table 4 row over the answered targets; unanswered ones make the report incomplete.
 pub(crate) fn summarise(
     layout: &EnvLayout,
+    targets: &[Goal],
     results: &[Option<TargetResult>],
     max_steps_limit: u32,
 ) -> EvalReport {
@@ -518,6 +537,7 @@ pub(crate) fn summarise(
             .zip(versions.max())
             .map(|(a, b)| [a, b]),
         targets: results.len(),
+        targets_digest: crate::targets::digest(targets),
         answered: answered.len(),
         complete: answered.len() == results.len(),
         reached: reached.len(),
@@ -542,8 +562,11 @@ pub(crate) fn summarise(
     }
 }
 
-/// Prints the row (or the JSON report) and writes `--out`: eval.csv with one row per target of
-/// the set (`not_run` for an unanswered one), eval.json and targets.png.
+/// What `--out DIR` holds after an evaluation.
+const REPORT_FILES: [&str; 3] = ["eval.csv", "eval.json", "targets.png"];
+
+/// Prints the row (or the JSON report), then writes `--out`: eval.csv with one row per target
+/// of the set (`not_run` for an unanswered one), eval.json and targets.png.
 fn write_report(
     args: &EvalArgs,
     layout: &EnvLayout,
@@ -551,6 +574,25 @@ fn write_report(
     targets: &[Goal],
     results: &[Option<TargetResult>],
 ) -> Result<()> {
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        let fmt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.1}"));
+        println!("| targets | success | avg steps | max steps |");
+        println!("|---|---|---|---|");
+        println!(
+            "| {}{} | {:.1} % | {} | {} |",
+            report.answered,
+            if report.complete {
+                String::new()
+            } else {
+                format!(" of {} (INCOMPLETE)", report.targets)
+            },
+            100.0 * report.success_rate,
+            fmt(report.avg_steps),
+            report.max_steps.map_or("—".into(), |m| m.to_string())
+        );
+    }
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let mut csv = String::from(
@@ -577,8 +619,12 @@ fn write_report(
             csv.push_str(&row);
             csv.push('\n');
         }
-        std::fs::write(dir.join("eval.csv"), csv)?;
-        std::fs::write(dir.join("eval.json"), serde_json::to_string_pretty(report)?)?;
+        let write = |file: &str, text: String| {
+            let path = dir.join(file);
+            std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+        };
+        write("eval.csv", csv)?;
+        write("eval.json", serde_json::to_string_pretty(report)?)?;
         // Each answered target drawn at its place, ringed in its outcome's colour.
         let points: Vec<(Vec<[f32; 3]>, Goal, Outcome)> = results
             .iter()
@@ -587,25 +633,6 @@ fn write_report(
             .collect();
         let refs: Vec<_> = points.iter().map(|(p, g, o)| (p, *g, *o)).collect();
         crate::render::top_view(layout, &refs, &dir.join("targets.png"))?;
-    }
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(report)?);
-    } else {
-        let fmt = |v: Option<f64>| v.map_or("—".into(), |v| format!("{v:.1}"));
-        println!("| targets | success | avg steps | max steps |");
-        println!("|---|---|---|---|");
-        println!(
-            "| {}{} | {:.1} % | {} | {} |",
-            report.answered,
-            if report.complete {
-                String::new()
-            } else {
-                format!(" of {} (INCOMPLETE)", report.targets)
-            },
-            100.0 * report.success_rate,
-            fmt(report.avg_steps),
-            report.max_steps.map_or("—".into(), |m| m.to_string())
-        );
     }
     Ok(())
 }

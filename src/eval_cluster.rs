@@ -284,7 +284,7 @@ impl Round<'_> {
             }
             actors = keep;
         }
-        let mut report = summarise(self.layout, &results, self.max_steps);
+        let mut report = summarise(self.layout, self.targets, &results, self.max_steps);
         report.source = "cluster";
         report.problems = problems;
         Ok((report, results))

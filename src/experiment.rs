@@ -67,9 +67,10 @@ struct Common {
     /// Base run config; each variant changes only its own settings and the seeds.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Environment: a built-in layout or a layout file.
-    #[arg(long, default_value = "train")]
-    env: String,
+    /// Environment the runs train and are evaluated in: a built-in layout or a layout file
+    /// (overrides the base config's [train] env, whose default is `train`).
+    #[arg(long)]
+    env: Option<String>,
     /// Target set every run is evaluated on; default: 100 targets drawn with seed 1, written to
     /// OUT/targets.csv.
     #[arg(long)]
@@ -153,10 +154,12 @@ fn grid() -> Vec<Variant> {
     v
 }
 
-/// The target set every run is evaluated on: its file, its size and its environment's name.
+/// The target set every run is evaluated on: its file, its size, its fingerprint
+/// (`targets::digest`) and its environment's name.
 struct EvalSet {
     path: PathBuf,
     targets: usize,
+    digest: String,
     env: String,
 }
 
@@ -195,6 +198,9 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if common.jobs == 0 {
         bail!("--jobs 0: give at least 1 run at a time");
     }
+    if common.eval_max_steps == 0 {
+        bail!("--eval-max-steps 0: an evaluation episode needs at least 1 env step");
+    }
     if let Some(seed) = common
         .seeds
         .iter()
@@ -203,7 +209,32 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     {
         bail!("--seeds: seed {seed} is given twice; each variant runs once per seed");
     }
-    let base = RunConfig::load(common.config.as_deref())?;
+    // Every run trains in the experiment's environment: the base config's, or --env's.
+    let mut base = RunConfig::load(common.config.as_deref())?;
+    if let Some(env) = &common.env {
+        base.train.env = env.clone();
+    }
+    let env = base.train.env.clone();
+    let run_dir = |v: &Variant, seed: u64| common.out.join(format!("{}-seed{seed}", v.name));
+    // A run already there must have trained where this experiment trains: its evaluation in
+    // another environment would be reported as this one's.
+    for (v, &seed) in variants
+        .iter()
+        .flat_map(|v| common.seeds.iter().map(move |s| (v, s)))
+    {
+        let dir = run_dir(v, seed);
+        if RunDir::config_path(&dir).exists() {
+            let trained_in = RunDir::load_config(&dir)?.train.env;
+            if trained_in != env {
+                bail!(
+                    "{} trained in `{trained_in}` (its config.toml's [train] env), this \
+                     experiment's environment is `{env}`: give another --out for another \
+                     environment; no run was started",
+                    dir.display()
+                );
+            }
+        }
+    }
     std::fs::create_dir_all(&common.out)
         .with_context(|| format!("creating {}", common.out.display()))?;
     let targets = match &common.targets {
@@ -215,7 +246,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                     "targets",
                     "generate",
                     "--env",
-                    &common.env,
+                    &env,
                     "--count",
                     "100",
                     "--seed",
@@ -228,9 +259,11 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         }
     };
     // Read once: what a run's evaluation must have been made on to count.
-    let layout = lalb_actor::sim::EnvLayout::load(&common.env)?;
+    let layout = lalb_actor::sim::EnvLayout::load(&env)?;
+    let goals = crate::targets::read_usable(&targets, &layout, "; no run was started")?;
     let set = EvalSet {
-        targets: crate::targets::read_usable(&targets, &layout, "; no run was started")?.len(),
+        targets: goals.len(),
+        digest: crate::targets::digest(&goals),
         env: layout.name,
         path: targets.clone(),
     };
@@ -275,7 +308,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                         p.next - 1
                     };
                     let (v, seed) = runs[i];
-                    let dir = common.out.join(format!("{}-seed{seed}", v.name));
+                    let dir = run_dir(v, seed);
                     let measured = run_one(
                         &common, &base, v, seed, &dir, &set, threshold, &share, &stop,
                     );
@@ -288,8 +321,9 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                                 .zip(&p.done)
                                 .filter_map(|(&(v, seed), m)| Some((v, seed, m.as_ref()?)))
                                 .collect();
-                            let written =
-                                write_report(&common, title, threshold, &variants, &rows, &targets);
+                            let written = write_report(
+                                &common, &env, title, threshold, &variants, &rows, &targets,
+                            );
                             if let Err(e) = written {
                                 p.failed.push((v, seed, e.context("writing the report")));
                             }
@@ -472,6 +506,7 @@ fn run_one(
         let ckpt = lalb_learner::Learner::load_checkpoint(&RunDir::checkpoint_path(dir))?;
         Ok(e["opt_steps"].as_u64() == Some(ckpt.opt_steps())
             && e["targets"].as_u64() == Some(set.targets as u64)
+            && e["targets_digest"].as_str() == Some(set.digest.as_str())
             && e["max_steps_limit"].as_u64() == Some(u64::from(common.eval_max_steps))
             && e["env"].as_str() == Some(set.env.as_str()))
     };
@@ -493,7 +528,7 @@ fn run_one(
                         "--resume",
                         path_str(dir)?,
                         "--env",
-                        &common.env,
+                        &base.train.env,
                         "--env-steps",
                         &budget,
                         "--episodes",
@@ -525,7 +560,7 @@ fn run_one(
                         "--config",
                         path_str(&cfg_path)?,
                         "--env",
-                        &common.env,
+                        &base.train.env,
                         "--out",
                         path_str(dir)?,
                     ],
@@ -550,7 +585,7 @@ fn run_one(
             "--targets",
             path_str(&set.path)?,
             "--env",
-            &common.env,
+            &base.train.env,
             "--max-steps",
             &max_steps,
             "--out",
@@ -622,6 +657,7 @@ fn time_to_threshold(dir: &Path, threshold: f64) -> Result<Option<f64>> {
 
 fn write_report(
     common: &Common,
+    env: &str,
     title: &str,
     threshold: Option<f64>,
     variants: &[Variant],
@@ -635,7 +671,7 @@ fn write_report(
         "Each run: {} env steps on `{}`, seeds {:?}, evaluated greedily on `{}` (episodes of at most {} env steps). \
          Runs in `{}`; run the same `lalb experiment` command again to resume or extend.\n",
         common.env_steps,
-        common.env,
+        env,
         common.seeds,
         targets.display(),
         common.eval_max_steps,

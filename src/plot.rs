@@ -83,13 +83,21 @@ pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
                 i + 2
             );
         };
-        returns.push(field.parse::<f64>().with_context(|| {
+        let value = field.parse::<f64>().with_context(|| {
             format!(
                 "{} line {}: return {field:?} is not a number",
                 path.display(),
                 i + 2
             )
-        })?);
+        })?;
+        if !value.is_finite() {
+            bail!(
+                "{} line {}: return {field:?} is not a finite number",
+                path.display(),
+                i + 2
+            );
+        }
+        returns.push(value);
     }
     if returns.is_empty() {
         bail!("{}: no episodes yet", path.display());
@@ -97,23 +105,24 @@ pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
     Ok(returns)
 }
 
-/// The mean of each value and the `window` before it.
+/// The mean of each value and the `window` before it, each summed afresh so that one huge
+/// value does not leave its rounding in the means after it.
 pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
-    let mut sum = 0.0;
     (0..values.len())
         .map(|i| {
-            sum += values[i];
-            if i > window {
-                sum -= values[i - window - 1];
-            }
-            sum / (i.min(window) + 1) as f64
+            let w = &values[i.saturating_sub(window)..=i];
+            w.iter().sum::<f64>() / w.len() as f64
         })
         .collect()
 }
 
-/// About five round tick values covering [lo, hi].
+/// About five round tick values covering [lo, hi]; none for a range that is not finite or
+/// too narrow to tell from its ends.
 fn ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let span = (hi - lo).max(1e-9);
+    let span = hi - lo;
+    if !(lo.is_finite() && hi.is_finite() && span.is_finite()) || span <= 0.0 {
+        return Vec::new();
+    }
     let raw = span / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
     let step = [1.0, 2.0, 5.0, 10.0]
@@ -121,13 +130,12 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
         .map(|m| m * mag)
         .find(|s| *s >= raw)
         .unwrap_or(10.0 * mag);
-    let mut t = (lo / step).ceil() * step;
-    let mut out = Vec::new();
-    while t <= hi + 1e-9 * span {
-        out.push(t);
-        t += step;
-    }
-    out
+    // Counted by index, so a step lost in the ends' rounding cannot loop for ever.
+    let first = (lo / step).ceil();
+    let count = ((hi + 1e-9 * span) / step).floor() - first + 1.0;
+    (0..count.clamp(0.0, 20.0) as i64)
+        .map(|i| (first + i as f64) * step)
+        .collect()
 }
 
 const COLOURS: [Rgb; 6] = [
@@ -239,8 +247,10 @@ fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
         .flat_map(|(_, c)| c)
         .copied()
         .fold(f64::NEG_INFINITY, f64::max);
+    // A flat curve gets a band round it, wide enough to show at its magnitude.
     let (lo, hi) = if hi - lo < 1.0 {
-        (lo - 1.0, hi + 1.0)
+        let pad = (0.05 * hi.abs().max(lo.abs())).max(1.0);
+        (lo - pad, hi + pad)
     } else {
         (lo, hi)
     };
@@ -375,5 +385,16 @@ mod tests {
             t.len() >= 3 && t.iter().all(|v| (-6853.0..=-55.0).contains(v)),
             "{t:?}"
         );
+        // Ends too close for their magnitude, or not finite: no ticks, and no endless loop.
+        assert_eq!(ticks(1e20, 1e20 + 1.0), Vec::<f64>::new());
+        assert_eq!(ticks(0.0, f64::INFINITY), Vec::<f64>::new());
+        let t = ticks(1e20, 1.1e20);
+        assert!((5..=6).contains(&t.len()), "{t:?}");
+    }
+
+    #[test]
+    fn a_huge_return_leaves_no_rounding_in_the_means_after_it() {
+        let v = [1e20, -1341.0, -1341.0];
+        assert_eq!(trailing_mean(&v, 1)[2], -1341.0);
     }
 }

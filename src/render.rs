@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use lalb_actor::sim::EnvLayout;
 use lalb_proto::{Goal, Outcome};
 
@@ -157,8 +157,10 @@ pub(crate) fn write_picture(
     out: &Path,
 ) -> Result<()> {
     match out.extension().and_then(|e| e.to_str()) {
-        Some("svg") => std::fs::write(out, svg(shapes, frame, width, height))?,
-        Some("png") => png(shapes, frame, width, height, out)?,
+        Some("svg") => std::fs::write(out, svg(shapes, frame, width, height))
+            .with_context(|| format!("writing {}", out.display()))?,
+        Some("png") => png(shapes, frame, width, height, out)
+            .with_context(|| format!("writing {}", out.display()))?,
         _ => bail!(
             "cannot render to {}: the file name must end in .svg or .png",
             out.display()

@@ -40,9 +40,10 @@ pub struct ActorArgs {
     /// Stop after this many episodes (default: until SIGTERM).
     #[arg(long)]
     episodes: Option<u64>,
-    /// Environment: a built-in layout or a layout file.
-    #[arg(long, default_value = "train")]
-    env: String,
+    /// Environment: a built-in layout or a layout file (overrides [train] env, whose default
+    /// is `train`).
+    #[arg(long)]
+    env: Option<String>,
 }
 
 #[derive(Args)]
@@ -104,7 +105,11 @@ where
 }
 
 pub fn run_actor(args: ActorArgs) -> Result<()> {
-    let layout = EnvLayout::load(&args.env)?;
+    let env = match &args.env {
+        Some(env) => env.clone(),
+        None => RunConfig::load(args.common.config.as_deref())?.train.env,
+    };
+    let layout = EnvLayout::load(&env)?;
     serve(
         &args.common,
         |session, cfg, registry, shutdown| async move {

@@ -56,6 +56,36 @@ impl RunDir {
     pub fn csv_path(dir: &Path) -> PathBuf {
         dir.join("metrics.csv")
     }
+    pub fn report_path(dir: &Path) -> PathBuf {
+        dir.join("report.json")
+    }
+
+    /// Before a new run in `dir`: refuses a directory that already holds a run (its config,
+    /// metrics CSV, checkpoint, replay snapshot or report), so a new run never writes over
+    /// one. Nothing is written either way.
+    pub fn refuse_existing_run(dir: &Path) -> Result<()> {
+        let held: Vec<String> = [
+            Self::config_path(dir),
+            Self::csv_path(dir),
+            Self::checkpoint_path(dir),
+            Self::snapshot_path(dir),
+            Self::report_path(dir),
+        ]
+        .iter()
+        .filter(|p| p.exists())
+        .map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string())
+        .collect();
+        if !held.is_empty() {
+            bail!(
+                "--out {}: it already holds a run ({}); `lalb train --resume {}` continues it, or give --out a new directory (nothing was written)",
+                dir.display(),
+                held.join(", "),
+                dir.display()
+            );
+        }
+        Ok(())
+    }
+
     /// Where a resumed run keeps the CSV rows it set aside (`set_aside_after_checkpoint`).
     pub fn after_checkpoint_path(dir: &Path) -> PathBuf {
         dir.join("metrics-after-checkpoint.csv")

@@ -104,6 +104,23 @@ pub fn read(
     })
 }
 
+/// A fingerprint of a target set: FNV-1a (64 bits) over each coordinate's `f32` bits,
+/// little-endian, in the set's order, as 16 hex digits. Two sets of one size that differ in
+/// any target differ here; `eval.json` records it, so an evaluation is known by its set, not
+/// only by its size.
+pub fn digest(targets: &[Goal]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for byte in targets
+        .iter()
+        .flatten()
+        .flat_map(|c| c.to_bits().to_le_bytes())
+    {
+        h ^= u64::from(byte);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 /// Reads a target set that must be usable in `layout`. Every problem is printed to stderr with
 /// its line or element; the error then says how many targets were bad, `then` appended.
 pub fn read_usable(path: &Path, layout: &EnvLayout, then: &str) -> Result<Vec<Goal>> {

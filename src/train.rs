@@ -47,9 +47,10 @@ pub struct TrainArgs {
     /// Continue the stopped run in this directory, with its config.
     #[arg(long)]
     resume: Option<PathBuf>,
-    /// Environment: a built-in layout or a layout file.
-    #[arg(long, default_value = "train")]
-    env: String,
+    /// Environment: a built-in layout or a layout file (overrides [train] env, whose default
+    /// is `train`; a resumed run keeps its own, and a different one is refused).
+    #[arg(long)]
+    env: Option<String>,
     /// Actor threads (overrides [service] actors).
     #[arg(long)]
     actors: Option<usize>,
@@ -70,12 +71,27 @@ pub fn run(args: TrainArgs) -> Result<()> {
             Some(dir.clone()),
             true,
         ),
-        None => (
-            RunConfig::load(args.config.as_deref())?,
-            args.out.clone(),
-            false,
-        ),
+        None => {
+            if let Some(dir) = &args.out {
+                RunDir::refuse_existing_run(dir)?;
+            }
+            (
+                RunConfig::load(args.config.as_deref())?,
+                args.out.clone(),
+                false,
+            )
+        }
     };
+    match (&args.env, &args.resume) {
+        (Some(env), Some(dir)) if *env != cfg.train.env => bail!(
+            "--env {env}: the run in {} trains in `{}` (its config.toml's [train] env); a \
+             resumed run keeps its environment",
+            dir.display(),
+            cfg.train.env
+        ),
+        (Some(env), _) => cfg.train.env = env.clone(),
+        (None, _) => {}
+    }
     if let Some(n) = args.episodes {
         cfg.train.episodes = n;
     }
@@ -89,7 +105,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.service.actors = n;
         cfg.service.validate()?;
     }
-    let layout = EnvLayout::load(&args.env)?;
+    let layout = EnvLayout::load(&cfg.train.env)?;
     if args.sync {
         if resume {
             bail!("--sync runs cannot be resumed; start a new run");
@@ -166,8 +182,40 @@ async fn embedded(
     metrics_addr: Option<String>,
     listen: Vec<String>,
 ) -> Result<()> {
+    // The metrics address and the Zenoh endpoints first: a bad one is refused before the run
+    // directory is touched.
+    let registry = Registry::new();
+    let actor_metrics = ActorMetrics::register(&registry)?;
+    let learner_metrics = LearnerMetrics::register(&registry)?;
+    let replay_metrics = ReplayMetrics::register(&registry)?;
+    let (signal_tx, signal_rx) = net::shutdown_on_signals();
+    if let Some(addr) = &metrics_addr {
+        let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;
+        eprintln!("metrics at http://{bound}/metrics");
+    }
+    let session = net::open_local_session(&listen).await?;
     let done = match (&out, resume) {
         (Some(dir), true) => {
+            for (what, path, then) in [
+                (
+                    "learner checkpoint",
+                    RunDir::checkpoint_path(dir),
+                    "the learner starts afresh",
+                ),
+                (
+                    "replay snapshot",
+                    RunDir::snapshot_path(dir),
+                    "the replay buffer starts empty",
+                ),
+            ] {
+                if !path.exists() {
+                    eprintln!(
+                        "lalb train: no {what} in {} ({} is missing): {then}",
+                        dir.display(),
+                        path.display()
+                    );
+                }
+            }
             let (moved, opt_steps) = RunDir::set_aside_after_checkpoint(dir)?;
             if moved > 0 {
                 eprintln!(
@@ -200,16 +248,6 @@ async fn embedded(
         .map(|dir| RunDir::open(dir, &cfg, resume))
         .transpose()?;
     let n_actors = cfg.service.actor_threads(cfg.learner.threads);
-    let registry = Registry::new();
-    let actor_metrics = ActorMetrics::register(&registry)?;
-    let learner_metrics = LearnerMetrics::register(&registry)?;
-    let replay_metrics = ReplayMetrics::register(&registry)?;
-    let (signal_tx, signal_rx) = net::shutdown_on_signals();
-    if let Some(addr) = &metrics_addr {
-        let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;
-        eprintln!("metrics at http://{bound}/metrics");
-    }
-    let session = net::open_local_session(&listen).await?;
     let run_id = cfg.service.run_id.clone();
     let (actors_tx, actors_rx) = Shutdown::new();
     let (learner_tx, learner_rx) = Shutdown::new();
@@ -482,8 +520,8 @@ async fn embedded(
     };
     let json = serde_json::to_string_pretty(&report)?;
     if let Some(dir) = &out {
-        std::fs::write(dir.join("report.json"), &json)
-            .with_context(|| format!("writing {}", dir.join("report.json").display()))?;
+        let path = RunDir::report_path(dir);
+        std::fs::write(&path, &json).with_context(|| format!("writing {}", path.display()))?;
     }
     println!("{json}");
     Ok(())

@@ -484,6 +484,34 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         assert!((from_goal - distance).abs() < 1e-4, "{l}");
     }
     assert!(out.join("targets.png").is_file() && out.join("eval.json").is_file());
+    let digest = v["targets_digest"].as_str().unwrap();
+    assert!(
+        digest.len() == 16 && digest.chars().all(|c| c.is_ascii_hexdigit()),
+        "{v}"
+    );
+    // An --out that cannot take the results is refused before any target runs.
+    let blocked = dir.join("blocked");
+    std::fs::create_dir_all(blocked.join("eval.csv")).unwrap();
+    let o = lalb(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--targets",
+        targets.to_str().unwrap(),
+        "--out",
+        blocked.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("eval.csv is a directory") && stderr(&o).contains("nothing was run"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        o.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
 
     // A learner that keeps an average of the actor's weights: its checkpoint runs the average,
     // or with --online-actor the actor; a checkpoint without one refuses --online-actor.
@@ -813,6 +841,34 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
         "{}",
         stderr(&o)
     );
+    // A return that is not finite is named; one huge return still draws (its flat curve once
+    // looped for ever over ticks its rounding could not tell apart).
+    let svg_out = dir.join("x.svg");
+    for (value, ok) in [("inf", false), ("1e20", true)] {
+        std::fs::write(
+            &b,
+            format!(
+                "{header}0,0,500,{value},500,truncated,0,0,0,0.0
+"
+            ),
+        )
+        .unwrap();
+        let o = lalb(&[
+            "plot",
+            "curve",
+            b.to_str().unwrap(),
+            "-o",
+            svg_out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.success(), ok, "{value}: {}", stderr(&o));
+        if !ok {
+            assert!(
+                stderr(&o).contains("line 2") && stderr(&o).contains("not a finite number"),
+                "{}",
+                stderr(&o)
+            );
+        }
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -1207,6 +1263,74 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         "{}",
         stderr(&o)
     );
+    // Runs trained in `train` are not an experiment in `planks`: refused before anything runs.
+    let before = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let o = lalb(&[
+        "experiment",
+        "ablation",
+        "--out",
+        out.to_str().unwrap(),
+        "--env-steps",
+        "150",
+        "--env",
+        "planks",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("sac-her-seed0 trained in `train`")
+            && stderr(&o).contains("no run was started"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("report.md")).unwrap(),
+        before
+    );
+    // Another target set of the same size: every run is evaluated again on it, none trained.
+    let other_set = dir.join("other-targets.csv");
+    lalb_ok(&[
+        "targets",
+        "generate",
+        "--env",
+        "train",
+        "--count",
+        "100",
+        "--seed",
+        "2",
+        "-o",
+        other_set.to_str().unwrap(),
+    ]);
+    let o = lalb_ok(&[
+        "experiment",
+        "ablation",
+        "--out",
+        out.to_str().unwrap(),
+        "--env-steps",
+        "150",
+        "--config",
+        config.to_str().unwrap(),
+        "--eval-max-steps",
+        "5",
+        "--jobs",
+        "2",
+        "--targets",
+        other_set.to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert_eq!(err.matches("evaluating").count(), 4, "{err}");
+    assert!(
+        !err.contains("training") && !err.contains("resuming"),
+        "{err}"
+    );
+    let first_target = |csv: &str| {
+        let row = csv.lines().nth(1).unwrap().to_owned();
+        row.split(',').take(3).collect::<Vec<_>>().join(",")
+    };
+    let set_text = std::fs::read_to_string(&other_set).unwrap();
+    assert_eq!(
+        first_target(&std::fs::read_to_string(out.join("td3-lalb-seed0/eval/eval.csv")).unwrap()),
+        format!("1,{}", set_text.lines().nth(1).unwrap())
+    );
     // A larger budget resumes every run, from its checkpoint, and evaluates it again.
     let o = run("300", "2");
     assert_eq!(stderr(&o).matches("resuming").count(), 4, "{}", stderr(&o));
@@ -1229,6 +1353,7 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
     for (args, wants) in [
         (["--jobs", "0"], "--jobs 0"),
         (["--seeds", "1,2,1"], "seed 1 is given twice"),
+        (["--eval-max-steps", "0"], "--eval-max-steps 0"),
     ] {
         let o = experiment(&args);
         assert!(!o.status.success(), "{args:?} succeeded");

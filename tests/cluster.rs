@@ -430,6 +430,49 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         before,
         "{report}"
     );
+    // A new run into the run's directory, or a resume in another environment, is refused
+    // naming it, and leaves every file as it was.
+    let files = [
+        "metrics.csv",
+        "config.toml",
+        "checkpoints/learner.ckpt",
+        "report.json",
+    ];
+    let contents = || files.map(|f| std::fs::read(out.join(f)).unwrap());
+    let kept = contents();
+    for (args, wants) in [
+        (
+            vec![
+                "train",
+                "--config",
+                config.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "already holds a run (config.toml, metrics.csv, checkpoints/learner.ckpt",
+        ),
+        (
+            vec![
+                "train",
+                "--resume",
+                out.to_str().unwrap(),
+                "--env",
+                "planks",
+            ],
+            "trains in `train`",
+        ),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(wants),
+            "{args:?}: {err}"
+        );
+        assert!(contents() == kept, "{args:?} changed the run directory");
+    }
 
     // A run killed between checkpoints has CSV rows its checkpoint has not learned from:
     // two such rows, copies of the last with more optimiser steps than the checkpoint's.
