@@ -105,6 +105,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.service.actors = n;
         cfg.service.validate()?;
     }
+    if let Some(dir) = &args.resume {
+        check_resumed_learner(dir, &cfg.learner)?;
+    }
     let layout = EnvLayout::load(&cfg.train.env)?;
     if args.sync {
         if resume {
@@ -125,6 +128,77 @@ pub fn run(args: TrainArgs) -> Result<()> {
         args.metrics,
         args.listen,
     ))
+}
+
+/// A resumed learner trains with its checkpoint's config: refuses a run whose config.toml
+/// gives it other networks (algorithm, layers, inputs, sizes), which the checkpoint's weights
+/// cannot be, and says which other `[learner]` settings the checkpoint's values override.
+fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -> Result<()> {
+    let path = RunDir::checkpoint_path(dir);
+    if !path.exists() {
+        return Ok(());
+    }
+    let saved = lalb_learner::checkpoint::checkpoint_config(&path)?;
+    let (saved, configured) = (
+        serde_json::to_value(&saved)?,
+        serde_json::to_value(configured)?,
+    );
+    // Every setting by its dotted key (`sac.initial_alpha`), where the two differ.
+    fn differences(
+        prefix: &str,
+        a: &serde_json::Value,
+        b: &serde_json::Value,
+        out: &mut Vec<(String, String, String)>,
+    ) {
+        match (a, b) {
+            (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
+                for (k, va) in a {
+                    let vb = b.get(k).unwrap_or(&serde_json::Value::Null);
+                    differences(&format!("{prefix}{k}."), va, vb, out);
+                }
+            }
+            _ if a != b => out.push((
+                prefix.trim_end_matches('.').to_owned(),
+                a.to_string(),
+                b.to_string(),
+            )),
+            _ => {}
+        }
+    }
+    let mut diffs = Vec::new();
+    differences("", &saved, &configured, &mut diffs);
+    let networks = [
+        "algorithm",
+        "hidden",
+        "network_input",
+        "obs_dim",
+        "action_dim",
+    ];
+    let said = |d: &[&(String, String, String)]| {
+        d.iter()
+            .map(|(k, s, c)| format!("learner.{k} = {s} in the checkpoint, {c} in config.toml"))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let (fatal, others): (Vec<_>, Vec<_>) = diffs
+        .iter()
+        .partition(|(k, _, _)| networks.contains(&k.as_str()));
+    if !fatal.is_empty() {
+        bail!(
+            "--resume {}: {}: the checkpoint {} holds other networks than the run's config \
+             describes; restore config.toml's [learner] or start a new run",
+            dir.display(),
+            said(&fatal),
+            path.display()
+        );
+    }
+    if !others.is_empty() {
+        eprintln!(
+            "lalb train: the resumed learner keeps its checkpoint's settings: {}",
+            said(&others)
+        );
+    }
+    Ok(())
 }
 
 /// The final report of a `lalb train` run (`report.json`).

@@ -473,6 +473,27 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         );
         assert!(contents() == kept, "{args:?} changed the run directory");
     }
+    // A config.toml edited to other networks than the checkpoint's is refused on resume.
+    let config_text = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config_text.contains("algorithm = \"sac\""), "{config_text}");
+    let edited = config_text.replace("algorithm = \"sac\"", "algorithm = \"td3\"");
+    std::fs::write(out.join("config.toml"), edited).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(["train", "--resume", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err
+                .contains("learner.algorithm = \"sac\" in the checkpoint, \"td3\" in config.toml"),
+        "{err}"
+    );
+    std::fs::write(out.join("config.toml"), &config_text).unwrap();
+    assert!(
+        contents() == kept,
+        "the refused resume changed the run directory"
+    );
 
     // A run killed between checkpoints has CSV rows its checkpoint has not learned from:
     // two such rows, copies of the last with more optimiser steps than the checkpoint's.

@@ -251,6 +251,13 @@ pub fn checkpoint_opt_steps(path: &Path) -> Result<u64, CheckpointError> {
     Ok(read_header(path, &bytes[payload])?.0.opt_steps)
 }
 
+/// The learner config a checkpoint was written with (the one a learner resumed from it
+/// trains with), read from its header without building the networks.
+pub fn checkpoint_config(path: &Path) -> Result<LearnerConfig, CheckpointError> {
+    let (bytes, payload) = envelope::read_checked(path, KIND)?;
+    Ok(read_header(path, &bytes[payload])?.0.config)
+}
+
 /// Splits a checkpoint's payload into its validated header and the section bytes after it.
 fn read_header<'a>(path: &Path, payload: &'a [u8]) -> Result<(Header, &'a [u8]), CheckpointError> {
     let malformed = |reason: String| CheckpointError::Malformed {
