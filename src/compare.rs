@@ -40,6 +40,15 @@ pub fn run(args: CompareArgs) -> Result<()> {
             args.names.join(",")
         );
     };
+    // A name heads a Markdown table column: it must show, and not split the table.
+    for name in [baseline_name, candidate_name] {
+        if name.trim().is_empty() || name.contains('|') {
+            bail!(
+                "--names {}: {name:?} cannot head a column; give two non-empty names without `|`",
+                args.names.join(",")
+            );
+        }
+    }
     let load = |dirs: &[PathBuf]| {
         dirs.iter()
             .map(|d| Evaluated::load(d))
@@ -63,6 +72,9 @@ pub struct Evaluated {
     /// The evaluation directory (holding eval.json and eval.csv).
     dir: PathBuf,
     env: String,
+    /// The step limit of its episodes (`max_steps_limit`): rates under different limits are
+    /// not one measure.
+    max_steps_limit: u64,
     success_rate: f64,
     avg_steps: Option<f64>,
     max_steps: Option<u64>,
@@ -114,6 +126,12 @@ impl Evaluated {
             .as_str()
             .with_context(|| format!("{}: `env` is not a name", json_path.display()))?
             .to_owned();
+        let max_steps_limit = field("max_steps_limit")?.as_u64().with_context(|| {
+            format!(
+                "{}: `max_steps_limit` is not a step count",
+                json_path.display()
+            )
+        })?;
 
         let csv_path = eval_dir.join("eval.csv");
         let csv = std::fs::read_to_string(&csv_path)
@@ -157,6 +175,7 @@ impl Evaluated {
         Ok(Self {
             dir: eval_dir,
             env,
+            max_steps_limit,
             success_rate,
             avg_steps: report["avg_steps"].as_f64(),
             max_steps: report["max_steps"].as_u64(),
@@ -249,6 +268,16 @@ impl Comparison {
                     e.env,
                     first.dir.display(),
                     first.env
+                );
+            }
+            if e.max_steps_limit != first.max_steps_limit {
+                bail!(
+                    "{} ran episodes of at most {} env steps, {} of at most {}: compare \
+                     evaluations under one step limit",
+                    e.dir.display(),
+                    e.max_steps_limit,
+                    first.dir.display(),
+                    first.max_steps_limit
                 );
             }
             if let Some(i) = (0..e.targets.len().max(first.targets.len()))

@@ -43,6 +43,22 @@ pub struct ZenohArgs {
     pub connect_timeout_s: f64,
 }
 
+/// Refuses an endpoint that is not `<protocol>/<address>` by the flag's name and value,
+/// before Zenoh's own parser words it with its source paths.
+fn check_endpoints(flag: &str, endpoints: &[String]) -> Result<()> {
+    for e in endpoints {
+        let ok = e
+            .split_once('/')
+            .is_some_and(|(protocol, address)| !protocol.is_empty() && !address.is_empty());
+        if !ok {
+            bail!(
+                "{flag} {e:?}: not a Zenoh endpoint; give <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+            );
+        }
+    }
+    Ok(())
+}
+
 fn insert(config: &mut zenoh::Config, key: &str, json: &str) -> Result<()> {
     config
         .insert_json5(key, json)
@@ -73,6 +89,8 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
             args.connect_timeout_s
         );
     }
+    check_endpoints("--connect", &args.connect)?;
+    check_endpoints("--listen", &args.listen)?;
     if !args.connect.is_empty() {
         let endpoints = serde_json::to_string(&args.connect)?;
         insert(&mut config, "connect/endpoints", &endpoints)?;
@@ -104,6 +122,7 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
 /// `listen` endpoint it reaches nothing outside this process; with some, other sessions (`lalb
 /// eval --cluster`, more actors) can connect to it there.
 pub async fn open_local_session(listen: &[String]) -> Result<zenoh::Session> {
+    check_endpoints("--listen", listen)?;
     let mut c = zenoh::Config::default();
     insert(&mut c, "scouting/multicast/enabled", "false")?;
     insert(&mut c, "listen/endpoints", &serde_json::to_string(listen)?)?;

@@ -137,6 +137,14 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             &["bench", "sim", "--config", "/nonexistent/sim.toml"],
             "reading config /nonexistent/sim.toml",
         ),
+        (
+            &["train", "--listen", "garbage", "--episodes", "1"],
+            "--listen \"garbage\": not a Zenoh endpoint",
+        ),
+        (
+            &["actor", "--connect", "tcp/", "--episodes", "1"],
+            "--connect \"tcp/\": not a Zenoh endpoint",
+        ),
     ];
     for (args, expected) in cases {
         let o = lalb(args);
@@ -1234,6 +1242,37 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             "HER",
         ],
         &["--names HER"],
+    );
+    refused(
+        &[
+            "--baseline",
+            &baseline,
+            "--candidate",
+            &candidate,
+            "--names",
+            "HER,LALB|HER",
+        ],
+        &["\"LALB|HER\" cannot head a column"],
+    );
+    // The same set under another step limit is another measure.
+    let limit = dir.join("other-limit");
+    std::fs::create_dir_all(&limit).unwrap();
+    std::fs::copy(source.join("eval.csv"), limit.join("eval.csv")).unwrap();
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(source.join("eval.json")).unwrap()).unwrap();
+    r["max_steps_limit"] = 6.into();
+    std::fs::write(limit.join("eval.json"), r.to_string()).unwrap();
+    refused(
+        &[
+            "--baseline",
+            limit.to_str().unwrap(),
+            "--candidate",
+            &candidate,
+        ],
+        &[
+            "ran episodes of at most 5 env steps",
+            "other-limit of at most 6",
+        ],
     );
     // The first target moved: another set.
     let other = dir.join("other-set");
