@@ -269,6 +269,15 @@ pub fn run(args: TargetsArgs) -> Result<()> {
                 }
                 t
             };
+            // A file already there is replaced only by the same set (the command run again):
+            // a hand-made set or another draw is never lost to a mistyped -o.
+            if out.is_file() && std::fs::read(&out).ok().as_deref() != Some(text.as_bytes()) {
+                bail!(
+                    "-o {}: the file exists and holds something else than this set; remove it \
+                     or write the set to another file (nothing was written)",
+                    out.display()
+                );
+            }
             std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
             eprintln!(
                 "{count} targets for {} written to {}",

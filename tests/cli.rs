@@ -370,6 +370,31 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     let csv = std::fs::read_to_string(dir.join("train.csv")).unwrap();
     assert!(csv.starts_with("x,y\n"));
     assert_eq!(csv.lines().count(), 201);
+    // The same command again rewrites the same set; another draw is refused and the file kept.
+    let f = dir.join("train.csv");
+    let again = |seed: &str| {
+        lalb(&[
+            "targets",
+            "generate",
+            "--env",
+            "train",
+            "--count",
+            "200",
+            "--seed",
+            seed,
+            "-o",
+            f.to_str().unwrap(),
+        ])
+    };
+    assert!(again("4").status.success());
+    let o = again("5");
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("holds something else"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&f).unwrap(), csv);
 
     // Each bad line: its number and reason. Line 3 is outside the arena, 4 is not a number,
     // 5 misses a column; line 6 is checked against the obstacles too.
