@@ -219,7 +219,7 @@ impl ServiceConfig {
         ] {
             if !value.is_finite() || value < 0.0 || (value == 0.0 && !zero_ok) || value > 1e7 {
                 bail!(
-                    "{field} = {value}: must be a {} number of seconds",
+                    "{field} = {value}: must be a {} number of seconds, at most 1e7",
                     if zero_ok { "non-negative" } else { "positive" }
                 );
             }
