@@ -226,7 +226,16 @@ fn parse_json(text: &str) -> Vec<Parsed> {
             };
             let (x, y) = match item {
                 serde_json::Value::Array(a) if a.len() <= 2 => (a.first(), a.get(1)),
-                serde_json::Value::Object(o) => (o.get("x"), o.get("y")),
+                serde_json::Value::Object(o) => {
+                    // As a CSV line with a third column is refused, so is a third key.
+                    if let Some(k) = o.keys().find(|k| *k != "x" && *k != "y") {
+                        return Err(Problem {
+                            place: place.clone(),
+                            reason: format!("unknown key {k:?}; a target has only x and y"),
+                        });
+                    }
+                    (o.get("x"), o.get("y"))
+                }
                 _ => {
                     return Err(Problem {
                         place: place.clone(),

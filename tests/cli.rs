@@ -430,6 +430,20 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     let o = lalb(&["targets", "check", "/nonexistent/t.csv", "--env", "train"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("/nonexistent/t.csv"), "{}", stderr(&o));
+    // JSON: an element with a key besides x and y is refused, as a third CSV column is.
+    let json = dir.join("extra.json");
+    std::fs::write(
+        &json,
+        r#"[{"x": 0.5, "y": -0.5}, {"x": 0.5, "y": -0.6, "z": 1}]"#,
+    )
+    .unwrap();
+    let o = lalb(&["targets", "check", json.to_str().unwrap(), "--env", "train"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("element 2: unknown key \"z\""),
+        "{}",
+        stderr(&o)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
