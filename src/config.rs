@@ -344,7 +344,15 @@ impl RunConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        self.sim.validate()?;
+        // A run config's [sim] keys are named as they are written there, sim.*.
+        self.sim.validate().map_err(|e| match e {
+            lalb_actor::sim::SimError::Config {
+                field,
+                value,
+                reason,
+            } => anyhow::anyhow!("sim.{field} = {value}: {reason}"),
+            e => e.into(),
+        })?;
         self.replay.validate()?;
         self.learner.validate()?;
         self.service.validate()?;
@@ -361,6 +369,14 @@ impl RunConfig {
             if !(0.0..=1.0).contains(&share) {
                 bail!("train.{field} = {share}: must be a share in [0, 1]");
             }
+        }
+        let l = &self.learner;
+        if l.lr_decay_opt_steps > 0 && l.lr_end > l.lr {
+            bail!(
+                "learner.lr_end = {}: above learner.lr = {}; the decay falls from lr to lr_end",
+                l.lr_end,
+                l.lr
+            );
         }
         if self.train.env.trim().is_empty() {
             bail!("train.env = \"\": name a built-in layout (train, planks) or a layout file");

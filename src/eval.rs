@@ -593,8 +593,8 @@ fn write_report(
             report.max_steps.map_or("—".into(), |m| m.to_string())
         );
     }
+    // `run` made the directory before any target ran.
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let mut csv = String::from(
             "target,x,y,outcome,steps,return,final_distance_m,final_x,final_y,policy_version,actor\n",
         );

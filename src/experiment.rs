@@ -223,7 +223,9 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         .flat_map(|v| common.seeds.iter().map(move |s| (v, s)))
     {
         let dir = run_dir(v, seed);
-        if RunDir::config_path(&dir).exists() {
+        // One written before `[train] env` cannot tell; `lalb train --resume --env` takes
+        // this experiment's for it.
+        if RunDir::config_path(&dir).exists() && RunDir::records_env(&dir)? {
             let trained_in = RunDir::load_config(&dir)?.train.env;
             if trained_in != env {
                 bail!(
@@ -601,7 +603,7 @@ fn run_one(
     }
     let progress = crate::run_dir::Progress::read(dir)?;
     let eval = read_json(&eval_path)?;
-    let train_report = dir.join("report.json");
+    let train_report = RunDir::report_path(dir);
     let train = match train_report.exists() {
         true => read_json(&train_report)?,
         false => serde_json::Value::Null,

@@ -130,12 +130,15 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
         .map(|m| m * mag)
         .find(|s| *s >= raw)
         .unwrap_or(10.0 * mag);
-    // Counted by index, so a step lost in the ends' rounding cannot loop for ever.
+    // Counted by index, so a step lost in the ends' rounding cannot loop for ever; values
+    // that rounding makes equal are one tick.
     let first = (lo / step).ceil();
     let count = ((hi + 1e-9 * span) / step).floor() - first + 1.0;
-    (0..count.clamp(0.0, 20.0) as i64)
+    let mut out: Vec<f64> = (0..count.clamp(0.0, 20.0) as i64)
         .map(|i| (first + i as f64) * step)
-        .collect()
+        .collect();
+    out.dedup();
+    out
 }
 
 const COLOURS: [Rgb; 6] = [
@@ -386,7 +389,9 @@ mod tests {
             "{t:?}"
         );
         // Ends too close for their magnitude, or not finite: no ticks, and no endless loop.
-        assert_eq!(ticks(1e20, 1e20 + 1.0), Vec::<f64>::new());
+        assert_eq!(ticks(1e20, 1e20), Vec::<f64>::new());
+        let t = ticks(1e20, 1e20 + 16384.0);
+        assert!(t.windows(2).all(|w| w[0] < w[1]), "{t:?}");
         assert_eq!(ticks(0.0, f64::INFINITY), Vec::<f64>::new());
         let t = ticks(1e20, 1.1e20);
         assert!((5..=6).contains(&t.len()), "{t:?}");

@@ -47,6 +47,16 @@ impl RunDir {
         }
         RunConfig::load(Some(&path))
     }
+    /// Whether the run's config.toml names its environment (`[train] env`); one written
+    /// before the key reads as `train` whatever it trained in.
+    pub fn records_env(dir: &Path) -> Result<bool> {
+        let path = Self::config_path(dir);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let table: toml::Table =
+            toml::from_str(&text).with_context(|| format!("config {}", path.display()))?;
+        Ok(table.get("train").and_then(|t| t.get("env")).is_some())
+    }
     pub fn checkpoint_path(dir: &Path) -> PathBuf {
         dir.join("checkpoints").join("learner.ckpt")
     }

@@ -82,14 +82,25 @@ pub fn run(args: TrainArgs) -> Result<()> {
             )
         }
     };
+    // A run directory written before `[train] env` does not know where it trained: --env
+    // says it, as it did then.
+    let recorded = match &args.resume {
+        Some(dir) => RunDir::records_env(dir)?,
+        None => true,
+    };
     match (&args.env, &args.resume) {
-        (Some(env), Some(dir)) if *env != cfg.train.env => bail!(
+        (Some(env), Some(dir)) if recorded && *env != cfg.train.env => bail!(
             "--env {env}: the run in {} trains in `{}` (its config.toml's [train] env); a \
              resumed run keeps its environment",
             dir.display(),
             cfg.train.env
         ),
         (Some(env), _) => cfg.train.env = env.clone(),
+        (None, Some(dir)) if !recorded => eprintln!(
+            "lalb train: {} records no [train] env (written before the key): resuming in \
+             `train`; give --env NAME if the run trained elsewhere",
+            RunDir::config_path(dir).display()
+        ),
         (None, _) => {}
     }
     if let Some(n) = args.episodes {
@@ -180,6 +191,8 @@ fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -
             .collect::<Vec<_>>()
             .join("; ")
     };
+    // The actors' exploration noise is read from config.toml, not from the checkpoint.
+    diffs.retain(|(k, _, _)| k != "td3.exploration_noise");
     let (fatal, others): (Vec<_>, Vec<_>) = diffs
         .iter()
         .partition(|(k, _, _)| networks.contains(&k.as_str()));

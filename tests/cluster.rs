@@ -512,6 +512,14 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         ahead += &(f.join(",") + "\n");
     }
     std::fs::write(out.join("metrics.csv"), csv.clone() + &ahead).unwrap();
+    // As a run directory written before [train] env: the resume says it assumes `train`.
+    let without_env: String = config_text
+        .lines()
+        .filter(|l| !l.starts_with("env = "))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(without_env, config_text, "no env key in {config_text}");
+    std::fs::write(out.join("config.toml"), without_env).unwrap();
 
     // Resume with a budget of two more episodes: the two rows ahead of the checkpoint are
     // set aside, not counted, and their episodes run again.
@@ -534,6 +542,9 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         )) && err.contains("the 2 episode(s) recorded after it"),
         "{err}"
     );
+    assert!(err.contains("records no [train] env"), "{err}");
+    // An unchanged [learner] matches its checkpoint: no setting is said to be overridden.
+    assert!(!err.contains("keeps its checkpoint's settings"), "{err}");
     assert_eq!(
         std::fs::read_to_string(out.join("metrics-after-checkpoint.csv")).unwrap(),
         format!("{}\n{ahead}", csv.lines().next().unwrap())

@@ -255,13 +255,6 @@ impl LearnerConfig {
                 return bad(field, &v, "must be a positive learning rate");
             }
         }
-        if self.lr_decay_opt_steps > 0 && self.lr_end > self.lr {
-            return bad(
-                "lr_end",
-                &format!("{} with lr = {}", self.lr_end, self.lr),
-                "must not exceed lr: the decay falls from lr to lr_end",
-            );
-        }
         if !(self.policy_average >= 0.0 && self.policy_average < 1.0) {
             return bad(
                 "policy_average",

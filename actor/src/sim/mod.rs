@@ -116,7 +116,7 @@ pub enum SimError {
     NotReset,
     #[error("step called after the episode ended ({0}); reset first")]
     EpisodeOver(&'static str),
-    #[error("sim.{field} = {value}: {reason}")]
+    #[error("config {field} = {value}: {reason}")]
     Config {
         field: String,
         value: String,
