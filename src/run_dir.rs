@@ -53,9 +53,22 @@ impl RunDir {
         let path = Self::config_path(dir);
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("reading {}", path.display()))?;
-        let table: toml::Table =
-            toml::from_str(&text).with_context(|| format!("config {}", path.display()))?;
-        Ok(table.get("train").and_then(|t| t.get("env")).is_some())
+        // Read by lines, not as a TOML table, whose integers stop at i64 (an experiment's
+        // `episodes` is u64::MAX); `open` writes the file, one `key = value` a line under
+        // its `[section]`.
+        let mut section = "";
+        for line in text.lines().map(str::trim) {
+            if line.starts_with('[') {
+                section = line;
+            } else if section == "[train]"
+                && line
+                    .split_once('=')
+                    .is_some_and(|(key, _)| key.trim() == "env")
+            {
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
     pub fn checkpoint_path(dir: &Path) -> PathBuf {
         dir.join("checkpoints").join("learner.ckpt")
