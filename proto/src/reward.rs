@@ -9,6 +9,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::layout::{Goal, Obs, S2, body_position, set_goal};
 
+/// Widest success radius a config may set, m: about seven body radii, beyond which "reached"
+/// no longer means the robot came to the target.
+pub const MAX_SUCCESS_RADIUS_M: f32 = 1.0;
+
 /// The tunable reward parameters of Table 1, with the readings of `NOTES.md`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -32,6 +36,7 @@ pub struct RewardParams {
     /// (Table 1: 500). The step is terminal.
     pub goal_reached: f32,
     /// Success radius, metres, in the x–y plane. The paper gives none: 0.15 m, the body radius.
+    /// At most `MAX_SUCCESS_RADIUS_M`: wider, a target counts as reached far from it.
     pub success_radius_m: f32,
     /// r6: reward on a step with any contact between the robot and a stone or a block (Table 1:
     /// −50). Ground and planks are not obstacles.
@@ -95,6 +100,13 @@ impl RewardParams {
                     reason: "must be positive",
                 });
             }
+        }
+        if self.success_radius_m > MAX_SUCCESS_RADIUS_M {
+            return Err(RewardParamsError {
+                field: "success_radius_m",
+                value: self.success_radius_m,
+                reason: "must be at most 1 m: wider, a target is reached before the robot is near it",
+            });
         }
         Ok(())
     }
@@ -334,6 +346,12 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(p.validate().unwrap_err().field, "collision");
+        let p = RewardParams {
+            success_radius_m: 10.0,
+            ..Default::default()
+        };
+        let e = p.validate().unwrap_err();
+        assert!(e.to_string().contains("at most 1 m"), "{e}");
     }
 
     #[test]
