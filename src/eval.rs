@@ -205,15 +205,29 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
     }
-    let zenoh = &args.cluster.zenoh;
-    let networked = !zenoh.connect.is_empty() || !zenoh.listen.is_empty();
-    if networked && !args.cluster.cluster {
-        bail!("--connect and --listen need --cluster: an offline evaluation uses no network");
+    let ignored = args.cluster.cluster_only_flags();
+    if !args.cluster.cluster && !ignored.is_empty() {
+        bail!(
+            "{} {} --cluster: an offline evaluation uses no network",
+            ignored.join(", "),
+            if ignored.len() == 1 { "needs" } else { "need" }
+        );
     }
     let layout = EnvLayout::load(&args.env)?;
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
     // Where the results go is settled before anything runs, so no evaluation is lost to a
-    // bad --out after it.
+    // bad --out after it; a directory made here for a refused evaluation goes again.
+    let made = args.out.as_ref().filter(|dir| !dir.exists()).cloned();
+    let result = evaluate_into_out(&args, &layout, &targets);
+    if let (Err(_), Some(dir)) = (&result, &made) {
+        // Only while empty: whatever the evaluation wrote before failing stays.
+        let _ = std::fs::remove_dir(dir);
+    }
+    result
+}
+
+/// `run` once the set is read: makes and checks `--out`, evaluates, reports.
+fn evaluate_into_out(args: &EvalArgs, layout: &EnvLayout, targets: &[Goal]) -> Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--out {}: creating it", dir.display()))?;
@@ -230,18 +244,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let report = match (args.checkpoint.first(), args.controller) {
         (Some(_), _) if args.checkpoint.len() > 1 || args.candidates != 1 => {
-            evaluate_ensemble(&args, &layout, &targets)?
+            evaluate_ensemble(args, layout, targets)?
         }
         (Some(checkpoint), _) => {
             let (learner, sim_config, ckpt) = load(checkpoint)?;
             let version = learner.opt_steps();
             let policy = policy_of(args.online_actor, &learner, &ckpt)?;
             let (mut report, results, _) = offline(
-                &args,
+                args,
                 Driver::Policy(Box::new(policy), version),
                 sim_config,
-                &layout,
-                &targets,
+                layout,
+                targets,
             )?;
             report.checkpoint = Some(ckpt);
             report.opt_steps = Some(version);
@@ -250,18 +264,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         (None, Some(kind)) => {
             let sim_config = RunConfig::load(args.config.as_deref())?.sim;
-            let (mut report, results, _) = offline(
-                &args,
-                Driver::Controller(kind),
-                sim_config,
-                &layout,
-                &targets,
-            )?;
+            let (mut report, results, _) =
+                offline(args, Driver::Controller(kind), sim_config, layout, targets)?;
             report.source = kind.name();
             (report, results)
         }
         (None, None) => {
-            crate::eval_cluster::run(&args.cluster, &layout, &targets, args.max_steps, args.seed)?
+            crate::eval_cluster::run(&args.cluster, layout, targets, args.max_steps, args.seed)?
         }
     };
     let (report, results) = report;
@@ -272,7 +281,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             report.problems.join("; ")
         );
     }
-    write_report(&args, &layout, &report, &targets, &results)?;
+    write_report(args, layout, &report, targets, &results)?;
     if !report.complete {
         bail!(
             "incomplete: {} of {} targets answered ({}); the row above covers only those",
@@ -313,6 +322,10 @@ pub(crate) struct LoadedEnsemble {
     pub averaged: bool,
 }
 
+/// The most candidate actions a checkpoint proposes per env step (`--candidates`): 1024
+/// already makes an evaluation episode three orders of magnitude slower than greedy.
+pub(crate) const MAX_CANDIDATES: usize = 1024;
+
 /// Loads several checkpoints (or one, to draw candidates) as an ensemble whose critics choose
 /// each action. The members must agree on the simulator, the discount and the reward scale,
 /// or their critics' values would not be comparable.
@@ -323,6 +336,11 @@ pub(crate) fn load_ensemble(
 ) -> Result<LoadedEnsemble> {
     if candidates == 0 {
         bail!("--candidates 0: each checkpoint proposes at least its greedy action");
+    }
+    if candidates > MAX_CANDIDATES {
+        bail!(
+            "--candidates {candidates}: at most {MAX_CANDIDATES}; every candidate costs each member's critics an evaluation at every env step"
+        );
     }
     let mut members = Vec::new();
     let mut files: Vec<PathBuf> = Vec::new();

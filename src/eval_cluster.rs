@@ -24,15 +24,16 @@ pub struct ClusterArgs {
     /// current policy, instead of loading a checkpoint.
     #[arg(long)]
     pub cluster: bool,
-    /// The run whose actors evaluate: its config's `[service] run_id`.
-    #[arg(long, default_value = "lalb")]
-    pub run_id: String,
-    /// Seconds to look for actors before giving up with an error.
-    #[arg(long, default_value_t = 5.0)]
-    pub discover_timeout_s: f64,
-    /// Seconds the whole set may take; targets unanswered by then are reported as not run.
-    #[arg(long, default_value_t = 600.0)]
-    pub timeout_s: f64,
+    /// The run whose actors evaluate: its config's `[service] run_id` [default: lalb].
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Seconds to look for actors before giving up with an error [default: 5].
+    #[arg(long)]
+    pub discover_timeout_s: Option<f64>,
+    /// Seconds the whole set may take; targets unanswered by then are reported as not run
+    /// [default: 600].
+    #[arg(long)]
+    pub timeout_s: Option<f64>,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -45,6 +46,24 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
+impl ClusterArgs {
+    /// The flags given that only an evaluation by the cluster reads, by name.
+    pub fn cluster_only_flags(&self) -> Vec<&'static str> {
+        let z = &self.zenoh;
+        [
+            ("--run-id", self.run_id.is_some()),
+            ("--discover-timeout-s", self.discover_timeout_s.is_some()),
+            ("--timeout-s", self.timeout_s.is_some()),
+            ("--connect", !z.connect.is_empty()),
+            ("--listen", !z.listen.is_empty()),
+            ("--zenoh-config", z.zenoh_config.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(flag, given)| given.then_some(flag))
+        .collect()
+    }
+}
+
 pub fn run(
     args: &ClusterArgs,
     layout: &EnvLayout,
@@ -52,13 +71,17 @@ pub fn run(
     max_steps: u32,
     seed: u64,
 ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
-    keys::check_chunk("--run-id", &args.run_id)?;
+    let run_id = args.run_id.as_deref().unwrap_or("lalb");
+    keys::check_chunk("--run-id", run_id)?;
     let limit = lalb_proto::episode::MAX_EPISODE_STEPS;
     if max_steps as usize > limit {
         bail!("--max-steps {max_steps}: an actor runs at most {limit} env steps per target");
     }
-    let discover = seconds("--discover-timeout-s", args.discover_timeout_s)?;
-    let timeout = seconds("--timeout-s", args.timeout_s)?;
+    let discover = seconds(
+        "--discover-timeout-s",
+        args.discover_timeout_s.unwrap_or(5.0),
+    )?;
+    let timeout = seconds("--timeout-s", args.timeout_s.unwrap_or(600.0))?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -67,7 +90,7 @@ pub fn run(
         let session = net::open_session(&args.zenoh).await?;
         let round = Round {
             session: &session,
-            run: &args.run_id,
+            run: run_id,
             layout,
             targets,
             max_steps,

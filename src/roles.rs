@@ -73,15 +73,24 @@ pub struct LearnerArgs {
     max_opt_steps: Option<u64>,
 }
 
-/// Opens the session and the metrics endpoint, runs `role` until it returns.
+/// Loads the config, opens the session and the metrics endpoint, runs `role` until it returns.
 fn serve<F, Fut, T>(common: &CommonArgs, role: F) -> Result<()>
 where
     F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
     T: std::fmt::Debug,
 {
+    serve_config(common, RunConfig::load(common.config.as_deref())?, role)
+}
+
+/// `serve` with the config already loaded.
+fn serve_config<F, Fut, T>(common: &CommonArgs, cfg: RunConfig, role: F) -> Result<()>
+where
+    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
+    Fut: std::future::Future<Output = Result<T>>,
+    T: std::fmt::Debug,
+{
     net::init_logging();
-    let cfg = RunConfig::load(common.config.as_deref())?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -105,13 +114,14 @@ where
 }
 
 pub fn run_actor(args: ActorArgs) -> Result<()> {
-    let env = match &args.env {
-        Some(env) => env.clone(),
-        None => RunConfig::load(args.common.config.as_deref())?.train.env,
-    };
-    let layout = EnvLayout::load(&env)?;
-    serve(
+    let mut cfg = RunConfig::load(args.common.config.as_deref())?;
+    if let Some(env) = &args.env {
+        cfg.train.env = env.clone();
+    }
+    let layout = EnvLayout::load(&cfg.train.env)?;
+    serve_config(
         &args.common,
+        cfg,
         |session, cfg, registry, shutdown| async move {
             let metrics = ActorMetrics::register(&registry)?;
             // Each start of an actor process draws a fresh stream: it cannot know where an

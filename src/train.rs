@@ -24,8 +24,9 @@ use crate::run_dir::{EpisodeRow, Progress, RunDir};
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Run the paper's Algorithm 1 synchronously on one thread (deterministic for a seed).
-    #[arg(long)]
+    /// Run the paper's Algorithm 1 synchronously on one thread (deterministic for a seed):
+    /// no actor threads, metrics endpoint or Zenoh, so those flags are refused with it.
+    #[arg(long, conflicts_with_all = ["resume", "actors", "metrics", "listen"])]
     sync: bool,
     /// Run config (TOML with optional [train], [service], [sim], [replay] and [learner]
     /// sections; the documented defaults are configs/*.toml).
@@ -121,9 +122,6 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     let layout = EnvLayout::load(&cfg.train.env)?;
     if args.sync {
-        if resume {
-            bail!("--sync runs cannot be resumed; start a new run");
-        }
         return crate::train_sync::run(&cfg, &layout, out.as_deref());
     }
     net::init_logging();
@@ -302,6 +300,16 @@ async fn embedded(
                         path.display()
                     );
                 }
+            }
+            // The CSV is the run's count of episodes and env steps: without it a resume would
+            // start the budget again on a learner that has trained already.
+            let checkpointed = RunDir::checkpointed_opt_steps(dir)?;
+            if checkpointed > 0 && !RunDir::csv_path(dir).exists() {
+                bail!(
+                    "--resume {}: {} is missing, but the learner checkpoint has {checkpointed} optimiser steps, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
+                    dir.display(),
+                    RunDir::csv_path(dir).display()
+                );
             }
             let (moved, opt_steps) = RunDir::set_aside_after_checkpoint(dir)?;
             if moved > 0 {

@@ -145,6 +145,41 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             &["actor", "--connect", "tcp/", "--episodes", "1"],
             "--connect \"tcp/\": not a Zenoh endpoint",
         ),
+        // Flags that would be silently ignored are refused with what they conflict with.
+        (
+            &["train", "--sync", "--actors", "3", "--episodes", "1"],
+            "'--sync' cannot be used with '--actors <ACTORS>'",
+        ),
+        (
+            &["train", "--sync", "--metrics", "127.0.0.1:0"],
+            "'--sync' cannot be used with '--metrics <METRICS>'",
+        ),
+        (
+            &[
+                "eval",
+                "--controller",
+                "gait",
+                "--targets",
+                "x.csv",
+                "--run-id",
+                "r",
+            ],
+            "--run-id needs --cluster",
+        ),
+        (
+            &[
+                "eval",
+                "--controller",
+                "gait",
+                "--targets",
+                "x.csv",
+                "--zenoh-config",
+                "z.json5",
+                "--discover-timeout-s",
+                "2",
+            ],
+            "--discover-timeout-s, --zenoh-config need --cluster",
+        ),
     ];
     for (args, expected) in cases {
         let o = lalb(args);
@@ -170,6 +205,17 @@ fn a_malformed_layout_file_is_refused_with_the_field() {
         "{}",
         stderr(&o)
     );
+    // A base that is neither built in nor beside the file: the file that names it is said.
+    let orphan = dir.join("orphan.toml");
+    std::fs::write(&orphan, "extends = \"nosuch\"\n").unwrap();
+    let o = lalb(&["sim", "--env", orphan.to_str().unwrap(), "--steps", "2"]);
+    assert!(!o.status.success());
+    let expected = format!(
+        "environment {}: extends = \"nosuch\" is neither a built-in layout (train, planks) nor a file {}",
+        orphan.display(),
+        dir.join("nosuch.toml").display()
+    );
+    assert!(stderr(&o).contains(&expected), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -587,6 +633,10 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     let o = lalb(&[&refused[..], &quick].concat());
     assert!(!o.status.success());
     assert!(stderr(&o).contains("policy_average = 0"), "{}", stderr(&o));
+    // A refused evaluation leaves no empty --out directory behind it.
+    let unused = dir.join("unused");
+    let o = lalb(&[&refused[..], &quick, &["--out", unused.to_str().unwrap()]].concat());
+    assert!(!o.status.success() && !unused.exists(), "{}", stderr(&o));
 
     // Several checkpoints as an ensemble whose critics choose each action: a checkpoint twice
     // proposes the same action twice, so the first is taken and the row is the checkpoint's own.
@@ -664,6 +714,19 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--candidates 0"), "{}", stderr(&o));
+    let o = lalb(
+        &[
+            &["eval", "--checkpoint", averaged, "--candidates", "1025"][..],
+            &quick,
+        ]
+        .concat(),
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("--candidates 1025: at most 1024"),
+        "{}",
+        stderr(&o)
+    );
     // Critics of another discount rate other returns: such a pair is refused, naming both.
     let discounted = dir.join("discounted.toml");
     std::fs::write(&discounted, format!("{text}gamma = 0.9\n")).unwrap();

@@ -478,18 +478,26 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     assert!(config_text.contains("algorithm = \"sac\""), "{config_text}");
     let edited = config_text.replace("algorithm = \"sac\"", "algorithm = \"td3\"");
     std::fs::write(out.join("config.toml"), edited).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(["train", "--resume", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success()
-            && err
-                .contains("learner.algorithm = \"sac\" in the checkpoint, \"td3\" in config.toml"),
-        "{err}"
-    );
+    let refused_resume = |wants: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(["train", "--resume", out.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(wants), "{err}");
+    };
+    refused_resume("learner.algorithm = \"sac\" in the checkpoint, \"td3\" in config.toml");
     std::fs::write(out.join("config.toml"), &config_text).unwrap();
+    assert!(
+        contents() == kept,
+        "the refused resume changed the run directory"
+    );
+    // Without its metrics CSV the run has lost its count of episodes: refused, not restarted.
+    let (csv_path, away) = (out.join("metrics.csv"), out.join("metrics.csv.away"));
+    std::fs::rename(&csv_path, &away).unwrap();
+    refused_resume("metrics.csv is missing, but the learner checkpoint has");
+    assert!(!csv_path.exists(), "the refused resume wrote a metrics CSV");
+    std::fs::rename(&away, &csv_path).unwrap();
     assert!(
         contents() == kept,
         "the refused resume changed the run directory"

@@ -59,6 +59,15 @@ pub enum LayoutError {
     },
     #[error("environment {origin} extends {base:?}, which extends again: one level only")]
     NestedExtends { origin: String, base: String },
+    #[error(
+        "environment {origin}: extends = {base:?} is neither a built-in layout ({known}) nor {beside}"
+    )]
+    UnknownBase {
+        origin: String,
+        base: String,
+        known: String,
+        beside: String,
+    },
 }
 
 /// The arena: foot tips must stay inside this x–y rectangle (R1).
@@ -204,7 +213,26 @@ impl EnvLayout {
                         })?,
                         p.display().to_string(),
                     ),
-                    None => (builtin_text(base)?.to_owned(), base.clone()),
+                    None => match builtin_text(base) {
+                        Ok(text) => (text.to_owned(), base.clone()),
+                        Err(LayoutError::Unknown { known, .. }) => {
+                            return Err(LayoutError::UnknownBase {
+                                origin: origin.into(),
+                                base: base.clone(),
+                                known,
+                                beside: match dir {
+                                    Some(d) => {
+                                        format!(
+                                            "a file {}",
+                                            d.join(format!("{base}.toml")).display()
+                                        )
+                                    }
+                                    None => "a file (a built-in layout has none beside it)".into(),
+                                },
+                            });
+                        }
+                        Err(e) => return Err(e),
+                    },
                 };
                 let base_raw = parse_raw(&base_text, &base_origin)?;
                 if base_raw.extends.is_some() {
