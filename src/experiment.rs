@@ -237,6 +237,11 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
             }
         }
     }
+    // The environment and a given target set are checked before OUT is made.
+    let layout = lalb_actor::sim::EnvLayout::load(&env)?;
+    if let Some(t) = &common.targets {
+        crate::targets::read_usable(t, &layout, "; no run was started")?;
+    }
     std::fs::create_dir_all(&common.out)
         .with_context(|| format!("creating {}", common.out.display()))?;
     let targets = match &common.targets {
@@ -261,7 +266,6 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         }
     };
     // Read once: what a run's evaluation must have been made on to count.
-    let layout = lalb_actor::sim::EnvLayout::load(&env)?;
     let goals = crate::targets::read_usable(&targets, &layout, "; no run was started")?;
     let set = EvalSet {
         targets: goals.len(),

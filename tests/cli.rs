@@ -1495,6 +1495,7 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
         (["--jobs", "0"], "--jobs 0"),
         (["--seeds", "1,2,1"], "seed 1 is given twice"),
         (["--eval-max-steps", "0"], "--eval-max-steps 0"),
+        (["--env", "moon"], "unknown environment \"moon\""),
     ] {
         let o = experiment(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
@@ -1512,8 +1513,7 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
         err.contains("1 bad target(s)") && err.contains("no run was started"),
         "{err}"
     );
-    let left: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
-    assert!(left.is_empty(), "{left:?}");
+    assert!(!out.exists(), "a refused target set made {}", out.display());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
