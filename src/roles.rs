@@ -2,9 +2,9 @@
 //! Prometheus metrics and stops cleanly on SIGTERM or Ctrl-C with exit code 0: the actor drops
 //! an unfinished episode, the learner checkpoints, the replay server snapshots.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
@@ -133,13 +133,39 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
     )
 }
 
+/// Before a role writes into `--run-dir`: the directory must be one (or not exist yet), and
+/// without `--resume` it must not hold the file the role would write over (the run's replay
+/// snapshot or learner checkpoint), so a restart without `--resume` loses nothing.
+fn check_run_dir(dir: &Path, file: &Path, what: &str, resume: bool) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        bail!("--run-dir {}: not a directory", dir.display());
+    }
+    if !resume && file.exists() {
+        bail!(
+            "--run-dir {}: it holds a {what} ({}), which this process would write over; add --resume to continue from it, or give --run-dir a new directory (nothing was written)",
+            dir.display(),
+            file.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn run_replay(args: ReplayArgs) -> Result<()> {
+    if let Some(dir) = &args.run_dir {
+        check_run_dir(
+            dir,
+            &RunDir::snapshot_path(dir),
+            "replay snapshot",
+            args.resume,
+        )?;
+    }
     serve(
         &args.common,
         |session, cfg, registry, shutdown| async move {
             let metrics = ReplayMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
-                std::fs::create_dir_all(dir)?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("--run-dir {}: creating it", dir.display()))?;
             }
             let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
             let config = cfg.replay_service(snapshot, args.resume);
@@ -149,12 +175,32 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
-    serve(
+    let cfg = RunConfig::load(args.common.config.as_deref())?;
+    if let Some(dir) = &args.run_dir {
+        check_run_dir(
+            dir,
+            &RunDir::checkpoint_path(dir),
+            "learner checkpoint",
+            args.resume,
+        )?;
+        if args.resume {
+            // The checkpoint's networks must be the config's, as for `lalb train --resume`.
+            let config = match &args.common.config {
+                Some(path) => path.display().to_string(),
+                None => "the default config".to_owned(),
+            };
+            crate::train::check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
+        }
+    }
+    serve_config(
         &args.common,
+        cfg,
         |session, cfg, registry, shutdown| async move {
             let metrics = LearnerMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
-                std::fs::create_dir_all(dir.join("checkpoints"))?;
+                let checkpoints = dir.join("checkpoints");
+                std::fs::create_dir_all(&checkpoints)
+                    .with_context(|| format!("--run-dir {}: creating it", checkpoints.display()))?;
             }
             let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
             let config = cfg.learner_service(checkpoint, args.resume, args.max_opt_steps);

@@ -118,7 +118,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.service.validate()?;
     }
     if let Some(dir) = &args.resume {
-        check_resumed_learner(dir, &cfg.learner)?;
+        check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
     }
     let layout = EnvLayout::load(&cfg.train.env)?;
     if args.sync {
@@ -142,7 +142,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
 /// A resumed learner trains with its checkpoint's config: refuses a run whose config.toml
 /// gives it other networks (algorithm, layers, inputs, sizes), which the checkpoint's weights
 /// cannot be, and says which other `[learner]` settings the checkpoint's values override.
-fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -> Result<()> {
+/// `config` names the config file in the messages, `who` the command.
+pub(crate) fn check_resumed_learner(
+    dir: &Path,
+    configured: &lalb_learner::LearnerConfig,
+    config: &str,
+    who: &str,
+) -> Result<()> {
     let path = RunDir::checkpoint_path(dir);
     if !path.exists() {
         return Ok(());
@@ -185,7 +191,7 @@ fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -
     ];
     let said = |d: &[&(String, String, String)]| {
         d.iter()
-            .map(|(k, s, c)| format!("learner.{k} = {s} in the checkpoint, {c} in config.toml"))
+            .map(|(k, s, c)| format!("learner.{k} = {s} in the checkpoint, {c} in {config}"))
             .collect::<Vec<_>>()
             .join("; ")
     };
@@ -197,7 +203,7 @@ fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -
     if !fatal.is_empty() {
         bail!(
             "--resume {}: {}: the checkpoint {} holds other networks than the run's config \
-             describes; restore config.toml's [learner] or start a new run",
+             describes; restore {config}'s [learner] or start a new run",
             dir.display(),
             said(&fatal),
             path.display()
@@ -205,7 +211,7 @@ fn check_resumed_learner(dir: &Path, configured: &lalb_learner::LearnerConfig) -
     }
     if !others.is_empty() {
         eprintln!(
-            "lalb train: the resumed learner keeps its checkpoint's settings: {}",
+            "{who}: the resumed learner keeps its checkpoint's settings: {}",
             said(&others)
         );
     }

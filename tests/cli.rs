@@ -511,9 +511,9 @@ fn train_sync(config: &std::path::Path, episodes: u32, run: &std::path::Path, ex
     lalb_ok(&args);
 }
 
-#[test]
-fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
-    let dir = fresh_dir("cli-eval");
+/// A small config (`DIR/small.toml`: 30-step episodes, 16-wide networks) and a run of two
+/// episodes trained with it (`DIR/run`).
+fn small_run(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -523,6 +523,13 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     .unwrap();
     let run = dir.join("run");
     train_sync(&config, 2, &run, &[]);
+    (config, run)
+}
+
+#[test]
+fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
+    let dir = fresh_dir("cli-eval");
+    let (config, run) = small_run(&dir);
     let targets = dir.join("t.csv");
     lalb_ok(&[
         "targets",
@@ -1534,5 +1541,65 @@ fn a_directory_without_a_config_is_refused_as_a_run_directory_by_name() {
             "{args:?}: {err}"
         );
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_role_refuses_to_write_over_a_run_without_resume_and_checks_what_it_resumes() {
+    let dir = fresh_dir("role-run-dir");
+    let (config, run) = small_run(&dir);
+    let checkpoint = run.join("checkpoints/learner.ckpt");
+    let trained = std::fs::read(&checkpoint).unwrap();
+    // A replay snapshot of another run, to be kept as it is.
+    let snapshot = run.join("replay.snapshot");
+    std::fs::write(&snapshot, b"stands for a stored replay buffer").unwrap();
+    let (c, r) = (config.to_str().unwrap(), run.to_str().unwrap());
+    // Every refusal comes before the Zenoh session opens: no network is touched.
+    for (args, wants) in [
+        (
+            vec!["learner", "--config", c, "--run-dir", r],
+            "holds a learner checkpoint",
+        ),
+        (
+            vec!["replay", "--config", c, "--run-dir", r],
+            "holds a replay snapshot",
+        ),
+        (
+            vec!["replay", "--config", c, "--run-dir", c],
+            "not a directory",
+        ),
+        (
+            vec!["learner", "--config", c, "--run-dir", c],
+            "not a directory",
+        ),
+    ] {
+        let o = lalb(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr(&o).contains(wants), "{args:?}: {}", stderr(&o));
+    }
+    // Resumed with a config of other networks than the checkpoint's: refused by name.
+    let wider = dir.join("wider.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&wider, text.replace("[16, 16]", "[32, 32]")).unwrap();
+    let args = [
+        "learner",
+        "--config",
+        wider.to_str().unwrap(),
+        "--run-dir",
+        r,
+        "--resume",
+    ];
+    let o = lalb(&args);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("learner.hidden = [16,16] in the checkpoint, [32,32] in"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&checkpoint).unwrap(), trained);
+    assert_eq!(
+        std::fs::read(&snapshot).unwrap(),
+        b"stands for a stored replay buffer"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -150,32 +150,43 @@ impl SimConfig {
                 "must be in (0, 0.05] s",
             ));
         }
-        if p.substeps == 0 {
-            return Err(bad("physics.substeps", "0".into(), "must be at least 1"));
+        // Counts of work per env step: an upper bound keeps a typo from an env step that
+        // never ends (4e9 substeps ran on without a word). 1000 substeps is an env step of
+        // 1000 x dt_s; 100 iterations are 16-50 times the defaults.
+        let counts = [
+            ("physics.substeps", p.substeps as usize, 1, 1000),
+            ("physics.solver_iterations", p.solver_iterations, 1, 100),
+            ("physics.pgs_iterations", p.pgs_iterations, 1, 100),
+            (
+                "physics.stabilization_iterations",
+                p.stabilization_iterations,
+                0,
+                100,
+            ),
+        ];
+        for (field, value, min, max) in counts {
+            if !(min..=max).contains(&value) {
+                return Err(bad(
+                    field,
+                    value.to_string(),
+                    &format!("must be in [{min}, {max}]"),
+                ));
+            }
         }
-        if p.solver_iterations == 0 {
-            return Err(bad(
-                "physics.solver_iterations",
-                "0".into(),
-                "must be at least 1",
-            ));
-        }
-        if p.pgs_iterations == 0 {
-            return Err(bad(
-                "physics.pgs_iterations",
-                "0".into(),
-                "must be at least 1",
-            ));
-        }
-        if !(p.gravity_m_per_s2.is_finite() && p.gravity_m_per_s2 >= 0.0) {
+        if !(p.gravity_m_per_s2.is_finite() && (0.0..=100.0).contains(&p.gravity_m_per_s2)) {
             return Err(bad(
                 "physics.gravity_m_per_s2",
                 p.gravity_m_per_s2.to_string(),
-                "must be non-negative",
+                "must be in [0, 100] m/s²",
             ));
         }
-        if self.max_env_steps == 0 {
-            return Err(bad("max_env_steps", "0".into(), "must be at least 1"));
+        let longest = lalb_proto::episode::MAX_EPISODE_STEPS;
+        if self.max_env_steps == 0 || self.max_env_steps as usize > longest {
+            return Err(bad(
+                "max_env_steps",
+                self.max_env_steps.to_string(),
+                &format!("must be in [1, {longest}], the longest episode the replay server stores"),
+            ));
         }
         if !(0.0..=180.0).contains(&self.start_yaw_jitter_deg) {
             return Err(bad(
@@ -226,6 +237,46 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("physics.dt_s = 0.5"), "{e}");
+        // Values past the bounds are refused by name: an env step that would never end, a
+        // robot the arena cannot hold, episodes the replay server would refuse.
+        for (text, wants) in [
+            (
+                "[physics]\nsubsteps = 4000000000\n",
+                "physics.substeps = 4000000000: must be in [1, 1000]",
+            ),
+            (
+                "[physics]\nsolver_iterations = 100000000\n",
+                "physics.solver_iterations = 100000000: must be in [1, 100]",
+            ),
+            (
+                "[physics]\nstabilization_iterations = 101\n",
+                "physics.stabilization_iterations = 101: must be in [0, 100]",
+            ),
+            (
+                "[physics]\ngravity_m_per_s2 = 1e30\n",
+                "physics.gravity_m_per_s2 = 1000000000000000000000000000000",
+            ),
+            (
+                "[robot]\nsegment_length_m = 1e6\n",
+                "robot.segment_length_m = 1000000: must be at most 1 m",
+            ),
+            (
+                "[robot]\nbody_mass_kg = 1e30\n",
+                "robot.body_mass_kg = 1000000000000000000000000000000: must be at most 1000 kg",
+            ),
+            (
+                "max_env_steps = 10001\n",
+                "max_env_steps = 10001: must be in [1, 10000]",
+            ),
+        ] {
+            let e = SimConfig::from_toml(text, "f.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(wants), "{text}: {e}");
+        }
+        // The defaults and the bench reference are well inside them.
+        let reference = include_str!("../../../configs/bench-reference.toml");
+        SimConfig::from_toml(reference, "configs/bench-reference.toml").unwrap();
     }
 }
 

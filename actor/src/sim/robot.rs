@@ -76,6 +76,84 @@ impl Default for RobotConfig {
 impl RobotConfig {
     /// Checks every field; returns the first bad one as (field, value, reason).
     pub fn validate(&self) -> Result<(), (&'static str, f32, &'static str)> {
+        // Upper bounds a robot of this task stays far inside (the reference: a 0.15 m body,
+        // 2 kg, 30 N joints): beyond them a typo gives a robot the arena cannot hold or a
+        // simulation with joint speeds of 10^9 m/s, reported as if it were a robot.
+        let at_most = [
+            (
+                "body_radius_m",
+                self.body_radius_m,
+                1.0,
+                "must be at most 1 m",
+            ),
+            (
+                "segment_length_m",
+                self.segment_length_m,
+                1.0,
+                "must be at most 1 m",
+            ),
+            (
+                "segment_offset_m",
+                self.segment_offset_m,
+                1.0,
+                "must be at most 1 m",
+            ),
+            (
+                "inner_radius_m",
+                self.inner_radius_m,
+                0.5,
+                "must be at most 0.5 m",
+            ),
+            (
+                "outer_radius_m",
+                self.outer_radius_m,
+                0.5,
+                "must be at most 0.5 m",
+            ),
+            ("travel_m", self.travel_m, 1.0, "must be at most 1 m"),
+            (
+                "start_drop_m",
+                self.start_drop_m,
+                1.0,
+                "must be at most 1 m",
+            ),
+            (
+                "body_mass_kg",
+                self.body_mass_kg,
+                1000.0,
+                "must be at most 1000 kg",
+            ),
+            (
+                "segment_mass_kg",
+                self.segment_mass_kg,
+                100.0,
+                "must be at most 100 kg",
+            ),
+            (
+                "max_force_n",
+                self.max_force_n,
+                1e5,
+                "must be at most 100000 N",
+            ),
+            (
+                "stiffness_n_per_m",
+                self.stiffness_n_per_m,
+                1e7,
+                "must be at most 1e7 N/m",
+            ),
+            (
+                "damping_n_s_per_m",
+                self.damping_n_s_per_m,
+                1e6,
+                "must be at most 1e6 N·s/m",
+            ),
+            ("friction", self.friction, 10.0, "must be at most 10"),
+        ];
+        for (field, value, max, reason) in at_most {
+            if value > max {
+                return Err((field, value, reason));
+            }
+        }
         let positive = [
             ("body_radius_m", self.body_radius_m),
             ("body_mass_kg", self.body_mass_kg),
