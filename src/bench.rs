@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use lalb_actor::controller::{Controller, ControllerKind};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
@@ -12,24 +12,26 @@ use serde::Serialize;
 pub struct BenchArgs {
     /// What to measure.
     target: BenchTarget,
-    /// Environment for `sim`: a built-in layout or a layout file.
-    #[arg(long, default_value = "train")]
-    env: String,
-    /// Env steps to time for `sim` (after a warm-up of a tenth as many).
-    #[arg(long, default_value_t = 20_000)]
-    steps: u32,
+    /// Environment for `sim`: a built-in layout or a layout file [default: train].
+    #[arg(long)]
+    env: Option<String>,
+    /// Env steps to time for `sim` (after a warm-up of a tenth as many) [default: 20000].
+    #[arg(long)]
+    steps: Option<u32>,
     /// Simulator config for `sim` (TOML, the layout of configs/sim.toml).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// Transitions the replay buffer holds for `replay` (the paper's 1,000,000).
-    #[arg(long, default_value_t = 1_000_000)]
-    capacity: usize,
-    /// Episodes of 500 env steps timed per setting for `replay`, after the buffer is full.
-    #[arg(long, default_value_t = 50)]
-    episodes: usize,
-    /// Optimiser steps timed per algorithm and backend for `learner`.
-    #[arg(long, default_value_t = 100)]
-    updates: usize,
+    /// Transitions the replay buffer holds for `replay` (the paper's 1,000,000; at least
+    /// 10,000, two 500-step episodes with their relabels) [default: 1000000].
+    #[arg(long)]
+    capacity: Option<usize>,
+    /// Episodes of 500 env steps timed per setting for `replay`, after the buffer is full
+    /// [default: 50].
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Optimiser steps timed per algorithm and backend for `learner` [default: 100].
+    #[arg(long)]
+    updates: Option<usize>,
     /// Backends for `learner` (flex, ndarray); default every one compiled in.
     #[arg(long, value_delimiter = ',')]
     backend: Vec<String>,
@@ -89,10 +91,48 @@ fn rest_height_range(cfg: &SimConfig, layout: &EnvLayout) -> Result<f32> {
     Ok(hi - lo)
 }
 
+/// The smallest buffer `bench replay` fills: two of its 500-step episodes with their
+/// look-ahead and look-back relabels (about 5,500 transitions each).
+const MIN_BENCH_CAPACITY: usize = 10_000;
+
 pub fn run(args: BenchArgs) -> Result<()> {
+    // A flag of another bench would be ignored: refused instead, by name.
+    let given = [
+        ("--env", args.env.is_some(), [true, false, false]),
+        ("--steps", args.steps.is_some(), [true, false, false]),
+        ("--config", args.config.is_some(), [true, false, false]),
+        ("--capacity", args.capacity.is_some(), [false, true, false]),
+        ("--episodes", args.episodes.is_some(), [false, true, false]),
+        ("--updates", args.updates.is_some(), [false, false, true]),
+        ("--backend", !args.backend.is_empty(), [false, false, true]),
+    ];
+    let (index, name) = match args.target {
+        BenchTarget::Sim => (0, "sim"),
+        BenchTarget::Replay => (1, "replay"),
+        BenchTarget::Learner => (2, "learner"),
+    };
+    let foreign: Vec<&str> = given
+        .iter()
+        .filter(|(_, present, applies)| *present && !applies[index])
+        .map(|(flag, _, _)| *flag)
+        .collect();
+    if !foreign.is_empty() {
+        bail!(
+            "{}: not a flag of `lalb bench {name}` (see `lalb bench --help`)",
+            foreign.join(", ")
+        );
+    }
     match args.target {
         BenchTarget::Sim => bench_sim(&args),
-        BenchTarget::Replay => crate::bench_replay::run(args.capacity, args.episodes, args.json),
+        BenchTarget::Replay => {
+            let capacity = args.capacity.unwrap_or(1_000_000);
+            if capacity < MIN_BENCH_CAPACITY {
+                bail!(
+                    "--capacity {capacity}: at least {MIN_BENCH_CAPACITY}; the bench fills the buffer with 500-step episodes and their relabels, about 5,500 transitions each"
+                );
+            }
+            crate::bench_replay::run(capacity, args.episodes.unwrap_or(50), args.json)
+        }
         BenchTarget::Learner => {
             let backends = if args.backend.is_empty() {
                 lalb_learner::Backend::compiled()
@@ -106,17 +146,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     })
                     .collect::<Result<_>>()?
             };
-            crate::bench_learner::run(args.updates, &backends, args.json)
+            crate::bench_learner::run(args.updates.unwrap_or(100), &backends, args.json)
         }
     }
 }
 
 /// Random actions in episodes of the configured length: the warm-up's workload, including resets.
 fn bench_sim(args: &BenchArgs) -> Result<()> {
-    if args.steps == 0 {
-        anyhow::bail!("--steps 0: nothing to time");
+    let steps = args.steps.unwrap_or(20_000);
+    if steps == 0 {
+        bail!("--steps 0: nothing to time");
     }
-    let layout = EnvLayout::load(&args.env)?;
+    let layout = EnvLayout::load(args.env.as_deref().unwrap_or("train"))?;
     let cfg: SimConfig = crate::sim_cmd::load_sim_config(args.config.as_deref())?;
     let mut sim = Sim::new(cfg.clone(), layout.clone())?;
     let mut controller = Controller::new(ControllerKind::Random, 1);
@@ -141,13 +182,13 @@ fn bench_sim(args: &BenchArgs) -> Result<()> {
         }
         Ok(t0.elapsed().as_secs_f64())
     };
-    run(args.steps / 10 + 1, &mut sim)?;
-    let seconds = run(args.steps, &mut sim)?;
-    let rate = args.steps as f64 / seconds;
+    run(steps / 10 + 1, &mut sim)?;
+    let seconds = run(steps, &mut sim)?;
+    let rate = steps as f64 / seconds;
     let rest_height_range_m = rest_height_range(&cfg, &layout)?;
     let b = SimBench {
         env: layout.name,
-        env_steps: args.steps,
+        env_steps: steps,
         env_steps_per_s: rate,
         physics_steps_per_s: rate * cfg.physics.substeps as f64,
         env_step_s: cfg.env_step_s(),

@@ -72,6 +72,8 @@ pub struct Evaluated {
     /// The evaluation directory (holding eval.json and eval.csv).
     dir: PathBuf,
     env: String,
+    /// The layout's fingerprint (`null` in evaluations written before it was recorded).
+    env_digest: Option<String>,
     /// The step limit of its episodes (`max_steps_limit`): rates under different limits are
     /// not one measure.
     max_steps_limit: u64,
@@ -162,10 +164,14 @@ impl Evaluated {
             reached.push(*co == "reached");
         }
         let reached_count = reached.iter().filter(|&&r| r).count() as u64;
-        if places.len() as u64 != targets || Some(reached_count) != report["reached"].as_u64() {
+        let csv_rate = reached_count as f64 / places.len().max(1) as f64;
+        if places.len() as u64 != targets
+            || Some(reached_count) != report["reached"].as_u64()
+            || (csv_rate - success_rate).abs() > 1e-9
+        {
             bail!(
                 "{} ({} targets, {reached_count} reached) disagrees with {} ({targets} targets, \
-                 {} reached)",
+                 {} reached, success_rate {success_rate})",
                 csv_path.display(),
                 places.len(),
                 json_path.display(),
@@ -175,6 +181,7 @@ impl Evaluated {
         Ok(Self {
             dir: eval_dir,
             env,
+            env_digest: report["env_digest"].as_str().map(str::to_owned),
             max_steps_limit,
             success_rate,
             avg_steps: report["avg_steps"].as_f64(),
@@ -246,6 +253,15 @@ pub struct Comparison {
     runs_for_significance: Option<u64>,
 }
 
+/// Whether two paths name one directory (as written, or once resolved).
+fn same_dir(a: &Path, b: &Path) -> bool {
+    a == b
+        || matches!(
+            (std::fs::canonicalize(a), std::fs::canonicalize(b)),
+            (Ok(a), Ok(b)) if a == b
+        )
+}
+
 impl Comparison {
     /// Compares the candidate's runs with the baseline's; every run must be an evaluation of
     /// the same targets in the same environment.
@@ -260,6 +276,20 @@ impl Comparison {
         if candidate.is_empty() {
             bail!("no candidate runs to compare");
         }
+        // A run twice in one variant would count as two seeds.
+        for (name, runs) in names.iter().zip([baseline, candidate]) {
+            if let Some((i, e)) = runs
+                .iter()
+                .enumerate()
+                .find(|(i, e)| runs[..*i].iter().any(|o| same_dir(&o.dir, &e.dir)))
+            {
+                bail!(
+                    "{name}: {} is given twice (run {}); each run is one seed",
+                    e.dir.display(),
+                    i + 1
+                );
+            }
+        }
         for e in baseline.iter().chain(candidate) {
             if e.env != first.env {
                 bail!(
@@ -268,6 +298,17 @@ impl Comparison {
                     e.env,
                     first.dir.display(),
                     first.env
+                );
+            }
+            if let (Some(a), Some(b)) = (&e.env_digest, &first.env_digest)
+                && a != b
+            {
+                bail!(
+                    "{} and {} were evaluated in different layouts, both called `{}` (env_digest \
+                     {b} and {a}): compare evaluations in one environment",
+                    first.dir.display(),
+                    e.dir.display(),
+                    e.env
                 );
             }
             if e.max_steps_limit != first.max_steps_limit {

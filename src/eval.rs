@@ -94,6 +94,8 @@ pub struct TargetResult {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub env: String,
+    /// The layout's fingerprint (`EnvLayout::digest`): which environment, not only its name.
+    pub env_digest: String,
     /// `checkpoint`, `cluster`, or the controller's name (`gait`, `planned`, `random`).
     pub source: &'static str,
     /// The checkpoint file (offline only).
@@ -204,6 +206,16 @@ pub(crate) fn progress(done: usize, n: usize) {
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
+    }
+    // clap's `requires` gives way where the required flag conflicts with one given, so
+    // --config and --online-actor are checked here.
+    if args.config.is_some() && args.controller.is_none() {
+        bail!(
+            "--config needs --controller: a checkpoint runs with its run directory's config.toml, an evaluation by the cluster with the actors' own"
+        );
+    }
+    if args.online_actor && args.checkpoint.is_empty() {
+        bail!("--online-actor needs --checkpoint: it picks which of a checkpoint's actors runs");
     }
     let ignored = args.cluster.cluster_only_flags();
     if !args.cluster.cluster && !ignored.is_empty() {
@@ -544,6 +556,7 @@ pub(crate) fn summarise(
     actors.dedup();
     EvalReport {
         env: layout.name.clone(),
+        env_digest: layout.digest(),
         source: "checkpoint",
         checkpoint: None,
         opt_steps: None,

@@ -161,6 +161,8 @@ struct EvalSet {
     targets: usize,
     digest: String,
     env: String,
+    /// The layout's fingerprint: an evaluation in another layout of the same name is redone.
+    env_digest: String,
 }
 
 /// What one finished run measured.
@@ -270,6 +272,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     let set = EvalSet {
         targets: goals.len(),
         digest: crate::targets::digest(&goals),
+        env_digest: layout.digest(),
         env: layout.name,
         path: targets.clone(),
     };
@@ -514,7 +517,8 @@ fn run_one(
             && e["targets"].as_u64() == Some(set.targets as u64)
             && e["targets_digest"].as_str() == Some(set.digest.as_str())
             && e["max_steps_limit"].as_u64() == Some(u64::from(common.eval_max_steps))
-            && e["env"].as_str() == Some(set.env.as_str()))
+            && e["env"].as_str() == Some(set.env.as_str())
+            && e["env_digest"].as_str() == Some(set.env_digest.as_str()))
     };
     if trained()? && evaluated()? {
         eprintln!("{}, seed {seed}: done, skipped", v.label);

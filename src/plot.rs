@@ -72,7 +72,18 @@ pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
     // Demonstrations (the gait's episodes) are not the policy's: left out of its curve.
     let demo_col = header.iter().position(|h| *h == "demonstration");
     let mut returns = Vec::new();
-    for (i, line) in lines.enumerate() {
+    let rows: Vec<&str> = lines.collect();
+    for (i, line) in rows.iter().enumerate() {
+        // A last row with fewer columns than the header was cut short by a killed run (a
+        // resume sets it aside too): not an episode.
+        if i + 1 == rows.len() && line.split(',').count() < header.len() {
+            eprintln!(
+                "lalb plot: {} line {}: fewer columns than its header (a row cut short), left out",
+                path.display(),
+                i + 2
+            );
+            continue;
+        }
         if demo_col.is_some_and(|c| line.split(',').nth(c) == Some("1")) {
             continue;
         }
@@ -111,7 +122,12 @@ pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
     (0..values.len())
         .map(|i| {
             let w = &values[i.saturating_sub(window)..=i];
-            w.iter().sum::<f64>() / w.len() as f64
+            let n = w.len() as f64;
+            match w.iter().sum::<f64>() {
+                sum if sum.is_finite() => sum / n,
+                // Finite values near f64::MAX overflow their sum, not their mean.
+                _ => w.iter().map(|v| v / n).sum(),
+            }
         })
         .collect()
 }
@@ -401,5 +417,9 @@ mod tests {
     fn a_huge_return_leaves_no_rounding_in_the_means_after_it() {
         let v = [1e20, -1341.0, -1341.0];
         assert_eq!(trailing_mean(&v, 1)[2], -1341.0);
+        // Returns near f64::MAX: their sum overflows, their mean does not.
+        let huge = [1.7e308, 1.7e308, 5.0];
+        assert_eq!(trailing_mean(&huge, 100)[1], 1.7e308);
+        assert!(trailing_mean(&huge, 100).iter().all(|m| m.is_finite()));
     }
 }

@@ -127,7 +127,23 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
         (&["bench", "replay", "--episodes", "0"], "--episodes 0"),
         (
             &["bench", "replay", "--capacity", "0"],
-            "replay.capacity = 0",
+            "--capacity 0: at least 10000",
+        ),
+        (
+            &["bench", "replay", "--capacity", "19"],
+            "--capacity 19: at least 10000",
+        ),
+        (
+            &["bench", "sim", "--capacity", "7", "--backend", "foo"],
+            "--capacity, --backend: not a flag of `lalb bench sim`",
+        ),
+        (
+            &["bench", "replay", "--env", "nope", "--updates", "0"],
+            "--env, --updates: not a flag of `lalb bench replay`",
+        ),
+        (
+            &["bench", "learner", "--steps", "5"],
+            "--steps: not a flag of `lalb bench learner`",
         ),
         (
             &["sim", "--config", "/nonexistent/sim.toml"],
@@ -144,6 +160,18 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
         (
             &["actor", "--connect", "tcp/", "--episodes", "1"],
             "--connect \"tcp/\": not a Zenoh endpoint",
+        ),
+        (
+            &[
+                "eval",
+                "--checkpoint",
+                "run",
+                "--targets",
+                "x.csv",
+                "--config",
+                "/nonexistent.toml",
+            ],
+            "--config needs --controller",
         ),
         // Flags that would be silently ignored are refused with what they conflict with.
         (
@@ -192,30 +220,39 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
 fn a_malformed_layout_file_is_refused_with_the_field() {
     let dir = std::env::temp_dir().join(format!("lalb-layout-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let file = dir.join("bad.toml");
-    std::fs::write(
-        &file,
-        "extends = \"train\"\n[[planks]]\ncentre = [0.0, -0.8]\nsize = [1.0, 0.2, -0.05]\n",
-    )
-    .unwrap();
-    let o = lalb(&["sim", "--env", file.to_str().unwrap(), "--steps", "2"]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("planks[0].size = -0.05: must be positive"),
-        "{}",
-        stderr(&o)
-    );
-    // A base that is neither built in nor beside the file: the file that names it is said.
-    let orphan = dir.join("orphan.toml");
-    std::fs::write(&orphan, "extends = \"nosuch\"\n").unwrap();
-    let o = lalb(&["sim", "--env", orphan.to_str().unwrap(), "--steps", "2"]);
-    assert!(!o.status.success());
-    let expected = format!(
-        "environment {}: extends = \"nosuch\" is neither a built-in layout (train, planks) nor a file {}",
-        orphan.display(),
-        dir.join("nosuch.toml").display()
-    );
-    assert!(stderr(&o).contains(&expected), "{}", stderr(&o));
+    // A bad field; a built-in's name on a file that differs from it (a layout is known by
+    // its name); a base neither built in nor beside the file (the file naming it is said).
+    let cases = [
+        (
+            "bad.toml",
+            "extends = \"train\"\n[[planks]]\ncentre = [0.0, -0.8]\nsize = [1.0, 0.2, -0.05]\n",
+            "planks[0].size = -0.05: must be positive".to_owned(),
+        ),
+        (
+            "impostor.toml",
+            "extends = \"train\"\nname = \"train\"\n[[planks]]\ncentre = [0.0, -0.8]\nsize = [1.0, 0.2, 0.05]\n",
+            "name = \"train\": is a built-in layout's name".to_owned(),
+        ),
+        (
+            "orphan.toml",
+            "extends = \"nosuch\"\n",
+            format!(
+                "environment {}: extends = \"nosuch\" is neither a built-in layout (train, planks) nor a file {}",
+                dir.join("orphan.toml").display(),
+                dir.join("nosuch.toml").display()
+            ),
+        ),
+    ];
+    for (name, text, wants) in cases {
+        let file = dir.join(name);
+        std::fs::write(&file, text).unwrap();
+        let o = lalb(&["sim", "--env", file.to_str().unwrap(), "--steps", "2"]);
+        assert!(!o.status.success(), "{name} was accepted");
+        assert!(stderr(&o).contains(&wants), "{name}: {}", stderr(&o));
+    }
+    let copy = dir.join("copy.toml");
+    std::fs::write(&copy, include_str!("../configs/envs/train.toml")).unwrap();
+    lalb_ok(&["sim", "--env", copy.to_str().unwrap(), "--steps", "2"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -387,17 +424,43 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
         "{a}"
     );
 
-    std::fs::write(&config, "[learner]\nbatch_sise = 16\n").unwrap();
-    let o = lalb(&[
-        "train",
-        "--sync",
-        "--config",
-        config.to_str().unwrap(),
-        "--episodes",
-        "1",
-    ]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("batch_sise"), "{}", stderr(&o));
+    // A misspelt key, settings --sync would ignore, and a budget of nothing: refused before
+    // --out is made.
+    let never = dir.join("never");
+    for (text, episodes, wants) in [
+        ("[learner]\nbatch_sise = 16\n", "1", "batch_sise"),
+        ("", "0", "--episodes 0 (train.episodes): nothing to run"),
+        (
+            "[replay.rate_limiter]\nmin_env_steps = 18446744073709551615\n",
+            "1",
+            "replay.rate_limiter = ",
+        ),
+        (
+            "[train]\nfailed_goal_episodes = 0.5\n",
+            "1",
+            "train.failed_goal_episodes = 0.5",
+        ),
+        (
+            "[learner]\nlr = 1e30\n",
+            "1",
+            "learner.lr = 1000000000000000000000000000000: must be a learning rate in (0, 1]",
+        ),
+    ] {
+        std::fs::write(&config, text).unwrap();
+        let o = lalb(&[
+            "train",
+            "--sync",
+            "--config",
+            config.to_str().unwrap(),
+            "--episodes",
+            episodes,
+            "--out",
+            never.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success(), "{text} succeeded");
+        assert!(stderr(&o).contains(wants), "{text}: {}", stderr(&o));
+        assert!(!never.exists(), "{text} made {}", never.display());
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -986,6 +1049,38 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
             );
         }
     }
+    // A last row cut short by a killed run is left out, said so; returns near f64::MAX draw
+    // a curve of finite points.
+    let row = |e: u32, value: &str| format!("{e},0,500,{value},500,truncated,0,0,0,0.0\n");
+    let cut = format!("{header}{}{}2,0,60,-1\n", row(0, "-5"), row(1, "-7"));
+    std::fs::write(&b, cut).unwrap();
+    let plot = || {
+        lalb(&[
+            "plot",
+            "curve",
+            b.to_str().unwrap(),
+            "-o",
+            svg_out.to_str().unwrap(),
+        ])
+    };
+    let o = plot();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("line 4: fewer columns than its header (a row cut short), left out"),
+        "{}",
+        stderr(&o)
+    );
+    let huge = format!(
+        "{header}{}{}{}",
+        row(0, "1.7e308"),
+        row(1, "1.7e308"),
+        row(2, "5")
+    );
+    std::fs::write(&b, huge).unwrap();
+    let o = plot();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let svg = std::fs::read_to_string(&svg_out).unwrap();
+    assert!(!svg.contains("NaN") && !svg.contains("inf"), "{svg}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -1402,6 +1497,35 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             &candidate,
         ],
         &["different target sets", "target 1 differs"],
+    );
+    // The same set in another layout of the same name (env_digest), a success rate its CSV
+    // does not bear out, and a run given twice as two seeds.
+    let forged_json = |name: &str, key: &str, value: serde_json::Value| {
+        let d = dir.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::copy(source.join("eval.csv"), d.join("eval.csv")).unwrap();
+        let mut r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(source.join("eval.json")).unwrap())
+                .unwrap();
+        assert!(r[key] != value, "{key} is {value} already");
+        r[key] = value;
+        std::fs::write(d.join("eval.json"), r.to_string()).unwrap();
+        d.to_str().unwrap().to_owned()
+    };
+    let moved_stone = forged_json("other-layout", "env_digest", "0123456789abcdef".into());
+    refused(
+        &["--baseline", &moved_stone, "--candidate", &candidate],
+        &["different layouts, both called `train`"],
+    );
+    let inflated = forged_json("inflated", "success_rate", 0.9.into());
+    refused(
+        &["--baseline", &inflated, "--candidate", &candidate],
+        &["disagrees", "success_rate 0.9"],
+    );
+    let twice = format!("{candidate},{candidate}");
+    refused(
+        &["--baseline", &baseline, "--candidate", &twice],
+        &["candidate: ", "is given twice"],
     );
     // Again with the same budget: every run is done and skipped.
     let o = run("150", "1");

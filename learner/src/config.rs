@@ -251,8 +251,10 @@ impl LearnerConfig {
             ("lr_end", self.lr_end),
             ("sac.alpha_lr", self.sac.alpha_lr),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, &v, "must be a positive learning rate");
+            // Adam's steps are about lr in size: above 1 the weights leave any useful range
+            // within a few optimiser steps, and the run fails later as a NaN action.
+            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                return bad(field, &v, "must be a learning rate in (0, 1]");
             }
         }
         if !(self.policy_average >= 0.0 && self.policy_average < 1.0) {
@@ -262,11 +264,11 @@ impl LearnerConfig {
                 "must be in [0, 1): 0 keeps no average",
             );
         }
-        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0 && self.reward_scale <= 1e3) {
             return bad(
                 "reward_scale",
                 &self.reward_scale,
-                "must be a positive number",
+                "must be in (0, 1000]: beyond it the critics' targets overflow",
             );
         }
         if !(self.bc_weight.is_finite() && self.bc_weight >= 0.0) {
@@ -314,11 +316,14 @@ impl LearnerConfig {
                 "needs the robot's 49-value observations (set learner.obs_dim = 49 or network_input = \"observation\")",
             );
         }
-        if !(self.sac.initial_alpha.is_finite() && self.sac.initial_alpha > 0.0) {
+        if !(self.sac.initial_alpha.is_finite()
+            && self.sac.initial_alpha > 0.0
+            && self.sac.initial_alpha <= 1e3)
+        {
             return bad(
                 "sac.initial_alpha",
                 &self.sac.initial_alpha,
-                "must be positive",
+                "must be in (0, 1000]",
             );
         }
         if !(self.sac.log_std_min.is_finite()

@@ -193,7 +193,20 @@ impl EnvLayout {
             path: path.to_owned(),
             source,
         })?;
-        Self::parse(&text, &path.display().to_string(), path.parent())
+        let origin = path.display().to_string();
+        let layout = Self::parse(&text, &origin, path.parent())?;
+        // A layout is reported by its name: a file may take a built-in's only by being it.
+        if let Ok(builtin) = builtin_text(&layout.name)
+            && Self::parse(builtin, &layout.name, None)? != layout
+        {
+            return Err(LayoutError::Field {
+                origin,
+                field: "name".into(),
+                value: format!("{:?}", layout.name),
+                reason: "is a built-in layout's name, and this layout differs from it; give it a name of its own".into(),
+            });
+        }
+        Ok(layout)
     }
 
     /// Parses and validates a layout; `origin` names it in errors.
@@ -272,6 +285,23 @@ impl EnvLayout {
         Ok(layout)
     }
 
+    /// A fingerprint of what the layout holds, its name left out: FNV-1a (64 bits) over its
+    /// fields as this build prints them, as 16 hex digits. Two layouts that differ in any
+    /// obstacle, the arena, the start or a margin differ here, whatever they are called;
+    /// `eval.json` records it, so evaluations are compared only in one environment.
+    pub fn digest(&self) -> String {
+        let unnamed = Self {
+            name: String::new(),
+            ..self.clone()
+        };
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for byte in format!("{unnamed:?}").bytes() {
+            h ^= u64::from(byte);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        format!("{h:016x}")
+    }
+
     fn validate(&self, origin: &str) -> Result<(), LayoutError> {
         let bad = |field: String, value: String, reason: &str| LayoutError::Field {
             origin: origin.into(),
@@ -300,6 +330,15 @@ impl EnvLayout {
                     format!("arena.{axis}"),
                     format!("[{lo}, {hi}]"),
                     "must span at least 1 m",
+                ));
+            }
+            // The observation's distances are scaled for an arena of metres (S1..S7); 100 m
+            // is 15 times the paper's.
+            if hi - lo > 100.0 {
+                return Err(bad(
+                    format!("arena.{axis}"),
+                    format!("[{lo}, {hi}]"),
+                    "must span at most 100 m",
                 ));
             }
         }
@@ -369,6 +408,49 @@ impl EnvLayout {
         };
         place("start", self.start.xy, self.obstacle_clearance_m)?;
         place("target", self.target, self.obstacle_clearance_m)?;
+        // Every obstacle stands in the arena: one outside it would still fill a slot of the
+        // observation, an obstacle the robot can never meet.
+        let centres = self
+            .stones
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (format!("stones[{i}].centre"), s.centre))
+            .chain(
+                self.blocks
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| (format!("blocks[{i}].centre"), b.centre)),
+            )
+            .chain(
+                self.planks
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| (format!("planks[{i}].centre"), p.centre)),
+            );
+        for (field, [x, y]) in centres {
+            if self.arena.margin(x, y) < 0.0 {
+                return Err(bad(field, format!("[{x}, {y}]"), "is outside the arena"));
+            }
+        }
+        // The robot is not dropped onto or into a plank: its legs would start inside it.
+        for (i, plank) in self.planks.iter().enumerate() {
+            let d = plank
+                .footprint()
+                .distance(self.start.xy[0], self.start.xy[1]);
+            if d < self.obstacle_clearance_m {
+                return Err(LayoutError::Placement {
+                    origin: origin.into(),
+                    what: "start".into(),
+                    x: self.start.xy[0],
+                    y: self.start.xy[1],
+                    reason: format!(
+                        "{} plank {i} ({d:.3} m away, clearance {} m)",
+                        if d <= 0.0 { "on" } else { "too near" },
+                        self.obstacle_clearance_m
+                    ),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -693,6 +775,34 @@ mod tests {
         let typo = train_text().replacen("[arena]", "[arena]\nwidth = 3", 1);
         let e = EnvLayout::parse(&typo, "t", None).unwrap_err().to_string();
         assert!(e.contains("unknown field `width`"), "{e}");
+
+        // An obstacle outside the arena, an arena of light years, a plank under the start.
+        let l = EnvLayout::load("train").unwrap();
+        let s = l.stones[0].centre;
+        let outside = train_text().replacen(
+            &format!("centre = [{:?}, {:?}]", s[0], s[1]),
+            "centre = [100.0, 100.0]",
+            1,
+        );
+        assert_ne!(outside, train_text(), "stone 0's centre not found");
+        let e = EnvLayout::parse(&outside, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("stones[0].centre = [100, 100]: is outside the arena"),
+            "{e}"
+        );
+        let [lo, hi] = l.arena.x;
+        let huge = train_text().replacen(&format!("x = [{lo:?}, {hi:?}]"), "x = [-1e30, 1e30]", 1);
+        assert_ne!(huge, train_text(), "arena.x not found");
+        let e = EnvLayout::parse(&huge, "t", None).unwrap_err().to_string();
+        assert!(
+            e.contains("arena.x") && e.contains("must span at most 100 m"),
+            "{e}"
+        );
+        let plank = train_text() + "\n[[planks]]\ncentre = [0.0, 0.0]\nsize = [1.0, 1.0, 0.5]\n";
+        let e = EnvLayout::parse(&plank, "t", None).unwrap_err().to_string();
+        assert!(e.contains("start at (0, 0) is on plank 0"), "{e}");
     }
 
     #[test]
