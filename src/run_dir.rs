@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 
+use lalb_actor::sim::EnvLayout;
+
 use crate::config::RunConfig;
 
 /// One CSV row per episode: the learning curve (Figure 8) and what produced it. `env_steps`,
@@ -178,10 +180,42 @@ impl RunDir {
         Ok((n, opt_steps))
     }
 
-    /// Creates (or, resuming, reopens for appending) the run directory and writes the config.
-    pub fn open(dir: &Path, cfg: &RunConfig, resume: bool) -> Result<Self> {
+    /// The fingerprint (`EnvLayout::digest`) of the layout the run trains in: a layout file
+    /// edited since the run started is another environment.
+    pub fn env_digest_path(dir: &Path) -> PathBuf {
+        dir.join("env-digest")
+    }
+
+    /// Before a resume: refuses a layout that is not the one the run started in (a layout
+    /// file edited since). A run directory written before the fingerprint is not checked.
+    pub fn check_env_digest(dir: &Path, layout: &EnvLayout, env: &str) -> Result<()> {
+        let path = Self::env_digest_path(dir);
+        let recorded = match std::fs::read_to_string(&path) {
+            Ok(text) => text.trim().to_owned(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        let now = layout.digest();
+        if recorded != now {
+            bail!(
+                "--resume {}: the environment `{env}` is not the layout the run started in (fingerprint {recorded} in {}, {now} now): the layout file was edited since; restore it, or start a new run",
+                dir.display(),
+                path.display()
+            );
+        }
+        Ok(())
+    }
+
+    /// Creates (or, resuming, reopens for appending) the run directory and writes the config
+    /// and the layout's fingerprint.
+    pub fn open(dir: &Path, cfg: &RunConfig, layout: &EnvLayout, resume: bool) -> Result<Self> {
         std::fs::create_dir_all(dir.join("checkpoints"))
             .with_context(|| format!("creating run directory {}", dir.display()))?;
+        if !resume || !Self::env_digest_path(dir).exists() {
+            let path = Self::env_digest_path(dir);
+            std::fs::write(&path, format!("{}\n", layout.digest()))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
         if !resume {
             std::fs::write(Self::config_path(dir), toml::to_string(cfg)?)
                 .with_context(|| format!("writing {}", Self::config_path(dir).display()))?;

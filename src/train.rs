@@ -42,7 +42,8 @@ pub struct TrainArgs {
     /// [learner] seed and [replay] seed; a resumed run keeps its own).
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
-    /// Run directory: resolved config, metrics CSV, checkpoint, replay snapshot, report.
+    /// Run directory: resolved config, metrics CSV, checkpoint, replay snapshot, report, the
+    /// layout's fingerprint (env-digest).
     #[arg(long, conflicts_with = "resume")]
     out: Option<PathBuf>,
     /// Continue the stopped run in this directory, with its config.
@@ -120,7 +121,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(dir) = &args.resume {
         check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
     }
-    let layout = EnvLayout::load(&cfg.train.env)?;
+    let layout = EnvLayout::load(&cfg.train.env)
+        .with_context(|| format!("train.env = {:?}", cfg.train.env))?;
+    if let Some(dir) = &args.resume {
+        RunDir::check_env_digest(dir, &layout, &cfg.train.env)?;
+    }
     if args.sync {
         return crate::train_sync::run(&cfg, &layout, out.as_deref());
     }
@@ -346,7 +351,7 @@ async fn embedded(
     }
     let mut run_dir = out
         .as_deref()
-        .map(|dir| RunDir::open(dir, &cfg, resume))
+        .map(|dir| RunDir::open(dir, &cfg, &layout, resume))
         .transpose()?;
     let n_actors = cfg.service.actor_threads(cfg.learner.threads);
     let run_id = cfg.service.run_id.clone();

@@ -53,7 +53,9 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
     if cfg.train.episodes == 0 {
         anyhow::bail!("--episodes 0 (train.episodes): nothing to run; nothing was written");
     }
-    let mut run_dir = out.map(|dir| RunDir::open(dir, cfg, false)).transpose()?;
+    let mut run_dir = out
+        .map(|dir| RunDir::open(dir, cfg, layout, false))
+        .transpose()?;
     let mut sim = Sim::new(cfg.sim.clone(), layout.clone())?;
     let mut replay = ReplayBuffer::new(cfg.replay, cfg.sim.reward)?;
     let mut learner = Learner::new(cfg.learner.clone())?;

@@ -498,6 +498,13 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     refused_resume("metrics.csv is missing, but the learner checkpoint has");
     assert!(!csv_path.exists(), "the refused resume wrote a metrics CSV");
     std::fs::rename(&away, &csv_path).unwrap();
+    // The run records its layout's fingerprint: as if the layout had been edited since.
+    let digest_path = out.join("env-digest");
+    let digest = std::fs::read_to_string(&digest_path).unwrap();
+    assert_eq!(digest.trim().len(), 16, "{digest}");
+    std::fs::write(&digest_path, "0123456789abcdef\n").unwrap();
+    refused_resume("is not the layout the run started in (fingerprint 0123456789abcdef");
+    std::fs::write(&digest_path, &digest).unwrap();
     assert!(
         contents() == kept,
         "the refused resume changed the run directory"
