@@ -244,8 +244,14 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if let Some(t) = &common.targets {
         crate::targets::read_usable(t, &layout, "; no run was started")?;
     }
+    if common.out.exists() && !common.out.is_dir() {
+        bail!(
+            "--out {}: not a directory; an experiment keeps its runs and report in one",
+            common.out.display()
+        );
+    }
     std::fs::create_dir_all(&common.out)
-        .with_context(|| format!("creating {}", common.out.display()))?;
+        .with_context(|| format!("--out {}: creating it", common.out.display()))?;
     let targets = match &common.targets {
         Some(t) => t.clone(),
         None => {

@@ -114,6 +114,9 @@ where
 }
 
 pub fn run_actor(args: ActorArgs) -> Result<()> {
+    if args.episodes == Some(0) {
+        bail!("--episodes 0: nothing to run (leave it out to run until SIGTERM)");
+    }
     let mut cfg = RunConfig::load(args.common.config.as_deref())?;
     if let Some(env) = &args.env {
         cfg.train.env = env.clone();
@@ -175,6 +178,9 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
+    if args.max_opt_steps == Some(0) {
+        bail!("--max-opt-steps 0: nothing to run (leave it out to run until SIGTERM)");
+    }
     let cfg = RunConfig::load(args.common.config.as_deref())?;
     if let Some(dir) = &args.run_dir {
         check_run_dir(

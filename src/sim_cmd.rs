@@ -112,6 +112,10 @@ pub fn run(args: SimArgs) -> Result<()> {
             layout.name
         );
     }
+    // The goals a policy is trained and tested on: not in or near an obstacle or the edge.
+    if let Err(p) = lalb_actor::sim::TargetSampler::new(&layout).check(goal[0], goal[1]) {
+        bail!("--goal {},{}: {p}", goal[0], goal[1]);
+    }
     let cfg = SimConfig {
         max_env_steps: args.steps,
         ..load_sim_config(args.config.as_deref())?

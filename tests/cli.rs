@@ -112,6 +112,10 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             "goal (9, 9) is outside the arena",
         ),
         (
+            &["sim", "--goal", "0.9,0.6", "--steps", "2"],
+            "--goal 0.9,0.6: inside",
+        ),
+        (
             &["sim", "--controller", "dance"],
             "unknown controller \"dance\"",
         ),
@@ -172,6 +176,14 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
                 "/nonexistent.toml",
             ],
             "--config needs --controller",
+        ),
+        (
+            &["actor", "--episodes", "0"],
+            "--episodes 0: nothing to run",
+        ),
+        (
+            &["learner", "--max-opt-steps", "0"],
+            "--max-opt-steps 0: nothing to run",
         ),
         // Flags that would be silently ignored are refused with what they conflict with.
         (
@@ -273,6 +285,17 @@ fn a_config_file_is_applied_and_a_bad_value_named() {
     assert!(
         (v["env_step_s"].as_f64().unwrap() - 4.0 / 48.0).abs() < 1e-6,
         "{v}"
+    );
+    // A run config where a simulator config belongs: said so.
+    let run_config = dir.join("run.toml");
+    std::fs::write(&run_config, "[sim]\nmax_env_steps = 30\n").unwrap();
+    let o = lalb(&["sim", "--config", run_config.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("unknown field `sim`")
+            && stderr(&o).contains("this is a run config; a simulator config (configs/sim.toml)"),
+        "{}",
+        stderr(&o)
     );
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[robot]\ntravel_m = 0\n").unwrap();
@@ -1645,6 +1668,25 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
         "{err}"
     );
     assert!(!out.exists(), "a refused target set made {}", out.display());
+    // An --out that is a file is named as such, and left as it was.
+    let o = lalb(&[
+        "experiment",
+        "ablation",
+        "--out",
+        bad.to_str().unwrap(),
+        "--env-steps",
+        "50",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bad.csv: not a directory"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(
+        std::fs::read_to_string(&bad).unwrap(),
+        "x,y\n0.5,-0.5\n99,99\n"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

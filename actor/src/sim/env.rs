@@ -322,6 +322,14 @@ impl EnvLayout {
                 None => Ok(()),
             }
         };
+        // The name reports every evaluation and keys every episode's environment.
+        if self.name.trim().is_empty() || self.name.contains('\n') {
+            return Err(bad(
+                "name".into(),
+                format!("{:?}", self.name),
+                "must be a non-empty name on one line",
+            ));
+        }
         finite("arena.x".into(), &self.arena.x)?;
         finite("arena.y".into(), &self.arena.y)?;
         for (axis, [lo, hi]) in [("x", self.arena.x), ("y", self.arena.y)] {
@@ -800,6 +808,12 @@ mod tests {
             e.contains("arena.x") && e.contains("must span at most 100 m"),
             "{e}"
         );
+        let unnamed = train_text().replacen("name = \"train\"", "name = \"\"", 1);
+        assert_ne!(unnamed, train_text(), "name not found");
+        let e = EnvLayout::parse(&unnamed, "t", None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("name = \"\": must be a non-empty name"), "{e}");
         let plank = train_text() + "\n[[planks]]\ncentre = [0.0, 0.0]\nsize = [1.0, 1.0, 0.5]\n";
         let e = EnvLayout::parse(&plank, "t", None).unwrap_err().to_string();
         assert!(e.contains("start at (0, 0) is on plank 0"), "{e}");

@@ -116,6 +116,8 @@ pub enum SimError {
     NotReset,
     #[error("step called after the episode ended ({0}); reset first")]
     EpisodeOver(&'static str),
+    #[error("config {origin}: {message}")]
+    File { origin: String, message: String },
     #[error("config {field} = {value}: {reason}")]
     Config {
         field: String,
@@ -201,10 +203,23 @@ impl SimConfig {
     /// Reads a config file (TOML, the layout of `configs/sim.toml`; absent fields keep their
     /// defaults) and validates it.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, SimError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| SimError::Config {
-            field: origin.into(),
-            value: "(file)".into(),
-            reason: e.to_string(),
+        let cfg: Self = toml::from_str(text).map_err(|e| {
+            let message = e.to_string();
+            // A run config's sections: the simulator's settings are its [sim] part.
+            let run_config = ["train", "service", "sim", "replay", "learner"]
+                .iter()
+                .any(|section| message.contains(&format!("unknown field `{section}`")));
+            SimError::File {
+                origin: origin.into(),
+                message: if run_config {
+                    format!(
+                        "{}\nthis is a run config; a simulator config (configs/sim.toml) holds only what a run config's [sim] section does",
+                        message.trim_end()
+                    )
+                } else {
+                    message
+                },
+            }
         })?;
         cfg.validate()?;
         Ok(cfg)
