@@ -9,6 +9,14 @@ actors=${2:-2}
 config=${3:-configs/throughput.toml}
 run_dir=${4:-$(mktemp -d)}
 mkdir -p "$run_dir"
+# The replay server and the learner refuse a directory holding their snapshot or checkpoint
+# (they would write over it without --resume): a timing run wants a fresh one.
+for held in replay.snapshot checkpoints/learner.ckpt; do
+  if [ -e "$run_dir/$held" ]; then
+    echo "local-cluster.sh: $run_dir holds $held from an earlier run; give a new RUN_DIR" >&2
+    exit 2
+  fi
+done
 lalb=${LALB:-target/release/lalb}
 router=tcp/127.0.0.1:${ZENOH_PORT:-17447}
 pids=()
@@ -17,7 +25,11 @@ trap 'kill -TERM "${pids[@]}" 2>/dev/null || true' EXIT
 "$lalb" replay --config "$config" --mode router --listen "$router" \
   --metrics 127.0.0.1:9462 --run-dir "$run_dir" 2>"$run_dir/replay.log" &
 pids+=($!)
-until curl -sf 127.0.0.1:9462/metrics >/dev/null; do sleep 0.2; done
+until curl -sf 127.0.0.1:9462/metrics >/dev/null; do
+  # A replay server that stopped (a bad config, a busy port) is said, not waited for.
+  kill -0 "${pids[0]}" 2>/dev/null || { cat "$run_dir/replay.log" >&2; exit 1; }
+  sleep 0.2
+done
 "$lalb" learner --config "$config" --mode client --connect "$router" \
   --metrics 127.0.0.1:9463 --run-dir "$run_dir" 2>"$run_dir/learner.log" &
 pids+=($!)

@@ -344,6 +344,14 @@ impl RunConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
+        // Its episodes go to the replay server, which stores at most this many env steps.
+        let longest = lalb_proto::episode::MAX_EPISODE_STEPS;
+        if self.sim.max_env_steps as usize > longest {
+            bail!(
+                "sim.max_env_steps = {}: at most {longest}, the longest episode the replay server stores",
+                self.sim.max_env_steps
+            );
+        }
         // A run config's [sim] keys are named as they are written there, sim.*.
         self.sim.validate().map_err(|e| match e {
             lalb_actor::sim::SimError::Config {

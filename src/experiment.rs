@@ -217,6 +217,8 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         base.train.env = env.clone();
     }
     let env = base.train.env.clone();
+    // The environment and a given target set are checked before OUT is made.
+    let layout = lalb_actor::sim::EnvLayout::load(&env)?;
     let run_dir = |v: &Variant, seed: u64| common.out.join(format!("{}-seed{seed}", v.name));
     // A run already there must have trained where this experiment trains: its evaluation in
     // another environment would be reported as this one's.
@@ -238,9 +240,11 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                 );
             }
         }
+        // Nor in a layout file edited since it started.
+        if RunDir::config_path(&dir).exists() {
+            RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
+        }
     }
-    // The environment and a given target set are checked before OUT is made.
-    let layout = lalb_actor::sim::EnvLayout::load(&env)?;
     if let Some(t) = &common.targets {
         crate::targets::read_usable(t, &layout, "; no run was started")?;
     }

@@ -198,8 +198,9 @@ impl RunDir {
         let now = layout.digest();
         if recorded != now {
             bail!(
-                "--resume {}: the environment `{env}` is not the layout the run started in (fingerprint {recorded} in {}, {now} now): the layout file was edited since; restore it, or start a new run",
+                "{}: the environment `{env}` is not the layout the run started in (fingerprint {recorded} in {}, {now} now): its layout file was edited since, or this build reads layouts otherwise; restore the file, or start a new run (deleting {} skips this check)",
                 dir.display(),
+                path.display(),
                 path.display()
             );
         }

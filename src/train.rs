@@ -121,8 +121,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(dir) = &args.resume {
         check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
     }
-    let layout = EnvLayout::load(&cfg.train.env)
-        .with_context(|| format!("train.env = {:?}", cfg.train.env))?;
+    let layout = EnvLayout::load(&cfg.train.env).with_context(|| match &args.env {
+        Some(env) => format!("--env {env}"),
+        None => format!("train.env = {:?}", cfg.train.env),
+    })?;
     if let Some(dir) = &args.resume {
         RunDir::check_env_digest(dir, &layout, &cfg.train.env)?;
     }

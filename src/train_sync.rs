@@ -38,12 +38,6 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
             cfg.train.random_goal_episodes
         );
     }
-    if cfg.train.failed_goal_episodes > 0.0 {
-        anyhow::bail!(
-            "train.failed_goal_episodes = {}: goals at earlier failures are drawn by the actors of lalb train, not in --sync",
-            cfg.train.failed_goal_episodes
-        );
-    }
     if cfg.replay.rate_limiter != lalb_replay::config::RateLimiterConfig::default() {
         anyhow::bail!(
             "replay.rate_limiter = {:?}: --sync takes one optimiser step per env step once warmed up (Algorithm 1), so the service's rate limiter does not apply; leave [replay.rate_limiter] out",

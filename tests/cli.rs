@@ -459,9 +459,9 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
             "replay.rate_limiter = ",
         ),
         (
-            "[train]\nfailed_goal_episodes = 0.5\n",
+            "[sim]\nmax_env_steps = 10001\n",
             "1",
-            "train.failed_goal_episodes = 0.5",
+            "sim.max_env_steps = 10001: at most 10000",
         ),
         (
             "[learner]\nlr = 1e30\n",

@@ -285,17 +285,39 @@ impl EnvLayout {
         Ok(layout)
     }
 
-    /// A fingerprint of what the layout holds, its name left out: FNV-1a (64 bits) over its
-    /// fields as this build prints them, as 16 hex digits. Two layouts that differ in any
-    /// obstacle, the arena, the start or a margin differ here, whatever they are called;
-    /// `eval.json` records it, so evaluations are compared only in one environment.
+    /// A fingerprint of what the layout holds, its name left out: FNV-1a (64 bits) over
+    /// every value in a fixed order (the arena, the start, the target, each stone, block and
+    /// plank, the two margins; counts before lists; floats by their bits, -0 as 0), as 16
+    /// hex digits. Two layouts that differ in any obstacle, the arena, the start or a margin
+    /// differ here, whatever they are called; `eval.json` and a run's `env-digest` record it.
     pub fn digest(&self) -> String {
-        let unnamed = Self {
-            name: String::new(),
-            ..self.clone()
+        let mut words: Vec<u64> = Vec::new();
+        let floats = |words: &mut Vec<u64>, values: &[f32]| {
+            words.extend(values.iter().map(|v| u64::from((v + 0.0).to_bits())));
         };
+        floats(&mut words, &self.arena.x);
+        floats(&mut words, &self.arena.y);
+        floats(&mut words, &self.start.xy);
+        floats(&mut words, &[self.start.yaw_deg]);
+        floats(&mut words, &self.target);
+        words.push(self.stones.len() as u64);
+        for st in &self.stones {
+            floats(&mut words, &st.centre);
+            floats(&mut words, &st.semi_axes);
+            floats(&mut words, &[st.yaw_deg, st.sink_m, st.irregularity]);
+            words.push(st.shape_seed);
+        }
+        for slabs in [&self.blocks, &self.planks] {
+            words.push(slabs.len() as u64);
+            for slab in slabs {
+                floats(&mut words, &slab.centre);
+                floats(&mut words, &slab.size);
+                floats(&mut words, &[slab.yaw_deg]);
+            }
+        }
+        floats(&mut words, &[self.obstacle_clearance_m, self.edge_margin_m]);
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for byte in format!("{unnamed:?}").bytes() {
+        for byte in words.iter().flat_map(|w| w.to_le_bytes()) {
             h ^= u64::from(byte);
             h = h.wrapping_mul(0x0000_0100_0000_01b3);
         }
@@ -750,6 +772,31 @@ mod tests {
             (planks.stones.clone(), planks.blocks.clone()),
             (train.stones, train.blocks)
         );
+    }
+
+    #[test]
+    fn the_built_in_layouts_digests_are_pinned() {
+        // A change here re-evaluates every experiment's runs and refuses every run's resume:
+        // only for a change of what a layout holds.
+        let train = EnvLayout::load("train").unwrap();
+        let planks = EnvLayout::load("planks").unwrap();
+        assert_eq!(train.digest(), "0318c388745526a4");
+        assert_eq!(planks.digest(), "f231475cc2c21bfc");
+        // Not the name, and -0 is 0.
+        let renamed = EnvLayout {
+            name: "other".into(),
+            start: Start {
+                yaw_deg: -train.start.yaw_deg,
+                ..train.start
+            },
+            ..train.clone()
+        };
+        assert_eq!(renamed.digest(), train.digest());
+        let moved = EnvLayout {
+            target: [train.target[0] + 0.01, train.target[1]],
+            ..train.clone()
+        };
+        assert_ne!(moved.digest(), train.digest());
     }
 
     #[test]

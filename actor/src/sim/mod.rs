@@ -182,13 +182,9 @@ impl SimConfig {
                 "must be in [0, 100] m/s²",
             ));
         }
-        let longest = lalb_proto::episode::MAX_EPISODE_STEPS;
-        if self.max_env_steps == 0 || self.max_env_steps as usize > longest {
-            return Err(bad(
-                "max_env_steps",
-                self.max_env_steps.to_string(),
-                &format!("must be in [1, {longest}], the longest episode the replay server stores"),
-            ));
+        // The upper bound of a training episode, the replay server's, is the run config's.
+        if self.max_env_steps == 0 {
+            return Err(bad("max_env_steps", "0".into(), "must be at least 1"));
         }
         if !(0.0..=180.0).contains(&self.start_yaw_jitter_deg) {
             return Err(bad(
@@ -278,10 +274,6 @@ mod tests {
             (
                 "[robot]\nbody_mass_kg = 1e30\n",
                 "robot.body_mass_kg = 1000000000000000000000000000000: must be at most 1000 kg",
-            ),
-            (
-                "max_env_steps = 10001\n",
-                "max_env_steps = 10001: must be in [1, 10000]",
             ),
         ] {
             let e = SimConfig::from_toml(text, "f.toml")
