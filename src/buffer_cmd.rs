@@ -22,6 +22,12 @@ pub struct BufferArgs {
 
 pub fn run(args: BufferArgs) -> Result<()> {
     let dir = &args.run_dir;
+    if dir.exists() && !dir.is_dir() {
+        bail!(
+            "{}: a file, not a run directory (give the directory `lalb train --out` wrote)",
+            dir.display()
+        );
+    }
     if !dir.is_dir() {
         bail!("{}: no such run directory", dir.display());
     }
@@ -29,7 +35,7 @@ pub fn run(args: BufferArgs) -> Result<()> {
     let snapshot = RunDir::snapshot_path(dir);
     if !snapshot.exists() {
         bail!(
-            "{}: no replay snapshot (replay.snapshot) there; a run writes one every [service] snapshot_interval_s and when it stops",
+            "{}: no replay snapshot (replay.snapshot) there; `lalb train` writes one every [service] snapshot_interval_s and when it stops (a `--sync` run keeps its buffer in memory only)",
             dir.display()
         );
     }

@@ -140,7 +140,12 @@ pub async fn serve_metrics(
     mut shutdown: Shutdown,
 ) -> Result<SocketAddr> {
     let socket: SocketAddr = addr.parse().with_context(|| {
-        format!("metrics address {addr:?}: expected HOST:PORT, e.g. 127.0.0.1:9464")
+        match addr.rsplit_once(':').map(|(_, port)| port.parse::<u64>()) {
+            Some(Ok(port)) if port > 65535 => {
+                format!("metrics address {addr:?}: port {port} is above 65535")
+            }
+            _ => format!("metrics address {addr:?}: expected HOST:PORT, e.g. 127.0.0.1:9464"),
+        }
     })?;
     let listener = TcpListener::bind(socket)
         .await

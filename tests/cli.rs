@@ -182,6 +182,14 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             "--episodes 0: nothing to run",
         ),
         (
+            &["train", "--metrics", "127.0.0.1:99999", "--episodes", "1"],
+            "port 99999 is above 65535",
+        ),
+        (
+            &["buffer", "Cargo.toml"],
+            "Cargo.toml: a file, not a run directory",
+        ),
+        (
             &["learner", "--max-opt-steps", "0"],
             "--max-opt-steps 0: nothing to run",
         ),
