@@ -229,11 +229,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
     // Where the results go is settled before anything runs, so no evaluation is lost to a
     // bad --out after it; a directory made here for a refused evaluation goes again.
-    let made = args.out.as_ref().filter(|dir| !dir.exists()).cloned();
+    // The directories --out will make: it and its missing parents, innermost first.
+    let made: Vec<PathBuf> = args
+        .out
+        .iter()
+        .flat_map(|dir| dir.ancestors())
+        .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+        .map(Path::to_path_buf)
+        .collect();
     let result = evaluate_into_out(&args, &layout, &targets);
-    if let (Err(_), Some(dir)) = (&result, &made) {
+    if result.is_err() {
         // Only while empty: whatever the evaluation wrote before failing stays.
-        let _ = std::fs::remove_dir(dir);
+        for dir in &made {
+            if std::fs::remove_dir(dir).is_err() {
+                break;
+            }
+        }
     }
     result
 }

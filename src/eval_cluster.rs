@@ -28,11 +28,11 @@ pub struct ClusterArgs {
     #[arg(long)]
     pub run_id: Option<String>,
     /// Seconds to look for actors before giving up with an error [default: 5].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub discover_timeout_s: Option<f64>,
     /// Seconds the whole set may take; targets unanswered by then are reported as not run
     /// [default: 600].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub timeout_s: Option<f64>,
     #[command(flatten)]
     pub zenoh: ZenohArgs,

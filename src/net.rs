@@ -39,7 +39,7 @@ pub struct ZenohArgs {
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
     /// Seconds to wait for the --connect endpoints before giving up with an error.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
     pub connect_timeout_s: f64,
 }
 

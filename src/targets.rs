@@ -298,11 +298,36 @@ pub fn run(args: TargetsArgs) -> Result<()> {
         TargetsCommand::Check { file, env } => {
             let layout = EnvLayout::load(&env)?;
             let targets = read_usable(&file, &layout, "")?;
+            // A target given twice counts twice in every success rate: said, not refused.
+            let mut first_at = std::collections::HashMap::new();
+            let mut repeats = 0;
+            for (i, t) in targets.iter().enumerate() {
+                match first_at.entry(t.map(f32::to_bits)) {
+                    std::collections::hash_map::Entry::Vacant(v) => {
+                        v.insert(i);
+                    }
+                    std::collections::hash_map::Entry::Occupied(first) => {
+                        repeats += 1;
+                        eprintln!(
+                            "note: target {} ({}, {}) repeats target {}",
+                            i + 1,
+                            t[0],
+                            t[1],
+                            first.get() + 1
+                        );
+                    }
+                }
+            }
             println!(
-                "{}: {} targets, all usable in {}",
+                "{}: {} targets, all usable in {}{}",
                 file.display(),
                 targets.len(),
-                layout.name
+                layout.name,
+                if repeats > 0 {
+                    format!(" ({repeats} repeated)")
+                } else {
+                    String::new()
+                }
             );
             Ok(())
         }

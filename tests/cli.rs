@@ -178,6 +178,10 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             "--config needs --controller",
         ),
         (
+            &["actor", "--connect-timeout-s", "-1", "--episodes", "1"],
+            "--connect-timeout-s -1: must be a positive number of seconds",
+        ),
+        (
             &["actor", "--episodes", "0"],
             "--episodes 0: nothing to run",
         ),
@@ -536,6 +540,23 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
     );
     assert_eq!(std::fs::read_to_string(&f).unwrap(), csv);
 
+    // A target given twice is said (it counts twice in a success rate), not refused.
+    let twice = dir.join("twice.csv");
+    std::fs::write(&twice, "x,y\n0.5,-0.5\n0.6,-0.6\n0.5,-0.5\n").unwrap();
+    let o = lalb_ok(&[
+        "targets",
+        "check",
+        twice.to_str().unwrap(),
+        "--env",
+        "train",
+    ]);
+    assert!(
+        stderr(&o).contains("note: target 3 (0.5, -0.5) repeats target 1")
+            && String::from_utf8_lossy(&o.stdout)
+                .contains("3 targets, all usable in train (1 repeated)"),
+        "{}",
+        stderr(&o)
+    );
     // Each bad line: its number and reason. Line 3 is outside the arena, 4 is not a number,
     // 5 misses a column; line 6 is checked against the obstacles too.
     let bad = dir.join("bad.csv");
@@ -736,7 +757,8 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     assert!(stderr(&o).contains("policy_average = 0"), "{}", stderr(&o));
     // A refused evaluation leaves no empty --out directory behind it.
     let unused = dir.join("unused");
-    let o = lalb(&[&refused[..], &quick, &["--out", unused.to_str().unwrap()]].concat());
+    let nested = unused.join("a/b");
+    let o = lalb(&[&refused[..], &quick, &["--out", nested.to_str().unwrap()]].concat());
     assert!(!o.status.success() && !unused.exists(), "{}", stderr(&o));
 
     // Several checkpoints as an ensemble whose critics choose each action: a checkpoint twice
