@@ -227,9 +227,12 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         .flat_map(|v| common.seeds.iter().map(move |s| (v, s)))
     {
         let dir = run_dir(v, seed);
+        if !RunDir::config_path(&dir).exists() {
+            continue;
+        }
         // One written before `[train] env` cannot tell; `lalb train --resume --env` takes
         // this experiment's for it.
-        if RunDir::config_path(&dir).exists() && RunDir::records_env(&dir)? {
+        if RunDir::records_env(&dir)? {
             let trained_in = RunDir::load_config(&dir)?.train.env;
             if trained_in != env {
                 bail!(
@@ -241,9 +244,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
             }
         }
         // Nor in a layout file edited since it started.
-        if RunDir::config_path(&dir).exists() {
-            RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
-        }
+        RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
     }
     if let Some(t) = &common.targets {
         crate::targets::read_usable(t, &layout, "; no run was started")?;

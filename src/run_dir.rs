@@ -133,15 +133,24 @@ impl RunDir {
     /// again. A row cut short by the crash goes with them. The moved rows are written and
     /// synced first, then the CSV is replaced whole by a rename: a crash in between leaves a
     /// row in both files, never in neither. Returns how many rows moved and the
-    /// checkpoint's optimiser steps.
+    /// checkpoint's optimiser steps. Refuses a checkpoint without its CSV: the CSV is the
+    /// run's count of episodes and env steps, and without it the budget would start again on
+    /// a learner that has trained already.
     pub fn set_aside_after_checkpoint(dir: &Path) -> Result<(usize, u64)> {
         let path = Self::csv_path(dir);
+        let opt_steps = Self::checkpointed_opt_steps(dir)?;
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((0, 0)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && opt_steps == 0 => {
+                return Ok((0, 0));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!(
+                "--resume {}: {} is missing, but the learner checkpoint has {opt_steps} optimiser steps, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
+                dir.display(),
+                path.display()
+            ),
             Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
         };
-        let opt_steps = Self::checkpointed_opt_steps(dir)?;
         let columns = CSV_HEADER.split(',').count();
         let mut lines = text.lines();
         let header = lines.next().unwrap_or("");

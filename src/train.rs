@@ -314,16 +314,6 @@ async fn embedded(
                     );
                 }
             }
-            // The CSV is the run's count of episodes and env steps: without it a resume would
-            // start the budget again on a learner that has trained already.
-            let checkpointed = RunDir::checkpointed_opt_steps(dir)?;
-            if checkpointed > 0 && !RunDir::csv_path(dir).exists() {
-                bail!(
-                    "--resume {}: {} is missing, but the learner checkpoint has {checkpointed} optimiser steps, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
-                    dir.display(),
-                    RunDir::csv_path(dir).display()
-                );
-            }
             let (moved, opt_steps) = RunDir::set_aside_after_checkpoint(dir)?;
             if moved > 0 {
                 eprintln!(
