@@ -228,8 +228,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let layout = EnvLayout::load(&args.env)?;
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
     // Where the results go is settled before anything runs, so no evaluation is lost to a
-    // bad --out after it; a directory made here for a refused evaluation goes again.
-    // The directories --out will make: it and its missing parents, innermost first.
+    // bad --out after it; the directories made for a refused one (--out and its missing
+    // parents, innermost first) go again.
     let made: Vec<PathBuf> = args
         .out
         .iter()

@@ -73,18 +73,9 @@ pub struct LearnerArgs {
     max_opt_steps: Option<u64>,
 }
 
-/// Loads the config, opens the session and the metrics endpoint, runs `role` until it returns.
-fn serve<F, Fut, T>(common: &CommonArgs, role: F) -> Result<()>
-where
-    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
-    Fut: std::future::Future<Output = Result<T>>,
-    T: std::fmt::Debug,
-{
-    serve_config(common, RunConfig::load(common.config.as_deref())?, role)
-}
-
-/// `serve` with the config already loaded.
-fn serve_config<F, Fut, T>(common: &CommonArgs, cfg: RunConfig, role: F) -> Result<()>
+/// Opens the session and the metrics endpoint, runs `role` with the loaded `cfg` until it
+/// returns.
+fn serve<F, Fut, T>(common: &CommonArgs, cfg: RunConfig, role: F) -> Result<()>
 where
     F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
@@ -122,7 +113,7 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
         cfg.train.env = env.clone();
     }
     let layout = EnvLayout::load(&cfg.train.env)?;
-    serve_config(
+    serve(
         &args.common,
         cfg,
         |session, cfg, registry, shutdown| async move {
@@ -164,6 +155,7 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
     }
     serve(
         &args.common,
+        RunConfig::load(args.common.config.as_deref())?,
         |session, cfg, registry, shutdown| async move {
             let metrics = ReplayMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
@@ -198,7 +190,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             crate::train::check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
         }
     }
-    serve_config(
+    serve(
         &args.common,
         cfg,
         |session, cfg, registry, shutdown| async move {

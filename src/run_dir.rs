@@ -221,10 +221,10 @@ impl RunDir {
     pub fn open(dir: &Path, cfg: &RunConfig, layout: &EnvLayout, resume: bool) -> Result<Self> {
         std::fs::create_dir_all(dir.join("checkpoints"))
             .with_context(|| format!("creating run directory {}", dir.display()))?;
-        if !resume || !Self::env_digest_path(dir).exists() {
-            let path = Self::env_digest_path(dir);
-            std::fs::write(&path, format!("{}\n", layout.digest()))
-                .with_context(|| format!("writing {}", path.display()))?;
+        let digest = Self::env_digest_path(dir);
+        if !resume || !digest.exists() {
+            std::fs::write(&digest, format!("{}\n", layout.digest()))
+                .with_context(|| format!("writing {}", digest.display()))?;
         }
         if !resume {
             std::fs::write(Self::config_path(dir), toml::to_string(cfg)?)

@@ -109,16 +109,12 @@ pub fn read(
 /// any target differ here; `eval.json` records it, so an evaluation is known by its set, not
 /// only by its size.
 pub fn digest(targets: &[Goal]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for byte in targets
-        .iter()
-        .flatten()
-        .flat_map(|c| c.to_bits().to_le_bytes())
-    {
-        h ^= u64::from(byte);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    lalb_proto::digest::fnv1a_hex(
+        targets
+            .iter()
+            .flatten()
+            .flat_map(|c| c.to_bits().to_le_bytes()),
+    )
 }
 
 /// Reads a target set that must be usable in `layout`. Every problem is printed to stderr with

@@ -7,6 +7,7 @@
 pub mod batch;
 pub mod codec;
 pub mod critic;
+pub mod digest;
 pub mod envelope;
 pub mod episode;
 pub mod eval;

@@ -316,12 +316,7 @@ impl EnvLayout {
             }
         }
         floats(&mut words, &[self.obstacle_clearance_m, self.edge_margin_m]);
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for byte in words.iter().flat_map(|w| w.to_le_bytes()) {
-            h ^= u64::from(byte);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        format!("{h:016x}")
+        lalb_proto::digest::fnv1a_hex(words.iter().flat_map(|w| w.to_le_bytes()))
     }
 
     fn validate(&self, origin: &str) -> Result<(), LayoutError> {
