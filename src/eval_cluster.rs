@@ -49,17 +49,14 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
 impl ClusterArgs {
     /// The flags given that only an evaluation by the cluster reads, by name.
     pub fn cluster_only_flags(&self) -> Vec<&'static str> {
-        let z = &self.zenoh;
         [
             ("--run-id", self.run_id.is_some()),
             ("--discover-timeout-s", self.discover_timeout_s.is_some()),
             ("--timeout-s", self.timeout_s.is_some()),
-            ("--connect", !z.connect.is_empty()),
-            ("--listen", !z.listen.is_empty()),
-            ("--zenoh-config", z.zenoh_config.is_some()),
         ]
         .into_iter()
         .filter_map(|(flag, given)| given.then_some(flag))
+        .chain(self.zenoh.given_flags())
         .collect()
     }
 }
@@ -203,6 +200,7 @@ impl Round<'_> {
                 let request = EvalRequest {
                     run_id: self.run.to_owned(),
                     env_id: self.layout.name.clone(),
+                    env_digest: self.layout.digest(),
                     max_env_steps: self.max_steps,
                     seed: self.seed,
                     timeout_ms: left.as_millis() as u64,

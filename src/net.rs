@@ -26,9 +26,9 @@ pub enum Mode {
 /// How a process joins Zenoh.
 #[derive(Args, Clone, Debug)]
 pub struct ZenohArgs {
-    /// Zenoh mode.
-    #[arg(long, value_enum, default_value = "peer")]
-    pub mode: Mode,
+    /// Zenoh mode [default: peer, or the --zenoh-config file's].
+    #[arg(long, value_enum)]
+    pub mode: Option<Mode>,
     /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
@@ -38,9 +38,26 @@ pub struct ZenohArgs {
     /// A Zenoh JSON5 config file; --mode, --connect and --listen override its fields.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
-    /// Seconds to wait for the --connect endpoints before giving up with an error.
-    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
-    pub connect_timeout_s: f64,
+    /// Seconds to wait for the --connect endpoints before giving up with an error
+    /// [default: 10].
+    #[arg(long, allow_hyphen_values = true)]
+    pub connect_timeout_s: Option<f64>,
+}
+
+impl ZenohArgs {
+    /// The flags given, by name (a command that opens no session refuses them).
+    pub fn given_flags(&self) -> Vec<&'static str> {
+        [
+            ("--mode", self.mode.is_some()),
+            ("--connect", !self.connect.is_empty()),
+            ("--listen", !self.listen.is_empty()),
+            ("--zenoh-config", self.zenoh_config.is_some()),
+            ("--connect-timeout-s", self.connect_timeout_s.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(flag, given)| given.then_some(flag))
+        .collect()
+    }
 }
 
 /// Refuses an endpoint that is not `<protocol>/<address>` by the flag's name and value,
@@ -77,24 +94,29 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
             c
         }
     };
-    let mode = match args.mode {
-        Mode::Peer => "peer",
-        Mode::Client => "client",
-        Mode::Router => "router",
+    // A config file's mode stands unless --mode is given.
+    let mode = match (args.mode, &args.zenoh_config) {
+        (None, Some(_)) => None,
+        (mode, _) => Some(mode.unwrap_or(Mode::Peer)),
     };
-    insert(&mut config, "mode", &format!("\"{mode}\""))?;
-    if !(args.connect_timeout_s.is_finite() && args.connect_timeout_s > 0.0) {
-        bail!(
-            "--connect-timeout-s {}: must be a positive number of seconds",
-            args.connect_timeout_s
-        );
+    if let Some(mode) = mode {
+        let mode = match mode {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        };
+        insert(&mut config, "mode", &format!("\"{mode}\""))?;
+    }
+    let connect_timeout_s = args.connect_timeout_s.unwrap_or(10.0);
+    if !(connect_timeout_s.is_finite() && connect_timeout_s > 0.0) {
+        bail!("--connect-timeout-s {connect_timeout_s}: must be a positive number of seconds");
     }
     check_endpoints("--connect", &args.connect)?;
     check_endpoints("--listen", &args.listen)?;
     if !args.connect.is_empty() {
         let endpoints = serde_json::to_string(&args.connect)?;
         insert(&mut config, "connect/endpoints", &endpoints)?;
-        let ms = (args.connect_timeout_s * 1000.0) as i64;
+        let ms = (connect_timeout_s * 1000.0) as i64;
         insert(&mut config, "connect/timeout_ms", &ms.to_string())?;
         insert(&mut config, "connect/exit_on_failure", "true")?;
     }
@@ -112,7 +134,7 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
             anyhow!(
                 "could not reach {} within {} s: {e}",
                 args.connect.join(", "),
-                args.connect_timeout_s
+                connect_timeout_s
             )
         }
     })

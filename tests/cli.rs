@@ -232,6 +232,20 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
             ],
             "--discover-timeout-s, --zenoh-config need --cluster",
         ),
+        (
+            &[
+                "eval",
+                "--controller",
+                "gait",
+                "--targets",
+                "x.csv",
+                "--mode",
+                "client",
+                "--connect-timeout-s",
+                "3",
+            ],
+            "--mode, --connect-timeout-s need --cluster",
+        ),
     ];
     for (args, expected) in cases {
         let o = lalb(args);

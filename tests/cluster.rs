@@ -141,6 +141,12 @@ fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bool) 
 fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let dir = temp_dir("cluster");
     let config = small_config(&dir, &format!("cluster-{}", std::process::id()));
+    // The cluster runs a layout file, which `eval --cluster` must give the actors as it is.
+    let arena = dir.join("arena.toml");
+    std::fs::write(&arena, "name = \"arena\"\nextends = \"train\"\n").unwrap();
+    let text = std::fs::read_to_string(&config).unwrap();
+    let with_env = format!("[train]\nenv = {:?}\n", arena.to_str().unwrap());
+    std::fs::write(&config, text.replacen("[train]\n", &with_env, 1)).unwrap();
     let config = config.to_str().unwrap();
     let zport = free_port();
     let router = format!("tcp/127.0.0.1:{zport}");
@@ -241,6 +247,9 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             "--targets",
             targets.to_str().unwrap(),
         ];
+        if !extra.contains(&"--env") {
+            args.extend(["--env", arena.to_str().unwrap()]);
+        }
         args.extend_from_slice(extra);
         Command::new(env!("CARGO_BIN_EXE_lalb"))
             .args(&args)
@@ -280,6 +289,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(report["source"], "cluster", "{report}");
+    assert_eq!(report["env"], "arena", "{report}");
     assert_eq!(report["complete"], true, "{report}");
     assert_eq!(report["answered"], 8, "{report}");
     assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
@@ -321,6 +331,24 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("\"planks\""), "{err}");
+    // A layout of the actors' name that is not theirs (a file edited on one machine) is
+    // refused by its fingerprint.
+    let edited = dir.join("edited").join("arena.toml");
+    std::fs::create_dir_all(edited.parent().unwrap()).unwrap();
+    std::fs::write(
+        &edited,
+        "name = \"arena\"\nextends = \"train\"\ntarget = [-1.0, 3.4]\n",
+    )
+    .unwrap();
+    let o = eval(
+        &t8,
+        &["--env", edited.to_str().unwrap(), "--max-steps", "10"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("the same name, another layout"),
+        "{err}"
+    );
     let start = Instant::now();
     let o = eval_run("nobody", &t8, &["--discover-timeout-s", "1"]);
     let err = String::from_utf8_lossy(&o.stderr);

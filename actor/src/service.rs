@@ -352,7 +352,7 @@ type PendingEval = (Query, EvalRequest, Instant);
 fn accept_eval(
     query: Query,
     run: &str,
-    env: &str,
+    (env, digest): (&str, &str),
     queue: &mpsc::Sender<PendingEval>,
     metrics: &ActorMetrics,
 ) {
@@ -369,6 +369,11 @@ fn accept_eval(
         Some(Ok(r)) if r.env_id != env => Err(format!(
             "evaluation request for environment {:?}; this actor runs {env:?}",
             r.env_id
+        )),
+        Some(Ok(r)) if r.env_digest != digest => Err(format!(
+            "evaluation request for a layout {env:?} with fingerprint {}; this actor's {env:?} \
+             has fingerprint {digest}: the same name, another layout",
+            r.env_digest
         )),
         Some(Ok(r)) => Ok(r),
     };
@@ -516,10 +521,11 @@ pub async fn run(
     }
     let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
     let _eval_queryable = {
-        let (run, env, metrics) = (run_id.clone(), config.layout.name.clone(), metrics.clone());
+        let (run, metrics) = (run_id.clone(), metrics.clone());
+        let (env, digest) = (config.layout.name.clone(), config.layout.digest());
         session
             .declare_queryable(keys::eval(&run_id, config.actor_id))
-            .callback(move |query| accept_eval(query, &run, &env, &eval_queue, &metrics))
+            .callback(move |query| accept_eval(query, &run, (&env, &digest), &eval_queue, &metrics))
             .await
             .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?
     };

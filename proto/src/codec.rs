@@ -19,7 +19,8 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// 2: episodes say whether they are demonstrations; batches carry which transitions are.
 /// 3: policy weights say what their first layer reads (`PolicyWeights::input`).
 /// 4: episodes say from which env step the demonstrator drove (`Episode::demonstration_from`).
-pub const FORMAT_VERSION: u16 = 4;
+/// 5: evaluation requests carry their layout's fingerprint (`EvalRequest::env_digest`).
+pub const FORMAT_VERSION: u16 = 5;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 
@@ -124,8 +125,8 @@ impl Message for SampleWait {
 
 impl Message for EvalRequest {
     const KIND: MessageKind = MessageKind::EvalRequest;
-    // Two names, the fixed fields, and every target's index and goal at their widest.
-    const MAX_BYTES: usize = HEADER_LEN + 2 * (10 + MAX_NAME_LEN) + 48 + MAX_EVAL_TARGETS * 16;
+    // Three names, the fixed fields, and every target's index and goal at their widest.
+    const MAX_BYTES: usize = HEADER_LEN + 3 * (10 + MAX_NAME_LEN) + 48 + MAX_EVAL_TARGETS * 16;
     type Invalid = EvalError;
     fn validate(&self) -> Result<(), EvalError> {
         EvalRequest::validate(self)

@@ -27,6 +27,9 @@ pub struct EvalRequest {
     pub run_id: String,
     /// The environment layout the set was checked against; an actor running another refuses.
     pub env_id: String,
+    /// That layout's fingerprint (`EnvLayout::digest`): an actor whose layout of the same name
+    /// differs (a layout file edited on one machine) refuses too.
+    pub env_digest: String,
     /// Step limit of one evaluation episode, env steps.
     pub max_env_steps: u32,
     /// Reset seed of target `index` is `seed + index` (the start heading), as in offline eval.
@@ -104,7 +107,11 @@ fn check_goal(index: u32, goal: Goal) -> Result<(), EvalError> {
 
 impl EvalRequest {
     pub fn validate(&self) -> Result<(), EvalError> {
-        for (what, s) in [("run id", &self.run_id), ("environment name", &self.env_id)] {
+        for (what, s) in [
+            ("run id", &self.run_id),
+            ("environment name", &self.env_id),
+            ("environment fingerprint", &self.env_digest),
+        ] {
             if s.len() > MAX_NAME_LEN {
                 return Err(EvalError::Name { what, len: s.len() });
             }
@@ -164,6 +171,7 @@ mod tests {
         EvalRequest {
             run_id: "r".into(),
             env_id: "train".into(),
+            env_digest: "0318c388745526a4".into(),
             max_env_steps: 500,
             seed: 7,
             timeout_ms: 60_000,
@@ -224,10 +232,13 @@ mod tests {
         zero.max_env_steps = 0;
         let mut nan = request();
         nan.targets[1].goal[0] = f32::NAN;
+        let mut digest = request();
+        digest.env_digest = "f".repeat(MAX_NAME_LEN + 1);
         for (bad, says) in [
             (empty, "without targets"),
             (zero, "step limit of 0"),
             (nan, "target 5"),
+            (digest, "environment fingerprint of 257 bytes"),
         ] {
             let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
             assert!(matches!(err, DecodeError::Eval(_)), "{err}");
