@@ -256,11 +256,14 @@ impl RunConfig {
     /// The replay server's settings; snapshots at `snapshot_path` if given.
     pub fn replay_service(
         &self,
+        layout: &EnvLayout,
         snapshot_path: Option<PathBuf>,
         resume: bool,
     ) -> ReplayServiceConfig {
         ReplayServiceConfig {
             run_id: self.service.run_id.clone(),
+            env_id: layout.name.clone(),
+            env_digest: layout.digest(),
             replay: self.replay,
             reward: self.sim.reward,
             snapshot_path,

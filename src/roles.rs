@@ -56,6 +56,10 @@ pub struct ReplayArgs {
     /// Restore the snapshot in --run-dir at start, if there is one.
     #[arg(long, requires = "run_dir")]
     resume: bool,
+    /// The environment the run trains in, as its actors' `--env` (overrides [train] env):
+    /// episodes of another layout are refused.
+    #[arg(long)]
+    env: Option<String>,
 }
 
 #[derive(Args)]
@@ -153,9 +157,14 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
             args.resume,
         )?;
     }
+    let mut cfg = RunConfig::load(args.common.config.as_deref())?;
+    if let Some(env) = &args.env {
+        cfg.train.env = env.clone();
+    }
+    let layout = EnvLayout::load(&cfg.train.env)?;
     serve(
         &args.common,
-        RunConfig::load(args.common.config.as_deref())?,
+        cfg,
         |session, cfg, registry, shutdown| async move {
             let metrics = ReplayMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
@@ -163,7 +172,7 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
                     .with_context(|| format!("--run-dir {}: creating it", dir.display()))?;
             }
             let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
-            let config = cfg.replay_service(snapshot, args.resume);
+            let config = cfg.replay_service(&layout, snapshot, args.resume);
             replay::run(session, config, metrics, shutdown).await
         },
     )

@@ -364,7 +364,7 @@ async fn embedded(
     let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
     let replay_task = tokio::spawn(replay::run(
         session.clone(),
-        cfg.replay_service(dir_of(RunDir::snapshot_path), resume),
+        cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume),
         replay_metrics.clone(),
         replay_rx,
     ));

@@ -75,6 +75,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
             policy_version: if warm_up { 0 } else { policy_version },
             demonstration: false,
             env_id: layout.name.clone(),
+            env_digest: layout.digest(),
         };
         let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
         loop {

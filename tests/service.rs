@@ -158,6 +158,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         replay_session.clone(),
         ReplayServiceConfig {
             run_id: run.clone(),
+            env_id: "train".into(),
+            env_digest: EnvLayout::load("train").unwrap().digest(),
             replay: replay_config,
             reward,
             snapshot_path: Some(snapshot.clone()),
@@ -251,6 +253,22 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let demo = next_episode(&late_episodes, "the late actor").await;
     assert_eq!(demo.policy_version, 0);
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
+    // An episode of another layout, or of an edited copy of the run's under its name, is
+    // refused and counted, not stored.
+    let mut planks = demo.clone();
+    planks.env_id = "planks".into();
+    let mut edited = demo.clone();
+    edited.env_digest = "0123456789abcdef".into();
+    for episode in [planks, edited] {
+        rogue_session
+            .put(&rogue, lalb_proto::encode(&episode))
+            .await
+            .unwrap();
+    }
+    until(limit, "the other layouts' episodes are counted", || {
+        rejected("env") >= 2
+    })
+    .await;
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
 
     // Demonstrations toward the training target (train.drawn_goal_demonstrations = 0), with
@@ -361,7 +379,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
 
     // An actor whose policy is taken over by the demonstrator at its first env step touching
     // an obstacle (train.collision_takeover_steps), the five stones ringed round the start so
-    // that any way it rolls meets one.
+    // that any way it rolls meets one. The replay server refuses its episodes (its layout is
+    // not the run's); they are read here as published.
     let mut ringed = EnvLayout::load("train").unwrap();
     for (i, stone) in ringed.stones.iter_mut().enumerate() {
         let a = i as f32 * std::f32::consts::TAU / 5.0;
@@ -432,12 +451,14 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     replay_tx.send(true).unwrap();
     let r = replay_task.await.unwrap().unwrap();
     // Every episode the actor published was stored, none twice, the rogue's none; the side
-    // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too.
+    // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too, but for the two of the ringed layout: another
+    // layout under the run's layout's name, refused by its fingerprint, as the rogue's two.
     assert_eq!(
         r.episodes,
-        a.episodes + 16,
-        "{r:?} vs {a:?} and sixteen side-actor episodes"
+        a.episodes + 14,
+        "{r:?} vs {a:?} and fourteen side-actor episodes"
     );
+    assert_eq!(rejected("env"), 4);
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();
     assert_eq!(restored.counters().episodes, r.episodes);

@@ -16,7 +16,9 @@ pub struct EpisodeMeta {
     pub policy_version: u64,
     /// The actions are the gait's (a demonstration), not a policy's.
     pub demonstration: bool,
+    /// The layout's name and fingerprint (`EnvLayout::digest`).
     pub env_id: String,
+    pub env_digest: String,
 }
 
 /// An episode being recorded.
@@ -38,6 +40,7 @@ impl EpisodeRecorder {
                 demonstration: meta.demonstration,
                 demonstration_from: 0,
                 env_id: meta.env_id,
+                env_digest: meta.env_digest,
                 goal,
                 obs: first_obs.to_vec(),
                 actions: Vec::new(),

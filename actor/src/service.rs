@@ -519,10 +519,11 @@ pub async fn run(
             accept_policy(&sample.payload().to_bytes(), &run_id, &newest, &metrics);
         }
     }
+    let env_digest = config.layout.digest();
     let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
-        let (env, digest) = (config.layout.name.clone(), config.layout.digest());
+        let (env, digest) = (config.layout.name.clone(), env_digest.clone());
         session
             .declare_queryable(keys::eval(&run_id, config.actor_id))
             .callback(move |query| accept_eval(query, &run, (&env, &digest), &eval_queue, &metrics))
@@ -638,6 +639,7 @@ pub async fn run(
                     policy_version: if from_reset { 0 } else { version },
                     demonstration: from_reset,
                     env_id: config.layout.name.clone(),
+                    env_digest: env_digest.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
                 // The policy's env steps in a row touching an obstacle, and whether the

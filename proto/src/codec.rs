@@ -19,7 +19,8 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// 2: episodes say whether they are demonstrations; batches carry which transitions are.
 /// 3: policy weights say what their first layer reads (`PolicyWeights::input`).
 /// 4: episodes say from which env step the demonstrator drove (`Episode::demonstration_from`).
-/// 5: evaluation requests carry their layout's fingerprint (`EvalRequest::env_digest`).
+/// 5: evaluation requests and episodes carry their layout's fingerprint
+///    (`EvalRequest::env_digest`, `Episode::env_digest`).
 pub const FORMAT_VERSION: u16 = 5;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;

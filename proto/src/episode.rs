@@ -52,6 +52,9 @@ pub struct Episode {
     pub demonstration_from: u32,
     /// Name of the environment layout, e.g. `train`.
     pub env_id: String,
+    /// That layout's fingerprint (`EnvLayout::digest`): the replay server refuses episodes of
+    /// a layout that is not its run's, even under the run's layout's name.
+    pub env_digest: String,
     /// The goal the episode was run for.
     pub goal: [f32; GOAL_DIM],
     /// The T + 1 observations, `OBS_DIM` floats each, made for `goal`.
@@ -166,7 +169,11 @@ impl Episode {
                 limit: MAX_EPISODE_STEPS,
             });
         }
-        for (field, len) in [("run_id", self.run_id.len()), ("env_id", self.env_id.len())] {
+        for (field, len) in [
+            ("run_id", self.run_id.len()),
+            ("env_id", self.env_id.len()),
+            ("env_digest", self.env_digest.len()),
+        ] {
             if len > MAX_NAME_LEN {
                 return Err(EpisodeError::NameTooLong { field, len });
             }
@@ -249,6 +256,7 @@ pub(crate) mod tests {
             demonstration: false,
             demonstration_from: 0,
             env_id: "train".into(),
+            env_digest: "0318c388745526a4".into(),
             goal: [-1.02, 3.5],
             obs: (0..(t + 1) * OBS_DIM).map(|i| i as f32 * 1e-3).collect(),
             actions: (0..t * ACTION_DIM)

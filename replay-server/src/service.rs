@@ -33,6 +33,11 @@ use crate::store::TransitionKind;
 #[derive(Clone, Debug)]
 pub struct ReplayServiceConfig {
     pub run_id: String,
+    /// The layout the run trains in, by name and fingerprint (`EnvLayout::digest`): an episode
+    /// of another is refused (`lalb_replay_rejected_messages_total{reason="env"}`), so one actor started with another
+    /// layout, or with an edited copy of the run's, cannot mix its episodes into the buffer.
+    pub env_id: String,
+    pub env_digest: String,
     pub replay: ReplayConfig,
     /// The reward the stored rewards are computed with (the simulator's).
     pub reward: RewardParams,
@@ -113,7 +118,7 @@ impl ReplayMetrics {
             rejected: IntCounterVec::new(
                 Opts::new(
                     "lalb_replay_rejected_messages_total",
-                    "Messages dropped, by reason (version, malformed, invalid, run, ...)",
+                    "Messages dropped, by reason (version, malformed, invalid, run, env, ...)",
                 ),
                 &["reason"],
             )?,
@@ -189,9 +194,16 @@ impl Rejections {
     }
 }
 
+/// Whose episodes the buffer takes: the run's, in its layout.
+struct RunEnv {
+    run_id: String,
+    env_id: String,
+    env_digest: String,
+}
+
 fn ingest_one(
     sample: &Sample,
-    run: &str,
+    run: &RunEnv,
     buffer: &Mutex<ReplayBuffer>,
     metrics: &ReplayMetrics,
     rejections: &mut Rejections,
@@ -203,9 +215,19 @@ fn ingest_one(
         Ok(e) => e,
         Err(e) => return rejections.reject(metrics, sender, e.reason(), &e.to_string()),
     };
-    if episode.run_id != run {
-        let detail = format!("episode of run {:?}, this is {run:?}", episode.run_id);
+    if episode.run_id != run.run_id {
+        let detail = format!(
+            "episode of run {:?}, this is {:?}",
+            episode.run_id, run.run_id
+        );
         return rejections.reject(metrics, sender, "run", &detail);
+    }
+    if (&episode.env_id, &episode.env_digest) != (&run.env_id, &run.env_digest) {
+        let detail = format!(
+            "episode of layout {:?} (fingerprint {}); run {:?} trains in {:?} (fingerprint {})",
+            episode.env_id, episode.env_digest, run.run_id, run.env_id, run.env_digest
+        );
+        return rejections.reject(metrics, sender, "env", &detail);
     }
     let start = Instant::now();
     let mut b = buffer.lock().unwrap();
@@ -372,12 +394,12 @@ pub async fn run(
 
     const POLL: Duration = Duration::from_millis(50);
     let ingest = {
-        let (buffer, metrics, shutdown, run) = (
-            buffer.clone(),
-            metrics.clone(),
-            shutdown.clone(),
-            config.run_id.clone(),
-        );
+        let (buffer, metrics, shutdown) = (buffer.clone(), metrics.clone(), shutdown.clone());
+        let run = RunEnv {
+            run_id: config.run_id.clone(),
+            env_id: config.env_id.clone(),
+            env_digest: config.env_digest.clone(),
+        };
         std::thread::Builder::new()
             .name("replay-ingest".into())
             .spawn(move || {
