@@ -95,10 +95,9 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
         }
     };
     // A config file's mode stands unless --mode is given.
-    let mode = match (args.mode, &args.zenoh_config) {
-        (None, Some(_)) => None,
-        (mode, _) => Some(mode.unwrap_or(Mode::Peer)),
-    };
+    let mode = args
+        .mode
+        .or(args.zenoh_config.is_none().then_some(Mode::Peer));
     if let Some(mode) = mode {
         let mode = match mode {
             Mode::Peer => "peer",

@@ -34,8 +34,9 @@ use crate::store::TransitionKind;
 pub struct ReplayServiceConfig {
     pub run_id: String,
     /// The layout the run trains in, by name and fingerprint (`EnvLayout::digest`): an episode
-    /// of another is refused (`lalb_replay_rejected_messages_total{reason="env"}`), so one actor started with another
-    /// layout, or with an edited copy of the run's, cannot mix its episodes into the buffer.
+    /// of another is refused (`lalb_replay_rejected_messages_total{reason="env"}`), so one
+    /// actor started with another layout, or with an edited copy of the run's, cannot mix its
+    /// episodes into the buffer.
     pub env_id: String,
     pub env_digest: String,
     pub replay: ReplayConfig,
