@@ -264,6 +264,7 @@ impl RunConfig {
             run_id: self.service.run_id.clone(),
             env_id: layout.name.clone(),
             env_digest: layout.digest(),
+            sim_digest: self.sim.digest(),
             replay: self.replay,
             reward: self.sim.reward,
             snapshot_path,

@@ -76,6 +76,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
             demonstration: false,
             env_id: layout.name.clone(),
             env_digest: layout.digest(),
+            sim_digest: cfg.sim.digest(),
         };
         let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
         loop {

@@ -132,6 +132,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ..SimConfig::default()
     };
     let reward = sim.reward;
+    let sim_digest = sim.digest();
     let replay_config = ReplayConfig {
         capacity: 20_000,
         warmup_episodes: 2,
@@ -160,6 +161,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             run_id: run.clone(),
             env_id: "train".into(),
             env_digest: EnvLayout::load("train").unwrap().digest(),
+            sim_digest: sim_digest.clone(),
             replay: replay_config,
             reward,
             snapshot_path: Some(snapshot.clone()),
@@ -441,6 +443,44 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         random.random_actions
     );
 
+    // An actor started with another config file's simulator settings, here a weaker gravity:
+    // its episodes are refused by the fingerprint of the settings (an episode of a wider
+    // success radius, whose rewards the server would relabel under its own, as well), while
+    // the side actors above, of other step limits, were stored.
+    let (moon, moon_episodes) = side_actor(
+        &rogue_session,
+        ActorServiceConfig {
+            sim: SimConfig {
+                physics: lalb_actor::sim::PhysicsConfig {
+                    gravity_m_per_s2: 1.62,
+                    ..Default::default()
+                },
+                max_env_steps: 10,
+                ..SimConfig::default()
+            },
+            max_episodes: Some(1),
+            ..actor_config(&run, 8, 8, 10)
+        },
+        ActorMetrics::register(&Registry::new()).unwrap(),
+        actor_tx.subscribe().into(),
+    )
+    .await;
+    assert_eq!(moon.episodes, 1);
+    let moon_episode = next_episode(&moon_episodes, "the weaker-gravity actor").await;
+    assert_ne!(moon_episode.sim_digest, sim_digest);
+    let mut wider = demo.clone();
+    let mut wider_sim = SimConfig::default();
+    wider_sim.reward.success_radius_m = 0.5;
+    wider.sim_digest = wider_sim.digest();
+    rogue_session
+        .put(&rogue, lalb_proto::encode(&wider))
+        .await
+        .unwrap();
+    until(limit, "the other settings' episodes are counted", || {
+        rejected("sim") >= 2
+    })
+    .await;
+
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();
     let a = actor_task.await.unwrap().unwrap();
@@ -458,7 +498,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         a.episodes + 14,
         "{r:?} vs {a:?} and fourteen side-actor episodes"
     );
-    assert_eq!(rejected("env"), 4);
+    assert_eq!((rejected("env"), rejected("sim")), (4, 2));
     assert!(checkpoint.is_file() && snapshot.is_file());
     let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();
     assert_eq!(restored.counters().episodes, r.episodes);

@@ -19,6 +19,8 @@ pub struct EpisodeMeta {
     /// The layout's name and fingerprint (`EnvLayout::digest`).
     pub env_id: String,
     pub env_digest: String,
+    /// The simulator settings' fingerprint (`SimConfig::digest`).
+    pub sim_digest: String,
 }
 
 /// An episode being recorded.
@@ -41,6 +43,7 @@ impl EpisodeRecorder {
                 demonstration_from: 0,
                 env_id: meta.env_id,
                 env_digest: meta.env_digest,
+                sim_digest: meta.sim_digest,
                 goal,
                 obs: first_obs.to_vec(),
                 actions: Vec::new(),

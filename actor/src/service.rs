@@ -519,7 +519,7 @@ pub async fn run(
             accept_policy(&sample.payload().to_bytes(), &run_id, &newest, &metrics);
         }
     }
-    let env_digest = config.layout.digest();
+    let (env_digest, sim_digest) = (config.layout.digest(), config.sim.digest());
     let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
@@ -640,6 +640,7 @@ pub async fn run(
                     demonstration: from_reset,
                     env_id: config.layout.name.clone(),
                     env_digest: env_digest.clone(),
+                    sim_digest: sim_digest.clone(),
                 };
                 let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
                 // The policy's env steps in a row touching an obstacle, and whether the

@@ -21,7 +21,8 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// 4: episodes say from which env step the demonstrator drove (`Episode::demonstration_from`).
 /// 5: evaluation requests and episodes carry their layout's fingerprint
 ///    (`EvalRequest::env_digest`, `Episode::env_digest`).
-pub const FORMAT_VERSION: u16 = 5;
+/// 6: episodes carry the fingerprint of their simulator settings (`Episode::sim_digest`).
+pub const FORMAT_VERSION: u16 = 6;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 

@@ -55,6 +55,11 @@ pub struct Episode {
     /// That layout's fingerprint (`EnvLayout::digest`): the replay server refuses episodes of
     /// a layout that is not its run's, even under the run's layout's name.
     pub env_digest: String,
+    /// Fingerprint of the simulator's robot, physics and reward settings the episode ran
+    /// under (`SimConfig::digest`): what an env step does and what it earns. The replay server
+    /// refuses episodes of other settings than its run's, which would train the learner on
+    /// another robot or relabel under another reward.
+    pub sim_digest: String,
     /// The goal the episode was run for.
     pub goal: [f32; GOAL_DIM],
     /// The T + 1 observations, `OBS_DIM` floats each, made for `goal`.
@@ -173,6 +178,7 @@ impl Episode {
             ("run_id", self.run_id.len()),
             ("env_id", self.env_id.len()),
             ("env_digest", self.env_digest.len()),
+            ("sim_digest", self.sim_digest.len()),
         ] {
             if len > MAX_NAME_LEN {
                 return Err(EpisodeError::NameTooLong { field, len });
@@ -257,6 +263,7 @@ pub(crate) mod tests {
             demonstration_from: 0,
             env_id: "train".into(),
             env_digest: "0318c388745526a4".into(),
+            sim_digest: "5d2c1e0a9b8f7364".into(),
             goal: [-1.02, 3.5],
             obs: (0..(t + 1) * OBS_DIM).map(|i| i as f32 * 1e-3).collect(),
             actions: (0..t * ACTION_DIM)

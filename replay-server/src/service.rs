@@ -39,6 +39,11 @@ pub struct ReplayServiceConfig {
     /// episodes into the buffer.
     pub env_id: String,
     pub env_digest: String,
+    /// The fingerprint of the run's robot, physics and reward settings (`SimConfig::digest`):
+    /// an episode run under others is refused (`reason="sim"`), so one actor started with
+    /// another config file cannot train the learner on another robot, or have its rewards
+    /// relabelled under a reward it did not earn them by.
+    pub sim_digest: String,
     pub replay: ReplayConfig,
     /// The reward the stored rewards are computed with (the simulator's).
     pub reward: RewardParams,
@@ -119,7 +124,7 @@ impl ReplayMetrics {
             rejected: IntCounterVec::new(
                 Opts::new(
                     "lalb_replay_rejected_messages_total",
-                    "Messages dropped, by reason (version, malformed, invalid, run, env, ...)",
+                    "Messages dropped, by reason (version, malformed, invalid, run, env, sim, ...)",
                 ),
                 &["reason"],
             )?,
@@ -195,11 +200,12 @@ impl Rejections {
     }
 }
 
-/// Whose episodes the buffer takes: the run's, in its layout.
+/// Whose episodes the buffer takes: the run's, in its layout, under its simulator settings.
 struct RunEnv {
     run_id: String,
     env_id: String,
     env_digest: String,
+    sim_digest: String,
 }
 
 fn ingest_one(
@@ -229,6 +235,14 @@ fn ingest_one(
             episode.env_id, episode.env_digest, run.run_id, run.env_id, run.env_digest
         );
         return rejections.reject(metrics, sender, "env", &detail);
+    }
+    if episode.sim_digest != run.sim_digest {
+        let detail = format!(
+            "episode of simulator settings {} (robot, physics, reward); run {:?} trains under {}: \
+             start every actor with the run's config file",
+            episode.sim_digest, run.run_id, run.sim_digest
+        );
+        return rejections.reject(metrics, sender, "sim", &detail);
     }
     let start = Instant::now();
     let mut b = buffer.lock().unwrap();
@@ -400,6 +414,7 @@ pub async fn run(
             run_id: config.run_id.clone(),
             env_id: config.env_id.clone(),
             env_digest: config.env_digest.clone(),
+            sim_digest: config.sim_digest.clone(),
         };
         std::thread::Builder::new()
             .name("replay-ingest".into())

@@ -58,6 +58,8 @@ pub fn episode(rng: &mut impl Rng, episode_id: u64, steps: usize) -> Episode {
         env_id: "train".into(),
         // The built-in `train` layout's fingerprint (pinned in lalb-actor's tests).
         env_digest: "0318c388745526a4".into(),
+        // Not any simulator's: these episodes are ingested directly, never sent to a server.
+        sim_digest: "synthetic".into(),
         goal: TRAINING_TARGET,
         obs,
         actions: (0..steps * ACTION_DIM)

@@ -196,6 +196,14 @@ impl SimConfig {
         Ok(())
     }
 
+    /// Fingerprint of the robot, physics and reward settings (`Episode::sim_digest`): what an
+    /// env step does and what it earns, which every actor of a run and its replay server must
+    /// share. The step limit and the start heading's jitter are not in it: they shape which
+    /// episodes are run, not what their transitions mean, and actors may differ in them.
+    pub fn digest(&self) -> String {
+        lalb_proto::digest::fingerprint(&(self.robot, self.physics, self.reward))
+    }
+
     /// Reads a config file (TOML, the layout of `configs/sim.toml`; absent fields keep their
     /// defaults) and validates it.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, SimError> {
@@ -236,6 +244,27 @@ mod tests {
         let text = include_str!("../../../configs/sim.toml");
         let cfg = SimConfig::from_toml(text, "configs/sim.toml").unwrap();
         assert_eq!(cfg, SimConfig::default());
+    }
+
+    #[test]
+    fn the_digest_tells_robots_physics_and_rewards_apart_not_step_limits() {
+        let base = SimConfig::default();
+        let mut robot = base.clone();
+        robot.robot.friction += 0.1;
+        let mut physics = base.clone();
+        physics.physics.substeps += 1;
+        let mut reward = base.clone();
+        reward.reward.goal_gain_per_m = 400.0;
+        for other in [&robot, &physics, &reward] {
+            assert_ne!(other.digest(), base.digest(), "{other:?}");
+        }
+        let episodes = SimConfig {
+            max_env_steps: 40,
+            start_yaw_jitter_deg: 0.0,
+            ..base.clone()
+        };
+        assert_eq!(episodes.digest(), base.digest());
+        assert_eq!(base.digest().len(), 16);
     }
 
     #[test]
