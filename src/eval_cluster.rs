@@ -122,7 +122,7 @@ impl Round<'_> {
                 .get(&key)
                 .timeout(left.max(Duration::from_millis(100)))
                 .await
-                .map_err(|e| anyhow!("liveliness query {key}: {e}"))?;
+                .map_err(|e| anyhow!("liveliness query {key}: {}", crate::net::zenoh_error(e)))?;
             let mut found = BTreeSet::new();
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result()
@@ -136,10 +136,12 @@ impl Round<'_> {
                 return Ok(found.into_iter().collect());
             }
             if Instant::now() >= deadline {
-                let at = if zenoh.connect.is_empty() {
-                    "peers found by this session".to_owned()
-                } else {
-                    zenoh.connect.join(", ")
+                let at = match (&zenoh.zenoh_config, zenoh.connect.is_empty()) {
+                    (_, false) => zenoh.connect.join(", "),
+                    (Some(path), true) => {
+                        format!("the endpoints of --zenoh-config {}", path.display())
+                    }
+                    (None, true) => "peers found by this session".to_owned(),
                 };
                 bail!(
                     "no actors of run {:?} are present at {at}: no liveliness token matched {key} within {} s; start the cluster, or check --run-id and --connect",
@@ -214,7 +216,12 @@ impl Round<'_> {
                     .consolidation(ConsolidationMode::None)
                     .timeout(left)
                     .await
-                    .map_err(|e| anyhow!("evaluation query to actor {actor}: {e}"))?;
+                    .map_err(|e| {
+                        anyhow!(
+                            "evaluation query to actor {actor}: {}",
+                            crate::net::zenoh_error(e)
+                        )
+                    })?;
                 let (tx, actor) = (tx.clone(), *actor);
                 tokio::spawn(async move {
                     while let Ok(reply) = replies.recv_async().await {

@@ -76,10 +76,41 @@ fn check_endpoints(flag: &str, endpoints: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// A Zenoh error's text without the source location Zenoh appends to each of its messages
+/// (`... at /root/.cargo/registry/.../orchestrator.rs:388.`): a user reads the reason, not
+/// where in Zenoh it was written.
+pub fn zenoh_error(e: impl std::fmt::Display) -> String {
+    let text = e.to_string();
+    let mut pieces = text.split(" at ");
+    let mut out = pieces.next().unwrap_or_default().to_owned();
+    for piece in pieces {
+        let (token, rest) = piece.split_at(piece.find(char::is_whitespace).unwrap_or(piece.len()));
+        let location = token
+            .trim_end_matches('.')
+            .rsplit_once(':')
+            .is_some_and(|(file, line)| {
+                file.ends_with(".rs")
+                    && !line.is_empty()
+                    && line.bytes().all(|b| b.is_ascii_digit())
+            });
+        if location {
+            // The location's own full stop goes with it, but for one between two messages.
+            if !rest.is_empty() && !out.ends_with(['.', '!', '?']) {
+                out.push('.');
+            }
+            out.push_str(rest);
+        } else {
+            out.push_str(" at ");
+            out.push_str(piece);
+        }
+    }
+    out
+}
+
 fn insert(config: &mut zenoh::Config, key: &str, json: &str) -> Result<()> {
     config
         .insert_json5(key, json)
-        .map_err(|e| anyhow!("zenoh config {key} = {json}: {e}"))
+        .map_err(|e| anyhow!("zenoh config {key} = {json}: {}", zenoh_error(e)))
 }
 
 /// Opens the session. Multicast scouting is off unless a config file turns it on: endpoints
@@ -87,7 +118,7 @@ fn insert(config: &mut zenoh::Config, key: &str, json: &str) -> Result<()> {
 pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
     let mut config = match &args.zenoh_config {
         Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow!("zenoh config file {}: {e}", path.display()))?,
+            .map_err(|e| anyhow!("zenoh config file {}: {}", path.display(), zenoh_error(e)))?,
         None => {
             let mut c = zenoh::Config::default();
             insert(&mut c, "scouting/multicast/enabled", "false")?;
@@ -126,15 +157,29 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
             &serde_json::to_string(&args.listen)?,
         )?;
     }
+    // Zenoh's default mode is peer; the file may leave it unset.
+    let mode = config
+        .get_json("mode")
+        .ok()
+        .map(|m| m.trim_matches('"').to_owned())
+        .filter(|m| m != "null")
+        .unwrap_or_else(|| "peer".into());
     zenoh::open(config).await.map_err(|e| {
-        if args.connect.is_empty() {
-            anyhow!("opening the Zenoh session (listen {:?}): {e}", args.listen)
-        } else {
-            anyhow!(
-                "could not reach {} within {} s: {e}",
+        let e = zenoh_error(e);
+        match (&args.zenoh_config, args.connect.is_empty()) {
+            (_, false) => anyhow!(
+                "could not reach {} within {} s (mode {mode}): {e}",
                 args.connect.join(", "),
                 connect_timeout_s
-            )
+            ),
+            (Some(path), true) => anyhow!(
+                "opening the Zenoh session (mode {mode}, --zenoh-config {}): {e}",
+                path.display()
+            ),
+            (None, true) => anyhow!(
+                "opening the Zenoh session (mode {mode}, listen {:?}): {e}",
+                args.listen
+            ),
         }
     })
 }
@@ -148,9 +193,12 @@ pub async fn open_local_session(listen: &[String]) -> Result<zenoh::Session> {
     insert(&mut c, "scouting/multicast/enabled", "false")?;
     insert(&mut c, "listen/endpoints", &serde_json::to_string(listen)?)?;
     insert(&mut c, "mode", "\"peer\"")?;
-    zenoh::open(c)
-        .await
-        .map_err(|e| anyhow!("opening the in-process Zenoh session (listen {listen:?}): {e}"))
+    zenoh::open(c).await.map_err(|e| {
+        anyhow!(
+            "opening the in-process Zenoh session (listen {listen:?}): {}",
+            zenoh_error(e)
+        )
+    })
 }
 
 /// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` turns true.
@@ -273,4 +321,23 @@ pub fn init_logging() {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::zenoh_error;
+
+    #[test]
+    fn zenoh_errors_lose_their_source_locations_only() {
+        let open = "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout! at \
+                    /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-1.10.2/src/net/runtime/orchestrator.rs:388.";
+        assert_eq!(
+            zenoh_error(open),
+            "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
+        );
+        let nested = "bad mode at zenoh-config/src/lib.rs:1484. while reading at line 3";
+        assert_eq!(zenoh_error(nested), "bad mode. while reading at line 3");
+        let plain = "no router at tcp/127.0.0.1:7447";
+        assert_eq!(zenoh_error(plain), plain);
+    }
 }

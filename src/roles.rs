@@ -103,7 +103,7 @@ where
         session
             .close()
             .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("closing the session: {}", crate::net::zenoh_error(e)))?;
         Ok(())
     })
 }

@@ -359,7 +359,7 @@ async fn embedded(
             let _ = episodes_tx.send(s.payload().to_bytes().into_owned());
         })
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the recorder: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("declaring the recorder: {}", crate::net::zenoh_error(e)))?;
 
     let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
     let replay_task = tokio::spawn(replay::run(
@@ -578,7 +578,7 @@ async fn embedded(
     session
         .close()
         .await
-        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("closing the session: {}", crate::net::zenoh_error(e)))?;
     stop_recorder.store(true, Ordering::Release);
     let (_, recent) = recorder
         .join()

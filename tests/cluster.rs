@@ -413,6 +413,63 @@ fn an_unreachable_endpoint_is_a_clear_error_within_its_timeout() {
 }
 
 #[test]
+fn a_zenoh_config_file_sets_the_mode_unless_mode_is_given_and_a_bad_one_is_named() {
+    let dir = temp_dir("zenoh-config");
+    let targets = dir.join("targets.csv");
+    let generated = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args([
+            "targets", "generate", "--env", "train", "--count", "2", "--seed", "1",
+        ])
+        .arg("-o")
+        .arg(&targets)
+        .output()
+        .unwrap();
+    assert!(generated.status.success(), "{generated:?}");
+    let port = free_port(); // nothing listens there
+    let client = dir.join("client.json5");
+    std::fs::write(
+        &client,
+        format!(
+            "{{ mode: \"client\", scouting: {{ multicast: {{ enabled: false }} }}, \
+             connect: {{ endpoints: [\"tcp/127.0.0.1:{port}\"], timeout_ms: 1000 }} }}"
+        ),
+    )
+    .unwrap();
+    let bad = dir.join("bad.json5");
+    std::fs::write(&bad, "{ mode: \"clent\" }").unwrap();
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["eval", "--cluster", "--env", "train", "--targets"];
+        args.push(targets.to_str().unwrap());
+        args.extend(["--discover-timeout-s", "1"]);
+        args.extend(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let file = client.to_str().unwrap();
+    // The file's mode stands: a client with no router there cannot open its session.
+    let err = eval(&["--zenoh-config", file]);
+    assert!(
+        err.contains("mode client") && err.contains(file) && err.contains(&port.to_string()),
+        "{err}"
+    );
+    // --mode overrides it: a peer opens alone, and finds no actors.
+    let err = eval(&["--zenoh-config", file, "--mode", "peer"]);
+    assert!(err.contains("no actors of run"), "{err}");
+    assert!(err.contains("the endpoints of --zenoh-config"), "{err}");
+    // A malformed file is named with Zenoh's reason, not Zenoh's source paths.
+    let err = eval(&["--zenoh-config", bad.to_str().unwrap()]);
+    assert!(
+        err.contains(bad.to_str().unwrap()) && err.contains("clent"),
+        "{err}"
+    );
+    assert!(!err.contains(".rs:"), "{err}");
+}
+
+#[test]
 fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     let dir = temp_dir("train");
     let config = small_config(&dir, "embedded");
