@@ -539,6 +539,9 @@ pub async fn run(
     tracing::info!(
         actor = config.actor_id,
         policy_version = joined_with_policy_version,
+        env = config.layout.name,
+        env_digest,
+        sim_digest,
         "actor started"
     );
 

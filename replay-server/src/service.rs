@@ -405,7 +405,13 @@ pub async fn run(
         .declare_token(keys::alive(&config.run_id, Role::Replay, "0"))
         .await
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
-    tracing::info!(run = config.run_id, "replay server started");
+    tracing::info!(
+        run = config.run_id,
+        env = config.env_id,
+        env_digest = config.env_digest,
+        sim_digest = config.sim_digest,
+        "replay server started"
+    );
 
     const POLL: Duration = Duration::from_millis(50);
     let ingest = {
