@@ -139,12 +139,15 @@ impl Round<'_> {
                 let at = match (&zenoh.zenoh_config, zenoh.connect.is_empty()) {
                     (_, false) => zenoh.connect.join(", "),
                     (Some(path), true) => {
-                        format!("the endpoints of --zenoh-config {}", path.display())
+                        format!(
+                            "peers found by this session (--zenoh-config {})",
+                            path.display()
+                        )
                     }
                     (None, true) => "peers found by this session".to_owned(),
                 };
                 bail!(
-                    "no actors of run {:?} are present at {at}: no liveliness token matched {key} within {} s; start the cluster, or check --run-id and --connect",
+                    "no actors of run {:?} are present at {at}: no liveliness token matched {key} within {} s; start the cluster, or check --run-id and the endpoints (--connect, --zenoh-config)",
                     self.run,
                     within.as_secs_f64()
                 );

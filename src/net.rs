@@ -164,23 +164,26 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
         .map(|m| m.trim_matches('"').to_owned())
         .filter(|m| m != "null")
         .unwrap_or_else(|| "peer".into());
+    // Whichever of the session's settings were given, so the error says what was tried.
+    let mut tried = vec![format!("mode {mode}")];
+    if let Some(path) = &args.zenoh_config {
+        tried.push(format!("--zenoh-config {}", path.display()));
+    }
+    if !args.connect.is_empty() {
+        tried.push(format!(
+            "connecting to {} within {connect_timeout_s} s",
+            args.connect.join(", ")
+        ));
+    }
+    if !args.listen.is_empty() {
+        tried.push(format!("listening on {}", args.listen.join(", ")));
+    }
     zenoh::open(config).await.map_err(|e| {
-        let e = zenoh_error(e);
-        match (&args.zenoh_config, args.connect.is_empty()) {
-            (_, false) => anyhow!(
-                "could not reach {} within {} s (mode {mode}): {e}",
-                args.connect.join(", "),
-                connect_timeout_s
-            ),
-            (Some(path), true) => anyhow!(
-                "opening the Zenoh session (mode {mode}, --zenoh-config {}): {e}",
-                path.display()
-            ),
-            (None, true) => anyhow!(
-                "opening the Zenoh session (mode {mode}, listen {:?}): {e}",
-                args.listen
-            ),
-        }
+        anyhow!(
+            "opening the Zenoh session ({}): {}",
+            tried.join("; "),
+            zenoh_error(e)
+        )
     })
 }
 

@@ -362,9 +362,13 @@ async fn embedded(
         .map_err(|e| anyhow::anyhow!("declaring the recorder: {}", crate::net::zenoh_error(e)))?;
 
     let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
+    let replay_config = cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume);
+    // The recorder counts what the replay server stores: with --listen an actor of another
+    // config may publish on the run's key, and its episodes must not spend the budget.
+    let run_env = replay_config.run_env();
     let replay_task = tokio::spawn(replay::run(
         session.clone(),
-        cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume),
+        replay_config,
         replay_metrics.clone(),
         replay_rx,
     ));
@@ -448,9 +452,10 @@ async fn embedded(
                         Err(RecvTimeoutError::Timeout) if !stop.load(Ordering::Acquire) => continue,
                         Err(_) => break,
                     };
+                    // Refused and counted by the replay server.
                     let e: Episode = match decode(&bytes) {
-                        Ok(e) => e,
-                        Err(_) => continue, // counted by the replay server
+                        Ok(e) if run_env.refusal(&e).is_none() => e,
+                        _ => continue,
                     };
                     env_steps += e.steps() as u64;
                     // The env-step budget stops the actors as the episode budget does, counted

@@ -459,7 +459,7 @@ fn a_zenoh_config_file_sets_the_mode_unless_mode_is_given_and_a_bad_one_is_named
     // --mode overrides it: a peer opens alone, and finds no actors.
     let err = eval(&["--zenoh-config", file, "--mode", "peer"]);
     assert!(err.contains("no actors of run"), "{err}");
-    assert!(err.contains("the endpoints of --zenoh-config"), "{err}");
+    assert!(err.contains("(--zenoh-config"), "{err}");
     // A malformed file is named with Zenoh's reason, not Zenoh's source paths.
     let err = eval(&["--zenoh-config", bad.to_str().unwrap()]);
     assert!(
@@ -474,6 +474,7 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     let dir = temp_dir("train");
     let config = small_config(&dir, "embedded");
     let out = dir.join("run");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut train = spawn(
         "train",
         &dir,
@@ -485,6 +486,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
             "100000",
             "--out",
             out.to_str().unwrap(),
+            "--listen",
+            &endpoint,
         ],
     );
     let rows = || {
@@ -493,6 +496,25 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     };
     // Past the warm-up, so the learner has updated and published.
     wait_until(Duration::from_secs(240), &[&train], || rows() >= 8);
+    // An actor of another config (a weaker gravity) joins the run at its --listen endpoint:
+    // the replay server refuses its episodes, and the run's record counts none of them.
+    let moon = dir.join("moon.toml");
+    let small = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(
+        &moon,
+        format!("{small}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
+    )
+    .unwrap();
+    let outsider = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(["actor", "--config", moon.to_str().unwrap(), "--id", "7"])
+        .args(["--episodes", "3", "--connect", &endpoint])
+        .output()
+        .unwrap();
+    assert!(outsider.status.success(), "{outsider:?}");
+    let rows_then = rows();
+    wait_until(Duration::from_secs(60), &[&train], || {
+        rows() >= rows_then + 2
+    });
     train.sigterm();
     let status = train.wait(Duration::from_secs(60));
     assert!(
@@ -514,6 +536,28 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         report["episodes"].as_u64().unwrap() as usize,
         before,
         "{report}"
+    );
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let actor = csv
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "actor")
+        .expect("an actor column");
+    let outsiders = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(actor) == Some("7"))
+        .count();
+    assert_eq!(
+        outsiders, 0,
+        "the other config's episodes were recorded:\n{csv}"
+    );
+    assert!(
+        train.log().contains("episode of simulator settings"),
+        "no refusal logged:\n{}",
+        train.log()
     );
     // A new run into the run's directory, or a resume in another environment, is refused
     // naming it, and leaves every file as it was.

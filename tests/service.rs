@@ -492,7 +492,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let r = replay_task.await.unwrap().unwrap();
     // Every episode the actor published was stored, none twice, the rogue's none; the side
     // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too, but for the two of the ringed layout: another
-    // layout under the run's layout's name, refused by its fingerprint, as the rogue's two.
+    // layout under the run's layout's name, refused by its fingerprint, as the rogue's two;
+    // the weaker-gravity actor's one is refused by its settings', as the rogue's wider one.
     assert_eq!(
         r.episodes,
         a.episodes + 14,

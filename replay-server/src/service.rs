@@ -201,11 +201,54 @@ impl Rejections {
 }
 
 /// Whose episodes the buffer takes: the run's, in its layout, under its simulator settings.
-struct RunEnv {
-    run_id: String,
-    env_id: String,
-    env_digest: String,
-    sim_digest: String,
+#[derive(Clone, Debug)]
+pub struct RunEnv {
+    pub run_id: String,
+    pub env_id: String,
+    pub env_digest: String,
+    pub sim_digest: String,
+}
+
+impl RunEnv {
+    /// Why `episode` is not the run's to store, as the rejection reason (`run`, `env`, `sim`)
+    /// and a line naming both sides; `None` when it is.
+    pub fn refusal(&self, episode: &Episode) -> Option<(&'static str, String)> {
+        if episode.run_id != self.run_id {
+            let detail = format!(
+                "episode of run {:?}, this is {:?}",
+                episode.run_id, self.run_id
+            );
+            return Some(("run", detail));
+        }
+        if (&episode.env_id, &episode.env_digest) != (&self.env_id, &self.env_digest) {
+            let detail = format!(
+                "episode of layout {:?} (fingerprint {}); run {:?} trains in {:?} (fingerprint {})",
+                episode.env_id, episode.env_digest, self.run_id, self.env_id, self.env_digest
+            );
+            return Some(("env", detail));
+        }
+        if episode.sim_digest != self.sim_digest {
+            let detail = format!(
+                "episode of simulator settings {} (robot, physics, reward); run {:?} trains under {}: \
+                 start every actor with the run's config file",
+                episode.sim_digest, self.run_id, self.sim_digest
+            );
+            return Some(("sim", detail));
+        }
+        None
+    }
+}
+
+impl ReplayServiceConfig {
+    /// Whose episodes this server stores.
+    pub fn run_env(&self) -> RunEnv {
+        RunEnv {
+            run_id: self.run_id.clone(),
+            env_id: self.env_id.clone(),
+            env_digest: self.env_digest.clone(),
+            sim_digest: self.sim_digest.clone(),
+        }
+    }
 }
 
 fn ingest_one(
@@ -222,27 +265,8 @@ fn ingest_one(
         Ok(e) => e,
         Err(e) => return rejections.reject(metrics, sender, e.reason(), &e.to_string()),
     };
-    if episode.run_id != run.run_id {
-        let detail = format!(
-            "episode of run {:?}, this is {:?}",
-            episode.run_id, run.run_id
-        );
-        return rejections.reject(metrics, sender, "run", &detail);
-    }
-    if (&episode.env_id, &episode.env_digest) != (&run.env_id, &run.env_digest) {
-        let detail = format!(
-            "episode of layout {:?} (fingerprint {}); run {:?} trains in {:?} (fingerprint {})",
-            episode.env_id, episode.env_digest, run.run_id, run.env_id, run.env_digest
-        );
-        return rejections.reject(metrics, sender, "env", &detail);
-    }
-    if episode.sim_digest != run.sim_digest {
-        let detail = format!(
-            "episode of simulator settings {} (robot, physics, reward); run {:?} trains under {}: \
-             start every actor with the run's config file",
-            episode.sim_digest, run.run_id, run.sim_digest
-        );
-        return rejections.reject(metrics, sender, "sim", &detail);
+    if let Some((reason, detail)) = run.refusal(&episode) {
+        return rejections.reject(metrics, sender, reason, &detail);
     }
     let start = Instant::now();
     let mut b = buffer.lock().unwrap();
@@ -416,12 +440,7 @@ pub async fn run(
     const POLL: Duration = Duration::from_millis(50);
     let ingest = {
         let (buffer, metrics, shutdown) = (buffer.clone(), metrics.clone(), shutdown.clone());
-        let run = RunEnv {
-            run_id: config.run_id.clone(),
-            env_id: config.env_id.clone(),
-            env_digest: config.env_digest.clone(),
-            sim_digest: config.sim_digest.clone(),
-        };
+        let run = config.run_env();
         std::thread::Builder::new()
             .name("replay-ingest".into())
             .spawn(move || {

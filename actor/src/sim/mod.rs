@@ -264,7 +264,9 @@ mod tests {
             ..base.clone()
         };
         assert_eq!(episodes.digest(), base.digest());
-        assert_eq!(base.digest().len(), 16);
+        // Pinned: the fingerprint crosses the wire, so two builds of one wire format must
+        // compute it alike; a new default or field changes it on purpose, here.
+        assert_eq!(base.digest(), "f690cf607740f321");
     }
 
     #[test]
