@@ -43,10 +43,12 @@ pub struct EvalArgs {
     /// with `policy_average` > 0 publishes (refused for a checkpoint that keeps no average).
     #[arg(long, requires = "checkpoint")]
     online_actor: bool,
-    /// Simulator settings for `--controller` (a run config; default: the built-in ones). A
-    /// checkpoint runs with its run directory's config.toml, or, given as a file, the built-in
-    /// settings.
-    #[arg(long, requires = "controller")]
+    /// A run config. For `--controller`: its simulator settings (default: the built-in ones).
+    /// For `--cluster`: only the actors running its simulator settings take the set, and its
+    /// `[service] run_id` is the default of `--run-id` (without it, the actors' own settings,
+    /// which must then be the same for all). A checkpoint runs with its run directory's
+    /// config.toml, or, given as a file, the built-in settings.
+    #[arg(long)]
     config: Option<PathBuf>,
     /// Target set (CSV `x,y` or JSON), checked against the environment first.
     #[arg(long)]
@@ -96,6 +98,10 @@ pub struct EvalReport {
     pub env: String,
     /// The layout's fingerprint (`EnvLayout::digest`): which environment, not only its name.
     pub env_digest: String,
+    /// The fingerprint of the simulator settings the set ran under (`SimConfig::digest`:
+    /// robot, physics, reward): the checkpoint's run config's, `--config`'s for a controller,
+    /// the answering actors' (one for all) in a cluster.
+    pub sim_digest: String,
     /// `checkpoint`, `cluster`, or the controller's name (`gait`, `planned`, `random`).
     pub source: &'static str,
     /// The checkpoint file (offline only).
@@ -209,9 +215,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     // clap's `requires` gives way where the required flag conflicts with one given, so
     // --config and --online-actor are checked here.
-    if args.config.is_some() && args.controller.is_none() {
+    if let (Some(config), false) = (&args.config, args.checkpoint.is_empty()) {
         bail!(
-            "--config needs --controller: a checkpoint runs with its run directory's config.toml, an evaluation by the cluster with the actors' own"
+            "--config {}: a checkpoint runs with its run directory's config.toml; --config is for --controller or --cluster",
+            config.display()
         );
     }
     if args.online_actor && args.checkpoint.is_empty() {
@@ -293,7 +300,19 @@ fn evaluate_into_out(args: &EvalArgs, layout: &EnvLayout, targets: &[Goal]) -> R
             (report, results)
         }
         (None, None) => {
-            crate::eval_cluster::run(&args.cluster, layout, targets, args.max_steps, args.seed)?
+            let run = args
+                .config
+                .as_deref()
+                .map(|path| RunConfig::load(Some(path)))
+                .transpose()?;
+            crate::eval_cluster::run(
+                &args.cluster,
+                run.as_ref(),
+                layout,
+                targets,
+                args.max_steps,
+                args.seed,
+            )?
         }
     };
     let (report, results) = report;
@@ -537,7 +556,8 @@ fn offline(
         Ok(chosen)
     })?;
     let results = results.into_inner().unwrap();
-    let report = summarise(layout, targets, &results, args.max_steps);
+    let mut report = summarise(layout, targets, &results, args.max_steps);
+    report.sim_digest = sim_config.digest();
     // Every target has run here: a missing result is a bug, and never counts as a success.
     if !report.complete {
         bail!(
@@ -568,6 +588,7 @@ pub(crate) fn summarise(
     EvalReport {
         env: layout.name.clone(),
         env_digest: layout.digest(),
+        sim_digest: String::new(),
         source: "checkpoint",
         checkpoint: None,
         opt_steps: None,

@@ -5,7 +5,7 @@
 //! left unanswered (it stopped) go to the actors that answered, in rounds, until every target is
 //! answered or the deadline passes; what is still unanswered then makes the report incomplete.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
@@ -15,6 +15,7 @@ use lalb_proto::keys::{self, Role};
 use lalb_proto::{EvalReply, EvalRequest, EvalTarget, Goal, decode, encode};
 use zenoh::query::ConsolidationMode;
 
+use crate::config::RunConfig;
 use crate::eval::{EvalReport, TargetResult, progress, summarise};
 use crate::net::{self, ZenohArgs};
 
@@ -61,14 +62,22 @@ impl ClusterArgs {
     }
 }
 
+/// Evaluates `targets` on the actors of a running cluster. `run` is the run config given
+/// with `--config`, if any: its run id is the default of `--run-id`, and only actors of its
+/// simulator settings run the set.
 pub fn run(
     args: &ClusterArgs,
+    run: Option<&RunConfig>,
     layout: &EnvLayout,
     targets: &[Goal],
     max_steps: u32,
     seed: u64,
 ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
-    let run_id = args.run_id.as_deref().unwrap_or("lalb");
+    let run_id = args
+        .run_id
+        .as_deref()
+        .or(run.map(|c| c.service.run_id.as_str()))
+        .unwrap_or("lalb");
     keys::check_chunk("--run-id", run_id)?;
     let limit = lalb_proto::episode::MAX_EPISODE_STEPS;
     if max_steps as usize > limit {
@@ -92,11 +101,29 @@ pub fn run(
             targets,
             max_steps,
             seed,
+            sim_digest: run.map(|c| c.sim.digest()),
         };
         let result = round.evaluate(discover, timeout, &args.zenoh).await;
         let _ = session.close().await;
         result
     })
+}
+
+/// Why actors of several simulator settings cannot answer one set: their results would be
+/// one row of several robots or tasks.
+fn mixed_settings(sims: &BTreeMap<String, BTreeSet<u32>>) -> String {
+    let each: Vec<String> = sims
+        .iter()
+        .map(|(digest, actors)| {
+            let ids: Vec<String> = actors.iter().map(u32::to_string).collect();
+            let who = if actors.len() == 1 { "actor" } else { "actors" };
+            format!("{who} {} under {digest}", ids.join(", "))
+        })
+        .collect();
+    format!(
+        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics] or [sim.reward] differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only",
+        each.join("; ")
+    )
 }
 
 /// What one evaluation needs from the command line.
@@ -107,6 +134,9 @@ struct Round<'a> {
     targets: &'a [Goal],
     max_steps: u32,
     seed: u64,
+    /// The simulator settings an actor must run to take a share (`--config`'s), or `None`
+    /// for the actors' own, which must then be one for all.
+    sim_digest: Option<String>,
 }
 
 impl Round<'_> {
@@ -168,6 +198,8 @@ impl Round<'_> {
         let mut results: Vec<Option<TargetResult>> = vec![None; n];
         let mut problems = Vec::new();
         let mut answered = 0;
+        // The simulator settings of each actor that accepted a share, by fingerprint.
+        let mut sims: BTreeMap<String, BTreeSet<u32>> = BTreeMap::new();
         eprintln!(
             "sending {n} targets to {} actor(s) of run {:?}: {:?}",
             actors.len(),
@@ -206,6 +238,7 @@ impl Round<'_> {
                     run_id: self.run.to_owned(),
                     env_id: self.layout.name.clone(),
                     env_digest: self.layout.digest(),
+                    sim_digest: self.sim_digest.clone(),
                     max_env_steps: self.max_steps,
                     seed: self.seed,
                     timeout_ms: left.as_millis() as u64,
@@ -265,9 +298,17 @@ impl Round<'_> {
                     }
                 };
                 match decode::<EvalReply>(&bytes) {
-                    Ok(EvalReply::Accepted { policy_version, .. }) => {
+                    Ok(EvalReply::Accepted {
+                        policy_version,
+                        sim_digest,
+                        ..
+                    }) => {
                         accepted[slot] = true;
-                        tracing::debug!(actor, policy_version, "share accepted");
+                        tracing::debug!(actor, policy_version, sim_digest, "share accepted");
+                        sims.entry(sim_digest).or_default().insert(actor);
+                        if sims.len() > 1 {
+                            bail!("{}", mixed_settings(&sims));
+                        }
                     }
                     Ok(EvalReply::Target(t)) => {
                         let i = t.index as usize;
@@ -317,6 +358,7 @@ impl Round<'_> {
         }
         let mut report = summarise(self.layout, self.targets, &results, self.max_steps);
         report.source = "cluster";
+        report.sim_digest = sims.into_keys().next().unwrap_or_default();
         report.problems = problems;
         Ok((report, results))
     }

@@ -175,7 +175,7 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
                 "--config",
                 "/nonexistent.toml",
             ],
-            "--config needs --controller",
+            "--config /nonexistent.toml: a checkpoint runs with its run directory's config.toml",
         ),
         (
             &["actor", "--connect-timeout-s", "-1", "--episodes", "1"],
@@ -700,6 +700,8 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     assert_eq!(v["answered"], 6, "{v}");
     assert_eq!(v["source"], "checkpoint", "{v}");
     assert_eq!(v["averaged_policy"], false, "{v}");
+    // The run's simulator settings are the built-in ones (its config sets only the step limit).
+    assert_eq!(v["sim_digest"], "f690cf607740f321", "{v}");
     for l in csv.lines().skip(1) {
         let cols: Vec<&str> = l.split(',').collect();
         let steps: u32 = cols[4].parse().unwrap();
@@ -904,6 +906,24 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "{v}"
     );
     assert!(v["reached"].as_u64().unwrap() >= 2, "{v}");
+    assert_eq!(v["sim_digest"], "f690cf607740f321", "{v}");
+    // The same under a run config's weaker gravity: the report names the settings it ran under.
+    let moon = dir.join("moon.toml");
+    std::fs::write(&moon, "[sim.physics]\ngravity_m_per_s2 = 1.62\n").unwrap();
+    let m = lalb_json(&[
+        "eval",
+        "--controller",
+        "gait",
+        "--config",
+        moon.to_str().unwrap(),
+        "--targets",
+        near.to_str().unwrap(),
+        "--max-steps",
+        "40",
+        "--json",
+    ]);
+    let digest = m["sim_digest"].as_str().unwrap();
+    assert!(digest.len() == 16 && digest != "f690cf607740f321", "{m}");
     // The demonstrator, on targets behind block 0 that the gait's local steering cannot reach
     // (actor/tests/sim.rs): at most 52 env steps round the block (measured).
     let behind = dir.join("behind.csv");

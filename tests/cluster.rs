@@ -150,11 +150,11 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let config = config.to_str().unwrap();
     let zport = free_port();
     let router = format!("tcp/127.0.0.1:{zport}");
-    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
     let run_dir = dir.join("run");
     let run_dir_s = run_dir.to_str().unwrap();
     let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
-    let (m0, m1, m2, m3) = (m(0), m(1), m(2), m(3));
+    let (m0, m1, m2, m3, m4) = (m(0), m(1), m(2), m(3), m(4));
     let replay = spawn(
         "replay",
         &dir,
@@ -293,6 +293,8 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     assert_eq!(report["complete"], true, "{report}");
     assert_eq!(report["answered"], 8, "{report}");
     assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
+    // The actors' simulator settings are the built-in ones (the config sets the step limit).
+    assert_eq!(report["sim_digest"], "f690cf607740f321", "{report}");
     assert!(
         report["policy_versions"][0].as_u64().unwrap() > 0,
         "{report}"
@@ -366,8 +368,56 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         "{text}"
     );
 
+    // An actor of other simulator settings (its config's gravity is the Moon's) joins. Its
+    // results and the others' would be one row of two tasks: a set for the actors' own
+    // settings is refused, naming them; with the run's --config it refuses its share and the
+    // two actors of the run's settings run every target.
+    let moon = dir.join("moon.toml");
+    let moon_text = std::fs::read_to_string(config).unwrap();
+    std::fs::write(
+        &moon,
+        format!("{moon_text}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
+    )
+    .unwrap();
+    let mut a2args = client("actor", &m4, &["--id", "2"]);
+    a2args[2] = moon.to_str().unwrap().to_owned();
+    let actor2 = spawn(
+        "actor2",
+        &dir,
+        &a2args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    wait_until(
+        Duration::from_secs(120),
+        &[&replay, &learner, &actor0, &actor1, &actor2],
+        || get(4, "lalb_actor_policy_version") > 0.0,
+    );
+    let o = eval(&t8, &["--max-steps", "10"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("different simulator settings")
+            && err.contains("actor 2 under ")
+            && err.contains("--config"),
+        "{err}"
+    );
+    let o = eval(&t8, &["--max-steps", "10", "--config", config, "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (&report["complete"], &report["answered"]),
+        (&true.into(), &8.into()),
+        "{report}"
+    );
+    assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
+    assert_eq!(report["sim_digest"], "f690cf607740f321", "{report}");
+    let problems = report["problems"].to_string();
+    assert!(
+        problems.contains("actor 2 refused") && problems.contains("simulator settings"),
+        "{report}"
+    );
+
     // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.
-    let mut procs = [actor0, actor1, learner, replay];
+    let mut procs = [actor0, actor1, actor2, learner, replay];
     for p in &procs {
         p.sigterm();
     }

@@ -348,11 +348,13 @@ fn admitted(
 type PendingEval = (Query, EvalRequest, Instant);
 
 /// Checks an evaluation query in the Zenoh callback: a malformed request, or one for another
-/// run or environment, is refused at once with the reason; a good one goes to the actor thread.
+/// run, environment or simulator settings, is refused at once with the reason; a good one goes
+/// to the actor thread.
 fn accept_eval(
     query: Query,
     run: &str,
     (env, digest): (&str, &str),
+    sim: &str,
     queue: &mpsc::Sender<PendingEval>,
     metrics: &ActorMetrics,
 ) {
@@ -374,6 +376,11 @@ fn accept_eval(
             "evaluation request for a layout {env:?} with fingerprint {}; this actor's {env:?} \
              has fingerprint {digest}: the same name, another layout",
             r.env_digest
+        )),
+        Some(Ok(r)) if r.sim_digest.as_ref().is_some_and(|d| d != sim) => Err(format!(
+            "evaluation request for simulator settings of fingerprint {}; this actor runs \
+             {sim} (its config's [sim.robot], [sim.physics] or [sim.reward] differ)",
+            r.sim_digest.as_deref().unwrap_or_default()
         )),
         Some(Ok(r)) => Ok(r),
     };
@@ -427,6 +434,7 @@ fn serve_evaluations(
             actor_id: config.actor_id,
             policy_version: version,
             targets: request.targets.len() as u32,
+            sim_digest: config.sim.digest(),
         };
         if reply(&accepted).is_err() {
             continue;
@@ -524,9 +532,12 @@ pub async fn run(
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
         let (env, digest) = (config.layout.name.clone(), env_digest.clone());
+        let sim = sim_digest.clone();
         session
             .declare_queryable(keys::eval(&run_id, config.actor_id))
-            .callback(move |query| accept_eval(query, &run, (&env, &digest), &eval_queue, &metrics))
+            .callback(move |query| {
+                accept_eval(query, &run, (&env, &digest), &sim, &eval_queue, &metrics)
+            })
             .await
             .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?
     };

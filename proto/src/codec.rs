@@ -22,7 +22,9 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// 5: evaluation requests and episodes carry their layout's fingerprint
 ///    (`EvalRequest::env_digest`, `Episode::env_digest`).
 /// 6: episodes carry the fingerprint of their simulator settings (`Episode::sim_digest`).
-pub const FORMAT_VERSION: u16 = 6;
+/// 7: evaluation requests may name the simulator settings they are for
+///    (`EvalRequest::sim_digest`), and an actor's acceptance names its own.
+pub const FORMAT_VERSION: u16 = 7;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 

@@ -2,7 +2,7 @@
 //! share of a test target set on `lalb/<run>/eval/<actor>`; the actor runs it greedily with its
 //! current policy between training episodes and answers the one query with several replies:
 //! an [`EvalReply::Accepted`], then one [`EvalReply::Target`] per target, in the order run. A
-//! refusal (another environment, no policy yet) is an error reply carrying the reason as text.
+//! refusal (another environment or simulator settings, no policy yet) is an error reply carrying the reason as text.
 
 use serde::{Deserialize, Serialize};
 
@@ -30,6 +30,10 @@ pub struct EvalRequest {
     /// That layout's fingerprint (`EnvLayout::digest`): an actor whose layout of the same name
     /// differs (a layout file edited on one machine) refuses too.
     pub env_digest: String,
+    /// The fingerprint of the simulator settings (`SimConfig::digest`: robot, physics,
+    /// reward) the asker wants the set run under: an actor running others refuses. `None`
+    /// takes each actor's own, which its acceptance names.
+    pub sim_digest: Option<String>,
     /// Step limit of one evaluation episode, env steps.
     pub max_env_steps: u32,
     /// Reset seed of target `index` is `seed + index` (the start heading), as in offline eval.
@@ -48,6 +52,8 @@ pub enum EvalReply {
         actor_id: u32,
         policy_version: u64,
         targets: u32,
+        /// The fingerprint of the simulator settings the actor runs the share under.
+        sim_digest: String,
     },
     /// One target's greedy episode.
     Target(EvalTargetResult),
@@ -111,6 +117,10 @@ impl EvalRequest {
             ("run id", &self.run_id),
             ("environment name", &self.env_id),
             ("environment fingerprint", &self.env_digest),
+            (
+                "simulator settings' fingerprint",
+                self.sim_digest.as_ref().unwrap_or(&String::new()),
+            ),
         ] {
             if s.len() > MAX_NAME_LEN {
                 return Err(EvalError::Name { what, len: s.len() });
@@ -134,6 +144,12 @@ impl EvalRequest {
 impl EvalReply {
     pub fn validate(&self) -> Result<(), EvalError> {
         match self {
+            EvalReply::Accepted { sim_digest, .. } if sim_digest.len() > MAX_NAME_LEN => {
+                Err(EvalError::Name {
+                    what: "acceptance's simulator settings' fingerprint",
+                    len: sim_digest.len(),
+                })
+            }
             EvalReply::Accepted { .. } => Ok(()),
             EvalReply::Target(r) => {
                 check_goal(r.index, r.goal)?;
@@ -172,6 +188,7 @@ mod tests {
             run_id: "r".into(),
             env_id: "train".into(),
             env_digest: "0318c388745526a4".into(),
+            sim_digest: Some("f690cf607740f321".into()),
             max_env_steps: 500,
             seed: 7,
             timeout_ms: 60_000,
@@ -197,6 +214,7 @@ mod tests {
                 actor_id: 3,
                 policy_version: 1200,
                 targets: 2,
+                sim_digest: "f690cf607740f321".into(),
             },
             EvalReply::Target(EvalTargetResult {
                 index: 5,
@@ -234,11 +252,14 @@ mod tests {
         nan.targets[1].goal[0] = f32::NAN;
         let mut digest = request();
         digest.env_digest = "f".repeat(MAX_NAME_LEN + 1);
+        let mut sim = request();
+        sim.sim_digest = Some("f".repeat(MAX_NAME_LEN + 1));
         for (bad, says) in [
             (empty, "without targets"),
             (zero, "step limit of 0"),
             (nan, "target 5"),
             (digest, "environment fingerprint of 257 bytes"),
+            (sim, "simulator settings' fingerprint of 257 bytes"),
         ] {
             let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
             assert!(matches!(err, DecodeError::Eval(_)), "{err}");
@@ -249,6 +270,7 @@ mod tests {
             actor_id: 0,
             policy_version: 0,
             targets: 1,
+            sim_digest: "f690cf607740f321".into(),
         };
         assert!(matches!(
             decode::<EvalRequest>(&encode(&reply)),
@@ -269,6 +291,17 @@ mod tests {
             policy_version: 9,
         };
         assert!(decode::<EvalReply>(&encode(&EvalReply::Target(good))).is_ok());
+        let long = EvalReply::Accepted {
+            actor_id: 1,
+            policy_version: 9,
+            targets: 3,
+            sim_digest: "f".repeat(MAX_NAME_LEN + 1),
+        };
+        let err = decode::<EvalReply>(&encode(&long)).unwrap_err();
+        assert!(
+            err.to_string().contains("fingerprint of 257 bytes"),
+            "{err}"
+        );
         let mut distance = good;
         distance.final_distance_m = f32::NAN;
         let mut position = good;
