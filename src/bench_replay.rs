@@ -184,7 +184,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
     let write = t0.elapsed();
     drop(snapshot);
     let t0 = Instant::now();
-    let restored = ReplayBuffer::restore(&path, *b.config(), *b.reward_params())?;
+    let restored = ReplayBuffer::restore(&path, *b.config(), *b.reward_params(), None)?;
     let restore = t0.elapsed();
     anyhow::ensure!(
         restored.len() == b.len(),

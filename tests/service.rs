@@ -501,8 +501,21 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     );
     assert_eq!((rejected("env"), rejected("sim")), (4, 2));
     assert!(checkpoint.is_file() && snapshot.is_file());
-    let restored = lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward).unwrap();
+    // The snapshot is labelled with the run's simulator settings: a resume under them takes
+    // it, one under the weaker gravity's is refused.
+    let restored =
+        lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward, Some(&sim_digest))
+            .unwrap();
     assert_eq!(restored.counters().episodes, r.episodes);
+    let err = lalb_replay::ReplayBuffer::restore(
+        &snapshot,
+        replay_config,
+        reward,
+        Some(&moon_episode.sim_digest),
+    )
+    .err()
+    .expect("a snapshot of other simulator settings is refused");
+    assert!(err.to_string().contains("simulator settings"), "{err}");
     let resumed = lalb_learner::Learner::load_checkpoint(&checkpoint).unwrap();
     assert_eq!(resumed.opt_steps(), l.opt_steps);
     let _ = std::fs::remove_dir_all(&dir);

@@ -32,6 +32,7 @@ const KIND: FileKind = FileKind {
     magic: b"LALBCKPT",
     name: "learner checkpoint",
     version: CHECKPOINT_VERSION,
+    oldest_version: CHECKPOINT_VERSION,
 };
 
 #[derive(Serialize, Deserialize)]

@@ -25,12 +25,13 @@ pub enum EnvelopeError {
         kind: &'static str,
         magic: String,
     },
-    #[error("{path} is a {kind} of format version {found}, this build reads {expected}")]
+    #[error("{path} is a {kind} of format version {found}, this build reads {reads}")]
     Version {
         path: PathBuf,
         kind: &'static str,
         found: u32,
-        expected: u32,
+        /// The versions read: `3`, or `1 to 3`.
+        reads: String,
     },
     #[error("{path} is truncated: {len} bytes, {reason}")]
     Truncated {
@@ -46,12 +47,25 @@ pub enum EnvelopeError {
     },
 }
 
-/// A kind of file: its magic, its name in messages, its format version.
+/// A kind of file: its magic, its name in messages, the format version written, and the
+/// oldest one still read.
 #[derive(Clone, Copy, Debug)]
 pub struct FileKind {
     pub magic: &'static [u8; 8],
     pub name: &'static str,
     pub version: u32,
+    /// Files of `oldest_version ..= version` are read; the reader tells them apart by
+    /// [`version_of`].
+    pub oldest_version: u32,
+}
+
+/// The format version of a file that [`read_checked`] accepted (its bytes).
+pub fn version_of(bytes: &[u8]) -> u32 {
+    u32::from_le_bytes(
+        bytes[8..12]
+            .try_into()
+            .expect("a checked file has a version"),
+    )
 }
 
 /// Writes `path` atomically: `produce` writes the payload into a buffered writer over a
@@ -152,12 +166,16 @@ fn check(
         });
     }
     let found = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if found != kind.version {
+    if !(kind.oldest_version..=kind.version).contains(&found) {
         return Err(EnvelopeError::Version {
             path: path.into(),
             kind: kind.name,
             found,
-            expected: kind.version,
+            reads: if kind.oldest_version == kind.version {
+                kind.version.to_string()
+            } else {
+                format!("{} to {}", kind.oldest_version, kind.version)
+            },
         });
     }
     let end = bytes.len() - TRAILER_LEN;
@@ -218,6 +236,7 @@ mod tests {
         magic: b"LALBTEST",
         name: "test file",
         version: 3,
+        oldest_version: 2,
     };
 
     fn dir(name: &str) -> PathBuf {
@@ -235,7 +254,17 @@ mod tests {
         let (bytes, payload) = read_checked(&path, KIND).unwrap();
         assert_eq!(n, bytes.len() as u64);
         assert_eq!(&bytes[payload], b"hello payload");
-        let cases: [(&str, Vec<u8>); 4] = [
+        assert_eq!(version_of(&bytes), 3);
+        // A file of an older version still read is read, and says which it is.
+        let old = d.join("old");
+        let older = FileKind { version: 2, ..KIND };
+        write_atomic(&old, older, |w| w.write_all(b"old payload")).unwrap();
+        let (old_bytes, old_payload) = read_checked(&old, KIND).unwrap();
+        assert_eq!(
+            (version_of(&old_bytes), &old_bytes[old_payload]),
+            (2, &b"old payload"[..])
+        );
+        let cases: [(&str, Vec<u8>); 5] = [
             ("flipped", {
                 let mut b = bytes.clone();
                 b[14] ^= 1;
@@ -248,6 +277,11 @@ mod tests {
                 b[8] = 9;
                 b
             }),
+            ("ancient", {
+                let mut b = bytes.clone();
+                b[8] = 1;
+                b
+            }),
         ];
         for (name, content) in cases {
             let p = d.join(name);
@@ -257,7 +291,10 @@ mod tests {
                 "flipped" => matches!(err, EnvelopeError::Checksum { .. }),
                 "truncated" => matches!(err, EnvelopeError::Truncated { .. }),
                 "foreign" => matches!(err, EnvelopeError::Foreign { .. }),
-                _ => matches!(err, EnvelopeError::Version { found: 9, .. }),
+                "future" => matches!(err, EnvelopeError::Version { found: 9, .. }),
+                _ => err
+                    .to_string()
+                    .contains("format version 1, this build reads 2 to 3"),
             };
             assert!(ok, "{name}: {err}");
             assert!(

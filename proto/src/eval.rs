@@ -144,12 +144,7 @@ impl EvalRequest {
 impl EvalReply {
     pub fn validate(&self) -> Result<(), EvalError> {
         match self {
-            EvalReply::Accepted { sim_digest, .. } if sim_digest.len() > MAX_NAME_LEN => {
-                Err(EvalError::Name {
-                    what: "acceptance's simulator settings' fingerprint",
-                    len: sim_digest.len(),
-                })
-            }
+            // The reply's size limit bounds the fingerprint's length.
             EvalReply::Accepted { .. } => Ok(()),
             EvalReply::Target(r) => {
                 check_goal(r.index, r.goal)?;
@@ -298,10 +293,7 @@ mod tests {
             sim_digest: "f".repeat(MAX_NAME_LEN + 1),
         };
         let err = decode::<EvalReply>(&encode(&long)).unwrap_err();
-        assert!(
-            err.to_string().contains("fingerprint of 257 bytes"),
-            "{err}"
-        );
+        assert!(matches!(err, DecodeError::Oversize { .. }), "{err}");
         let mut distance = good;
         distance.final_distance_m = f32::NAN;
         let mut position = good;

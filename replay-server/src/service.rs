@@ -373,8 +373,11 @@ pub async fn run(
     keys::check_chunk("run id", &config.run_id)?;
     let buffer = match &config.snapshot_path {
         Some(path) if config.resume && path.exists() => {
-            let b = ReplayBuffer::restore(path, config.replay, config.reward)
-                .with_context(|| format!("restoring the replay buffer from {}", path.display()))?;
+            let b =
+                ReplayBuffer::restore(path, config.replay, config.reward, Some(&config.sim_digest))
+                    .with_context(|| {
+                        format!("restoring the replay buffer from {}", path.display())
+                    })?;
             tracing::info!(
                 transitions = b.len(),
                 episodes = b.counters().episodes,
@@ -488,8 +491,11 @@ pub async fn run(
                 _ = tokio::time::sleep(interval) => {
                     let (buffer, path, metrics) =
                         (buffer.clone(), config.snapshot_path.clone().unwrap(), metrics.clone());
-                    tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &metrics))
-                        .await??;
+                    let sim = config.sim_digest.clone();
+                    tokio::task::spawn_blocking(move || {
+                        write_snapshot(&buffer, &path, &sim, &metrics)
+                    })
+                    .await??;
                 }
             }
         }
@@ -517,8 +523,8 @@ pub async fn run(
         }
     };
     if let Some(path) = config.snapshot_path.clone() {
-        let m = metrics.clone();
-        tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &m)).await??;
+        let (m, sim) = (metrics.clone(), config.sim_digest.clone());
+        tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &sim, &m)).await??;
         report.snapshot = config.snapshot_path;
     }
     tracing::info!(
@@ -529,13 +535,15 @@ pub async fn run(
     Ok(report)
 }
 
-/// Freezes the buffer under the lock and writes it outside it.
+/// Freezes the buffer under the lock and writes it outside it, labelled with the run's
+/// simulator settings (`sim`, their fingerprint), which a resume checks.
 fn write_snapshot(
     buffer: &Mutex<ReplayBuffer>,
     path: &std::path::Path,
+    sim: &str,
     metrics: &ReplayMetrics,
 ) -> Result<()> {
-    let snapshot = buffer.lock().unwrap().snapshot();
+    let snapshot = buffer.lock().unwrap().snapshot().with_sim_digest(sim);
     let info = snapshot
         .write(path)
         .with_context(|| format!("writing the replay snapshot {}", path.display()))?;

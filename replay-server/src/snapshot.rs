@@ -7,7 +7,9 @@
 //!
 //! The file is a `lalb_proto::envelope` (magic `LALBRPLY`, version, CRC-32, written atomically)
 //! around, little-endian: header length (u64), header (bincode), the slot chunks and the row
-//! chunks as raw arrays, and in indexed mode the index's entry order.
+//! chunks as raw arrays, and in indexed mode the index's entry order. Version 2's header ends
+//! with the fingerprint of the simulator settings the stored episodes ran under (or none);
+//! version 1 files, without it, are still read.
 
 use std::collections::VecDeque;
 use std::io::{self, Write};
@@ -26,11 +28,13 @@ use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
 /// Bump on any change to the file layout.
-pub const SNAPSHOT_VERSION: u32 = 1;
+/// 2: the header ends with the simulator settings' fingerprint ([`Snapshot::with_sim_digest`]).
+pub const SNAPSHOT_VERSION: u32 = 2;
 const KIND: FileKind = FileKind {
     magic: b"LALBRPLY",
     name: "replay snapshot",
     version: SNAPSHOT_VERSION,
+    oldest_version: 1,
 };
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -56,6 +60,8 @@ struct Header {
 #[derive(Clone)]
 pub struct Snapshot {
     header: Header,
+    /// The fingerprint of the simulator settings the stored episodes ran under, if known.
+    sim_digest: Option<String>,
     slot_chunks: Vec<Arc<SlotChunk>>,
     row_chunks: VecDeque<Arc<RowChunk>>,
     /// Each slot's place in its look-back index cell (indexed mode only).
@@ -106,6 +112,7 @@ impl ReplayBuffer {
                 row_chunks: self.rows.chunks.len() as u64,
                 index_tau: self.index.as_ref().map(|i| i.tau()),
             },
+            sim_digest: None,
             slot_chunks: self.slots.chunks.clone(),
             row_chunks: self.rows.chunks.clone(),
             index_order: self.index.as_ref().map(|i| i.order(self.slots.len)),
@@ -113,12 +120,15 @@ impl ReplayBuffer {
     }
 
     /// Restores a buffer from a snapshot file. The snapshot must have been made with this
-    /// capacity and these reward parameters (its stored rewards depend on them); the other
-    /// settings are taken from `config` and apply to episodes stored from now on.
+    /// capacity and these reward parameters (its stored rewards depend on them), and, where
+    /// both are known, under the simulator settings of fingerprint `sim_digest` (its stored
+    /// observations do); the other settings are taken from `config` and apply to episodes
+    /// stored from now on.
     pub fn restore(
         path: &Path,
         config: ReplayConfig,
         reward: RewardParams,
+        sim_digest: Option<&str>,
     ) -> Result<Self, SnapshotError> {
         // Checks the settings first, so a bad config is named before the file is read.
         config
@@ -137,11 +147,15 @@ impl ReplayBuffer {
         };
         let mut r = Reader { bytes: payload };
         let header_len = r.u64().map_err(&malformed)? as usize;
-        let (header, used): (Header, usize) = bincode::serde::decode_from_slice(
-            r.take(header_len).map_err(&malformed)?,
-            bincode::config::standard(),
-        )
-        .map_err(|e| malformed(format!("header: {e}")))?;
+        let header_bytes = r.take(header_len).map_err(&malformed)?;
+        let decoded = if envelope::version_of(&bytes) == 1 {
+            bincode::serde::decode_from_slice(header_bytes, bincode::config::standard())
+                .map(|(h, used)| ((h, None), used))
+        } else {
+            bincode::serde::decode_from_slice(header_bytes, bincode::config::standard())
+        };
+        let ((header, recorded), used): ((Header, Option<String>), usize) =
+            decoded.map_err(|e| malformed(format!("header: {e}")))?;
         if used != header_len {
             return Err(malformed("header has trailing bytes".into()));
         }
@@ -159,6 +173,16 @@ impl ReplayBuffer {
                 field: "reward",
                 snapshot: format!("{:?}", header.reward),
                 config: format!("{reward:?}"),
+            });
+        }
+        if let (Some(recorded), Some(now)) = (&recorded, sim_digest)
+            && recorded != now
+        {
+            return Err(SnapshotError::Mismatch {
+                path: path.into(),
+                field: "the simulator settings' fingerprint ([sim.robot], [sim.physics], [sim.reward])",
+                snapshot: recorded.clone(),
+                config: now.to_owned(),
             });
         }
         check_counts(&header).map_err(&malformed)?;
@@ -203,6 +227,13 @@ impl ReplayBuffer {
 }
 
 impl Snapshot {
+    /// Labels the snapshot with the fingerprint of the simulator settings its episodes ran
+    /// under (`SimConfig::digest`), which [`ReplayBuffer::restore`] checks.
+    pub fn with_sim_digest(mut self, digest: impl Into<String>) -> Self {
+        self.sim_digest = Some(digest.into());
+        self
+    }
+
     /// Transitions in the snapshot.
     pub fn transitions(&self) -> u64 {
         self.header.len
@@ -211,16 +242,27 @@ impl Snapshot {
     /// Writes the snapshot to `path` atomically (see `lalb_proto::envelope`). On error `path`
     /// is untouched.
     pub fn write(&self, path: &Path) -> Result<SnapshotInfo, SnapshotError> {
-        let bytes = envelope::write_atomic(path, KIND, |w| self.write_payload(w))?;
+        self.write_as(path, SNAPSHOT_VERSION)
+    }
+
+    /// Writes the file layout of format `version` (1 only in tests: files older builds wrote).
+    fn write_as(&self, path: &Path, version: u32) -> Result<SnapshotInfo, SnapshotError> {
+        let kind = FileKind { version, ..KIND };
+        let bytes = envelope::write_atomic(path, kind, |w| self.write_payload(w, version))?;
         Ok(SnapshotInfo {
             bytes,
             transitions: self.header.len,
         })
     }
 
-    fn write_payload(&self, w: &mut dyn Write) -> io::Result<()> {
-        let header = bincode::serde::encode_to_vec(&self.header, bincode::config::standard())
-            .map_err(io::Error::other)?;
+    fn write_payload(&self, w: &mut dyn Write, version: u32) -> io::Result<()> {
+        let standard = bincode::config::standard();
+        let header = if version == 1 {
+            bincode::serde::encode_to_vec(&self.header, standard)
+        } else {
+            bincode::serde::encode_to_vec((&self.header, &self.sim_digest), standard)
+        }
+        .map_err(io::Error::other)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(&header)?;
         for c in &self.slot_chunks {
@@ -434,5 +476,71 @@ impl<'a> Reader<'a> {
             .take(n * 4)?
             .chunks_exact(4)
             .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::synthetic;
+
+    #[test]
+    fn the_simulator_settings_are_checked_where_known_and_version_1_files_still_read() {
+        let dir = std::env::temp_dir().join(format!("lalb-snapshot-sim-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = ReplayConfig {
+            capacity: 5_000,
+            warmup_episodes: 1,
+            ..Default::default()
+        };
+        let reward = RewardParams::default();
+        let mut b = ReplayBuffer::new(config, reward).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for id in 0..4 {
+            b.ingest(&synthetic::episode(&mut rng, id, 60)).unwrap();
+        }
+        let contents: Vec<_> = b.transitions().collect();
+        let restored = |path: &Path, digest| {
+            ReplayBuffer::restore(path, config, reward, digest)
+                .map(|r| r.transitions().collect::<Vec<_>>())
+        };
+
+        // Labelled: restored under the same settings or where the caller knows none; refused,
+        // naming both fingerprints, under others, and the file is left as it was.
+        let labelled = dir.join("labelled.snapshot");
+        b.snapshot()
+            .with_sim_digest("f690cf607740f321")
+            .write(&labelled)
+            .unwrap();
+        assert!(restored(&labelled, Some("f690cf607740f321")).unwrap() == contents);
+        assert!(restored(&labelled, None).unwrap() == contents);
+        let bytes = std::fs::read(&labelled).unwrap();
+        let err = restored(&labelled, Some("bc11edb208a241f1")).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(err, SnapshotError::Mismatch { .. })
+                && text.contains("simulator settings")
+                && text.contains("f690cf607740f321")
+                && text.contains("bc11edb208a241f1"),
+            "{text}"
+        );
+        assert_eq!(std::fs::read(&labelled).unwrap(), bytes);
+
+        // Unlabelled (version 2 without a fingerprint, or a version 1 file, which had none):
+        // nothing to check, the contents the same.
+        for (name, version) in [("unlabelled.snapshot", 2), ("v1.snapshot", 1)] {
+            let path = dir.join(name);
+            b.snapshot().write_as(&path, version).unwrap();
+            assert_eq!(
+                envelope::version_of(&std::fs::read(&path).unwrap()),
+                version
+            );
+            assert!(restored(&path, Some("bc11edb208a241f1")).unwrap() == contents);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

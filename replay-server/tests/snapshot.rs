@@ -54,7 +54,7 @@ fn round_trip_gives_an_identical_buffer_that_continues_identically() {
         assert_eq!(info.transitions, 9_000);
         assert_eq!(info.bytes, std::fs::metadata(&path).unwrap().len());
         let mut restored =
-            ReplayBuffer::restore(&path, config(mode), RewardParams::default()).unwrap();
+            ReplayBuffer::restore(&path, config(mode), RewardParams::default(), None).unwrap();
         restored.verify().unwrap();
         assert!(contents(&restored) == contents(&original));
         assert_eq!(restored.counters(), original.counters());
@@ -105,6 +105,7 @@ fn a_snapshot_is_the_state_when_taken_while_the_buffer_goes_on() {
         &path,
         config(LookBackMode::Indexed),
         RewardParams::default(),
+        None,
     )
     .unwrap();
     assert_eq!(contents(&restored), at_snapshot);
@@ -123,7 +124,7 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
     let restore = |name: &str, content: &[u8]| {
         let path = d.join(name);
         std::fs::write(&path, content).unwrap();
-        let err = ReplayBuffer::restore(&path, cfg, RewardParams::default())
+        let err = ReplayBuffer::restore(&path, cfg, RewardParams::default(), None)
             .err()
             .expect("a bad snapshot is refused");
         assert_eq!(
@@ -158,13 +159,13 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
     ));
 
     let mut future = bytes.clone();
-    future[8] = 2;
+    future[8] = 3;
     assert!(matches!(
         restore("future", &future),
-        SnapshotError::File(EnvelopeError::Version { found: 2, .. })
+        SnapshotError::File(EnvelopeError::Version { found: 3, .. })
     ));
 
-    let missing = ReplayBuffer::restore(&d.join("absent"), cfg, RewardParams::default());
+    let missing = ReplayBuffer::restore(&d.join("absent"), cfg, RewardParams::default(), None);
     assert!(matches!(
         missing,
         Err(SnapshotError::File(EnvelopeError::Io { .. }))
@@ -175,7 +176,7 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
         capacity: 10_000,
         ..cfg
     };
-    let err = ReplayBuffer::restore(&good, other, RewardParams::default())
+    let err = ReplayBuffer::restore(&good, other, RewardParams::default(), None)
         .err()
         .unwrap();
     assert!(err.to_string().contains("replay.capacity = 9000"), "{err}");
@@ -183,7 +184,9 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
         goal_gain_per_m: 100.0,
         ..Default::default()
     };
-    let err = ReplayBuffer::restore(&good, cfg, reward).err().unwrap();
+    let err = ReplayBuffer::restore(&good, cfg, reward, None)
+        .err()
+        .unwrap();
     assert!(
         matches!(
             err,
@@ -217,6 +220,7 @@ fn concurrent_writers_of_one_path_leave_one_whole_snapshot() {
             &path,
             config(LookBackMode::Sampled),
             RewardParams::default(),
+            None,
         )
         .unwrap();
         assert!(
@@ -255,7 +259,7 @@ fn a_file_with_a_valid_checksum_but_impossible_contents_is_refused() {
     let refused = |name: &str, bytes: Vec<u8>, expected: &str| {
         let path = d.join(name);
         std::fs::write(&path, with_valid_crc(bytes)).unwrap();
-        let err = ReplayBuffer::restore(&path, cfg, RewardParams::default())
+        let err = ReplayBuffer::restore(&path, cfg, RewardParams::default(), None)
             .err()
             .unwrap_or_else(|| panic!("{name} was accepted"));
         assert!(
@@ -327,7 +331,8 @@ fn a_snapshot_restores_under_another_look_back_mode() {
         similarity_m: 0.08,
         ..config(LookBackMode::Indexed)
     };
-    let mut restored = ReplayBuffer::restore(&path, indexed, RewardParams::default()).unwrap();
+    let mut restored =
+        ReplayBuffer::restore(&path, indexed, RewardParams::default(), None).unwrap();
     restored.verify().unwrap();
     assert!(contents(&restored) == contents(&b));
     let report = restored
