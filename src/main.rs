@@ -94,7 +94,9 @@ fn main() -> ExitCode {
 }
 
 /// An error and its causes, joined by ": ", leaving out a cause the link above already spells
-/// out (an error that prints its source in its own message, as `"{path}: {source}"` does).
+/// out (an error that prints its source in its own message, as `"{path}: {source}"` does), and
+/// without the source locations Zenoh appends to its messages, wherever in the chain (the role
+/// crates pass Zenoh's errors on as they come).
 fn describe(e: &anyhow::Error) -> String {
     let mut text = String::new();
     let mut above = String::new();
@@ -109,7 +111,7 @@ fn describe(e: &anyhow::Error) -> String {
         text.push_str(&this);
         above = this;
     }
-    text
+    net::zenoh_error(text)
 }
 
 #[cfg(test)]
@@ -136,5 +138,15 @@ mod tests {
             .context("writing report.json")
             .unwrap_err();
         assert_eq!(describe(&e), "writing report.json: disk full");
+        // A Zenoh error passed on by a role crate as text: its source location goes.
+        let e = Err::<(), _>(anyhow::anyhow!(
+            "declaring the evaluation queryable: Session closed at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-1.7.1/src/api/session.rs:1234."
+        ))
+        .context("starting actor 3")
+        .unwrap_err();
+        assert_eq!(
+            describe(&e),
+            "starting actor 3: declaring the evaluation queryable: Session closed"
+        );
     }
 }
