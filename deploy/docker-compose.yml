@@ -97,7 +97,8 @@ services:
     command:
       - >-
         lalb targets generate --env train --count 100 --seed 1 -o /tmp/targets.csv &&
-        lalb eval --cluster --mode client --connect tcp/replay:7447 --targets /tmp/targets.csv --env train
+        lalb eval --cluster --mode client --connect tcp/replay:7447 --targets /tmp/targets.csv
+        --config /configs/${LALB_CONFIG:-demonstrations-long.toml}
 
   prometheus:
     image: prom/prometheus:v2.53.0

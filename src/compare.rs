@@ -74,6 +74,9 @@ pub struct Evaluated {
     env: String,
     /// The layout's fingerprint (`null` in evaluations written before it was recorded).
     env_digest: Option<String>,
+    /// The simulator settings' fingerprint and the start-heading jitter, as one text (`None`
+    /// in evaluations written before they were recorded).
+    settings: Option<String>,
     /// The step limit of its episodes (`max_steps_limit`): rates under different limits are
     /// not one measure.
     max_steps_limit: u64,
@@ -182,6 +185,12 @@ impl Evaluated {
             dir: eval_dir,
             env,
             env_digest: report["env_digest"].as_str().map(str::to_owned),
+            settings: report["sim_digest"].as_str().map(|digest| {
+                format!(
+                    "simulator settings {digest}, start heading within ±{}°",
+                    report["start_yaw_jitter_deg"]
+                )
+            }),
             max_steps_limit,
             success_rate,
             avg_steps: report["avg_steps"].as_f64(),
@@ -289,6 +298,27 @@ impl Comparison {
                     i + 1
                 );
             }
+        }
+        // Runs trained (and so evaluated) under other robot, physics or reward settings are
+        // an ablation of those settings; a difference may come from them, so it is said.
+        let mut settings: Vec<(&str, &Path)> = Vec::new();
+        for e in baseline.iter().chain(candidate) {
+            if let Some(s) = &e.settings
+                && settings.iter().all(|(known, _)| known != s)
+            {
+                settings.push((s, &e.dir));
+            }
+        }
+        if settings.len() > 1 {
+            let each: Vec<String> = settings
+                .iter()
+                .map(|(s, dir)| format!("{s} in {}", dir.display()))
+                .collect();
+            eprintln!(
+                "note: these evaluations ran under {} different settings ({}): a difference in success may come from them, not only from the variants",
+                settings.len(),
+                each.join("; ")
+            );
         }
         for e in baseline.iter().chain(candidate) {
             if e.env != first.env {

@@ -16,7 +16,7 @@ use lalb_actor::controller::{Controller, ControllerKind};
 use lalb_actor::evaluate::{Ensemble, Member, run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
-use lalb_proto::{ACTION_DIM, Critics, Goal, OBS_DIM, Obs, Outcome, Policy};
+use lalb_proto::{ACTION_DIM, Critics, EvalSettings, Goal, OBS_DIM, Obs, Outcome, Policy};
 use serde::Serialize;
 
 use crate::config::RunConfig;
@@ -53,9 +53,10 @@ pub struct EvalArgs {
     /// Target set (CSV `x,y` or JSON), checked against the environment first.
     #[arg(long)]
     targets: PathBuf,
-    /// Environment: a built-in layout or a layout file.
-    #[arg(long, default_value = "train")]
-    env: String,
+    /// Environment: a built-in layout or a layout file [default: `--config`'s `[train] env`,
+    /// else train].
+    #[arg(long)]
+    env: Option<String>,
     /// Step limit of one evaluation episode, in env steps.
     #[arg(long, default_value_t = 500)]
     max_steps: u32,
@@ -98,10 +99,12 @@ pub struct EvalReport {
     pub env: String,
     /// The layout's fingerprint (`EnvLayout::digest`): which environment, not only its name.
     pub env_digest: String,
-    /// The fingerprint of the simulator settings the set ran under (`SimConfig::digest`:
-    /// robot, physics, reward): the checkpoint's run config's, `--config`'s for a controller,
-    /// the answering actors' (one for all) in a cluster.
-    pub sim_digest: String,
+    /// What the set ran under besides the layout (`sim_digest`, the fingerprint of the robot,
+    /// physics and reward settings, and `start_yaw_jitter_deg`): a checkpoint's run
+    /// directory's config.toml (the built-in settings for a checkpoint file), `--config`'s for
+    /// a controller, the answering actors' (one for all) in a cluster.
+    #[serde(flatten)]
+    pub settings: Option<EvalSettings>,
     /// `checkpoint`, `cluster`, or the controller's name (`gait`, `planned`, `random`).
     pub source: &'static str,
     /// The checkpoint file (offline only).
@@ -213,11 +216,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
     }
-    // clap's `requires` gives way where the required flag conflicts with one given, so
-    // --config and --online-actor are checked here.
+    // --config is refused with a checkpoint here, to say why; --online-actor here because
+    // clap's `requires` gives way where the required flag conflicts with one given.
     if let (Some(config), false) = (&args.config, args.checkpoint.is_empty()) {
         bail!(
-            "--config {}: a checkpoint runs with its run directory's config.toml; --config is for --controller or --cluster",
+            "--config {}: a checkpoint runs with its run directory's config.toml (a checkpoint file with the built-in settings); --config is for --controller or --cluster",
             config.display()
         );
     }
@@ -232,7 +235,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
             if ignored.len() == 1 { "needs" } else { "need" }
         );
     }
-    let layout = EnvLayout::load(&args.env)?;
+    let run_config = args
+        .config
+        .as_deref()
+        .map(|path| RunConfig::load(Some(path)))
+        .transpose()?;
+    let env = match (&args.env, &run_config) {
+        (Some(env), _) => env.clone(),
+        (None, Some(c)) => c.train.env.clone(),
+        (None, None) => "train".to_owned(),
+    };
+    let layout = EnvLayout::load(&env)?;
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
     // Where the results go is settled before anything runs, so no evaluation is lost to a
     // bad --out after it; the directories made for a refused one (--out and its missing
@@ -244,7 +257,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
         .map(Path::to_path_buf)
         .collect();
-    let result = evaluate_into_out(&args, &layout, &targets);
+    let result = evaluate_into_out(&args, run_config.as_ref(), &layout, &targets);
     if result.is_err() {
         // Only while empty: whatever the evaluation wrote before failing stays.
         for dir in &made {
@@ -256,8 +269,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
     result
 }
 
-/// `run` once the set is read: makes and checks `--out`, evaluates, reports.
-fn evaluate_into_out(args: &EvalArgs, layout: &EnvLayout, targets: &[Goal]) -> Result<()> {
+/// `run` once the set is read: makes and checks `--out`, evaluates, reports. `run_config` is
+/// `--config`'s.
+fn evaluate_into_out(
+    args: &EvalArgs,
+    run_config: Option<&RunConfig>,
+    layout: &EnvLayout,
+    targets: &[Goal],
+) -> Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--out {}: creating it", dir.display()))?;
@@ -293,27 +312,20 @@ fn evaluate_into_out(args: &EvalArgs, layout: &EnvLayout, targets: &[Goal]) -> R
             (report, results)
         }
         (None, Some(kind)) => {
-            let sim_config = RunConfig::load(args.config.as_deref())?.sim;
+            let sim_config = run_config.map_or_else(SimConfig::default, |c| c.sim.clone());
             let (mut report, results, _) =
                 offline(args, Driver::Controller(kind), sim_config, layout, targets)?;
             report.source = kind.name();
             (report, results)
         }
-        (None, None) => {
-            let run = args
-                .config
-                .as_deref()
-                .map(|path| RunConfig::load(Some(path)))
-                .transpose()?;
-            crate::eval_cluster::run(
-                &args.cluster,
-                run.as_ref(),
-                layout,
-                targets,
-                args.max_steps,
-                args.seed,
-            )?
-        }
+        (None, None) => crate::eval_cluster::run(
+            &args.cluster,
+            run_config,
+            layout,
+            targets,
+            args.max_steps,
+            args.seed,
+        )?,
     };
     let (report, results) = report;
     if report.answered == 0 {
@@ -557,7 +569,7 @@ fn offline(
     })?;
     let results = results.into_inner().unwrap();
     let mut report = summarise(layout, targets, &results, args.max_steps);
-    report.sim_digest = sim_config.digest();
+    report.settings = Some(sim_config.eval_settings());
     // Every target has run here: a missing result is a bug, and never counts as a success.
     if !report.complete {
         bail!(
@@ -588,7 +600,7 @@ pub(crate) fn summarise(
     EvalReport {
         env: layout.name.clone(),
         env_digest: layout.digest(),
-        sim_digest: String::new(),
+        settings: None,
         source: "checkpoint",
         checkpoint: None,
         opt_steps: None,

@@ -5,14 +5,14 @@
 //! left unanswered (it stopped) go to the actors that answered, in rounds, until every target is
 //! answered or the deadline passes; what is still unanswered then makes the report incomplete.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
 use lalb_actor::sim::EnvLayout;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{EvalReply, EvalRequest, EvalTarget, Goal, decode, encode};
+use lalb_proto::{EvalReply, EvalRequest, EvalSettings, EvalTarget, Goal, decode, encode};
 use zenoh::query::ConsolidationMode;
 
 use crate::config::RunConfig;
@@ -25,7 +25,8 @@ pub struct ClusterArgs {
     /// current policy, instead of loading a checkpoint.
     #[arg(long)]
     pub cluster: bool,
-    /// The run whose actors evaluate: its config's `[service] run_id` [default: lalb].
+    /// The run whose actors evaluate: its config's `[service] run_id` [default: `--config`'s,
+    /// else lalb].
     #[arg(long)]
     pub run_id: Option<String>,
     /// Seconds to look for actors before giving up with an error [default: 5].
@@ -101,7 +102,7 @@ pub fn run(
             targets,
             max_steps,
             seed,
-            sim_digest: run.map(|c| c.sim.digest()),
+            settings: run.map(|c| c.sim.eval_settings()),
         };
         let result = round.evaluate(discover, timeout, &args.zenoh).await;
         let _ = session.close().await;
@@ -109,19 +110,19 @@ pub fn run(
     })
 }
 
-/// Why actors of several simulator settings cannot answer one set: their results would be
-/// one row of several robots or tasks.
-fn mixed_settings(sims: &BTreeMap<String, BTreeSet<u32>>) -> String {
+/// Why actors of several settings cannot answer one set: their results would be one row of
+/// several robots or tasks.
+fn mixed_settings(sims: &[(EvalSettings, BTreeSet<u32>)]) -> String {
     let each: Vec<String> = sims
         .iter()
-        .map(|(digest, actors)| {
+        .map(|(settings, actors)| {
             let ids: Vec<String> = actors.iter().map(u32::to_string).collect();
             let who = if actors.len() == 1 { "actor" } else { "actors" };
-            format!("{who} {} under {digest}", ids.join(", "))
+            format!("{who} {} under {settings}", ids.join(", "))
         })
         .collect();
     format!(
-        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics] or [sim.reward] differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only",
+        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only (the shares already taken run on until --timeout-s)",
         each.join("; ")
     )
 }
@@ -134,9 +135,9 @@ struct Round<'a> {
     targets: &'a [Goal],
     max_steps: u32,
     seed: u64,
-    /// The simulator settings an actor must run to take a share (`--config`'s), or `None`
-    /// for the actors' own, which must then be one for all.
-    sim_digest: Option<String>,
+    /// The settings an actor must run to take a share (`--config`'s), or `None` for the
+    /// actors' own, which must then be one for all.
+    settings: Option<EvalSettings>,
 }
 
 impl Round<'_> {
@@ -198,8 +199,8 @@ impl Round<'_> {
         let mut results: Vec<Option<TargetResult>> = vec![None; n];
         let mut problems = Vec::new();
         let mut answered = 0;
-        // The simulator settings of each actor that accepted a share, by fingerprint.
-        let mut sims: BTreeMap<String, BTreeSet<u32>> = BTreeMap::new();
+        // The settings of the actors that accepted a share, and which actors those are.
+        let mut sims: Vec<(EvalSettings, BTreeSet<u32>)> = Vec::new();
         eprintln!(
             "sending {n} targets to {} actor(s) of run {:?}: {:?}",
             actors.len(),
@@ -238,7 +239,7 @@ impl Round<'_> {
                     run_id: self.run.to_owned(),
                     env_id: self.layout.name.clone(),
                     env_digest: self.layout.digest(),
-                    sim_digest: self.sim_digest.clone(),
+                    settings: self.settings.clone(),
                     max_env_steps: self.max_steps,
                     seed: self.seed,
                     timeout_ms: left.as_millis() as u64,
@@ -300,14 +301,35 @@ impl Round<'_> {
                 match decode::<EvalReply>(&bytes) {
                     Ok(EvalReply::Accepted {
                         policy_version,
-                        sim_digest,
+                        settings,
                         ..
                     }) => {
+                        if let Some(wanted) = self.settings.as_ref().filter(|w| **w != settings) {
+                            refused[slot] = true;
+                            problems.push(format!(
+                                "actor {actor} took its share under {settings}, not {wanted}; its results are ignored"
+                            ));
+                            continue;
+                        }
                         accepted[slot] = true;
-                        tracing::debug!(actor, policy_version, sim_digest, "share accepted");
-                        sims.entry(sim_digest).or_default().insert(actor);
+                        tracing::debug!(actor, policy_version, %settings, "share accepted");
+                        match sims.iter_mut().find(|(s, _)| *s == settings) {
+                            Some((_, actors)) => {
+                                actors.insert(actor);
+                            }
+                            None => sims.push((settings, BTreeSet::from([actor]))),
+                        }
                         if sims.len() > 1 {
                             bail!("{}", mixed_settings(&sims));
+                        }
+                    }
+                    // Results count only from a share accepted under known settings.
+                    Ok(EvalReply::Target(t)) if !accepted[slot] => {
+                        if !refused[slot] {
+                            problems.push(format!(
+                                "actor {actor} answered target {} without accepting its share; ignored",
+                                t.index as usize + 1
+                            ));
                         }
                     }
                     Ok(EvalReply::Target(t)) => {
@@ -358,7 +380,7 @@ impl Round<'_> {
         }
         let mut report = summarise(self.layout, self.targets, &results, self.max_steps);
         report.source = "cluster";
-        report.sim_digest = sims.into_keys().next().unwrap_or_default();
+        report.settings = sims.into_iter().next().map(|(settings, _)| settings);
         report.problems = problems;
         Ok((report, results))
     }

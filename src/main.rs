@@ -101,7 +101,7 @@ fn describe(e: &anyhow::Error) -> String {
     let mut text = String::new();
     let mut above = String::new();
     for link in e.chain() {
-        let this = link.to_string();
+        let this = net::zenoh_error(link.to_string());
         if !above.is_empty() && above.contains(&this) {
             continue;
         }
@@ -111,7 +111,7 @@ fn describe(e: &anyhow::Error) -> String {
         text.push_str(&this);
         above = this;
     }
-    net::zenoh_error(text)
+    text
 }
 
 #[cfg(test)]
@@ -147,6 +147,15 @@ mod tests {
         assert_eq!(
             describe(&e),
             "starting actor 3: declaring the evaluation queryable: Session closed"
+        );
+        // Also where it ends a link above another.
+        let e = Err::<(), _>(std::io::Error::other("refused"))
+            .context("Unable to connect at /root/.cargo/registry/src/zenoh-1.7.1/src/net.rs:77.")
+            .context("opening the Zenoh session")
+            .unwrap_err();
+        assert_eq!(
+            describe(&e),
+            "opening the Zenoh session: Unable to connect: refused"
         );
     }
 }

@@ -907,6 +907,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     );
     assert!(v["reached"].as_u64().unwrap() >= 2, "{v}");
     assert_eq!(v["sim_digest"], "f690cf607740f321", "{v}");
+    assert_eq!(v["start_yaw_jitter_deg"], 180.0, "{v}");
     // The same under a run config's weaker gravity: the report names the settings it ran under.
     let moon = dir.join("moon.toml");
     std::fs::write(&moon, "[sim.physics]\ngravity_m_per_s2 = 1.62\n").unwrap();
@@ -1608,6 +1609,16 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     refused(
         &["--baseline", &inflated, "--candidate", &candidate],
         &["disagrees", "success_rate 0.9"],
+    );
+    // Runs of other simulator settings (a reward ablation) are compared, with a note.
+    let moon = forged_json("other-settings", "sim_digest", "0123456789abcdef".into());
+    let o = lalb(&["compare", "--baseline", &moon, "--candidate", &candidate]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("ran under 2 different settings")
+            && stderr(&o).contains("simulator settings 0123456789abcdef"),
+        "{}",
+        stderr(&o)
     );
     let twice = format!("{candidate},{candidate}");
     refused(

@@ -400,9 +400,26 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             && err.contains("--config"),
         "{err}"
     );
-    let o = eval(&t8, &["--max-steps", "10", "--config", config, "--json"]);
+    // --config gives the run id and the environment as well (the layout file).
+    let eval_config = |config: &str| {
+        Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args([
+                "eval",
+                "--cluster",
+                "--mode",
+                "client",
+                "--connect",
+                &router,
+            ])
+            .args(["--targets", t8.to_str().unwrap(), "--max-steps", "10"])
+            .args(["--config", config, "--json"])
+            .output()
+            .unwrap()
+    };
+    let o = eval_config(config);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["env"], "arena", "{report}");
     assert_eq!(
         (&report["complete"], &report["answered"]),
         (&true.into(), &8.into()),
@@ -410,10 +427,30 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     );
     assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
     assert_eq!(report["sim_digest"], "f690cf607740f321", "{report}");
+    assert_eq!(report["start_yaw_jitter_deg"], 180.0, "{report}");
     let problems = report["problems"].to_string();
     assert!(
         problems.contains("actor 2 refused") && problems.contains("simulator settings"),
         "{report}"
+    );
+    // A config of another start-heading jitter (which the fingerprint leaves out) is run by
+    // none of them, each refusal saying why.
+    let fixed = dir.join("fixed-heading.toml");
+    std::fs::write(
+        &fixed,
+        std::fs::read_to_string(config)
+            .unwrap()
+            .replace("[sim]\n", "[sim]\nstart_yaw_jitter_deg = 0.0\n"),
+    )
+    .unwrap();
+    let o = eval_config(fixed.to_str().unwrap());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("no target of")
+            && err.contains("actor 0 refused")
+            && err.contains("within ±0°"),
+        "{err}"
     );
 
     // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.

@@ -155,19 +155,20 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let (replay_tx, replay_rx) = Shutdown::new();
     let (learner_tx, learner_rx) = Shutdown::new();
     let (actor_tx, actor_rx) = Shutdown::new();
+    let replay_service = |sim_digest: &str, resume: bool| ReplayServiceConfig {
+        run_id: run.clone(),
+        env_id: "train".into(),
+        env_digest: EnvLayout::load("train").unwrap().digest(),
+        sim_digest: sim_digest.to_owned(),
+        replay: replay_config,
+        reward,
+        snapshot_path: Some(snapshot.clone()),
+        snapshot_interval_s: 0.0,
+        resume,
+    };
     let replay_task = tokio::spawn(replay::run(
         replay_session.clone(),
-        ReplayServiceConfig {
-            run_id: run.clone(),
-            env_id: "train".into(),
-            env_digest: EnvLayout::load("train").unwrap().digest(),
-            sim_digest: sim_digest.clone(),
-            replay: replay_config,
-            reward,
-            snapshot_path: Some(snapshot.clone()),
-            snapshot_interval_s: 0.0,
-            resume: false,
-        },
+        replay_service(&sim_digest, false),
         rm.clone(),
         replay_rx,
     ));
@@ -501,21 +502,35 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     );
     assert_eq!((rejected("env"), rejected("sim")), (4, 2));
     assert!(checkpoint.is_file() && snapshot.is_file());
-    // The snapshot is labelled with the run's simulator settings: a resume under them takes
-    // it, one under the weaker gravity's is refused.
-    let restored =
-        lalb_replay::ReplayBuffer::restore(&snapshot, replay_config, reward, Some(&sim_digest))
-            .unwrap();
-    assert_eq!(restored.counters().episodes, r.episodes);
-    let err = lalb_replay::ReplayBuffer::restore(
+    // The snapshot is labelled with the run's simulator settings: it restores under them, and
+    // the replay server resumed under the weaker gravity's refuses it, leaving it as it was.
+    let (restored, label) = lalb_replay::ReplayBuffer::restore_labelled(
         &snapshot,
         replay_config,
         reward,
-        Some(&moon_episode.sim_digest),
+        Some(&sim_digest),
     )
-    .err()
-    .expect("a snapshot of other simulator settings is refused");
-    assert!(err.to_string().contains("simulator settings"), "{err}");
+    .unwrap();
+    assert_eq!(restored.counters().episodes, r.episodes);
+    assert_eq!(label.as_ref(), Some(&sim_digest));
+    let written = std::fs::read(&snapshot).unwrap();
+    let (_resumed_tx, resumed_rx) = Shutdown::new();
+    let err = replay::run(
+        replay_session.clone(),
+        replay_service(&moon_episode.sim_digest, true),
+        rm.clone(),
+        resumed_rx,
+    )
+    .await
+    .expect_err("a snapshot of other simulator settings is refused");
+    let text = format!("{err:#}");
+    assert!(
+        text.contains("simulator settings' fingerprint")
+            && text.contains(&sim_digest)
+            && text.contains(&moon_episode.sim_digest),
+        "{text}"
+    );
+    assert_eq!(std::fs::read(&snapshot).unwrap(), written);
     let resumed = lalb_learner::Learner::load_checkpoint(&checkpoint).unwrap();
     assert_eq!(resumed.opt_steps(), l.opt_steps);
     let _ = std::fs::remove_dir_all(&dir);

@@ -20,8 +20,8 @@ use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
-    Episode, EvalReply, EvalRequest, EvalTargetResult, Outcome, Policy, PolicyWeights, decode,
-    encode,
+    Episode, EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Outcome, Policy,
+    PolicyWeights, decode, encode,
 };
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
@@ -354,7 +354,7 @@ fn accept_eval(
     query: Query,
     run: &str,
     (env, digest): (&str, &str),
-    sim: &str,
+    settings: &EvalSettings,
     queue: &mpsc::Sender<PendingEval>,
     metrics: &ActorMetrics,
 ) {
@@ -377,10 +377,10 @@ fn accept_eval(
              has fingerprint {digest}: the same name, another layout",
             r.env_digest
         )),
-        Some(Ok(r)) if r.sim_digest.as_ref().is_some_and(|d| d != sim) => Err(format!(
-            "evaluation request for simulator settings of fingerprint {}; this actor runs \
-             {sim} (its config's [sim.robot], [sim.physics] or [sim.reward] differ)",
-            r.sim_digest.as_deref().unwrap_or_default()
+        Some(Ok(r)) if r.settings.as_ref().is_some_and(|s| s != settings) => Err(format!(
+            "evaluation request for {}; this actor runs {settings} (its config's [sim.robot], \
+             [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ)",
+            r.settings.as_ref().expect("a request's settings")
         )),
         Some(Ok(r)) => Ok(r),
     };
@@ -434,7 +434,7 @@ fn serve_evaluations(
             actor_id: config.actor_id,
             policy_version: version,
             targets: request.targets.len() as u32,
-            sim_digest: config.sim.digest(),
+            settings: config.sim.eval_settings(),
         };
         if reply(&accepted).is_err() {
             continue;
@@ -532,11 +532,18 @@ pub async fn run(
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
         let (env, digest) = (config.layout.name.clone(), env_digest.clone());
-        let sim = sim_digest.clone();
+        let settings = config.sim.eval_settings();
         session
             .declare_queryable(keys::eval(&run_id, config.actor_id))
             .callback(move |query| {
-                accept_eval(query, &run, (&env, &digest), &sim, &eval_queue, &metrics)
+                accept_eval(
+                    query,
+                    &run,
+                    (&env, &digest),
+                    &settings,
+                    &eval_queue,
+                    &metrics,
+                )
             })
             .await
             .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?

@@ -129,8 +129,10 @@ impl Message for SampleWait {
 
 impl Message for EvalRequest {
     const KIND: MessageKind = MessageKind::EvalRequest;
-    // Three names, the fixed fields, and every target's index and goal at their widest.
-    const MAX_BYTES: usize = HEADER_LEN + 3 * (10 + MAX_NAME_LEN) + 48 + MAX_EVAL_TARGETS * 16;
+    // Four names (the simulator settings' fingerprint behind its option tag, with the
+    // jitter), the fixed fields, and every target's index and goal at their widest.
+    const MAX_BYTES: usize =
+        HEADER_LEN + 4 * (10 + MAX_NAME_LEN) + 1 + 4 + 48 + MAX_EVAL_TARGETS * 16;
     type Invalid = EvalError;
     fn validate(&self) -> Result<(), EvalError> {
         EvalRequest::validate(self)

@@ -59,13 +59,11 @@ pub struct FileKind {
     pub oldest_version: u32,
 }
 
-/// The format version of a file that [`read_checked`] accepted (its bytes).
-pub fn version_of(bytes: &[u8]) -> u32 {
-    u32::from_le_bytes(
-        bytes[8..12]
-            .try_into()
-            .expect("a checked file has a version"),
-    )
+/// The format version of a file that [`read_checked`] accepted (its bytes); `None` for bytes
+/// too short to hold one.
+pub fn version_of(bytes: &[u8]) -> Option<u32> {
+    let version = bytes.get(8..12)?;
+    Some(u32::from_le_bytes(version.try_into().expect("4 bytes")))
 }
 
 /// Writes `path` atomically: `produce` writes the payload into a buffered writer over a
@@ -254,7 +252,8 @@ mod tests {
         let (bytes, payload) = read_checked(&path, KIND).unwrap();
         assert_eq!(n, bytes.len() as u64);
         assert_eq!(&bytes[payload], b"hello payload");
-        assert_eq!(version_of(&bytes), 3);
+        assert_eq!(version_of(&bytes), Some(3));
+        assert_eq!(version_of(&bytes[..11]), None);
         // A file of an older version still read is read, and says which it is.
         let old = d.join("old");
         let older = FileKind { version: 2, ..KIND };
@@ -262,7 +261,7 @@ mod tests {
         let (old_bytes, old_payload) = read_checked(&old, KIND).unwrap();
         assert_eq!(
             (version_of(&old_bytes), &old_bytes[old_payload]),
-            (2, &b"old payload"[..])
+            (Some(2), &b"old payload"[..])
         );
         let cases: [(&str, Vec<u8>); 5] = [
             ("flipped", {

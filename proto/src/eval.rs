@@ -30,10 +30,9 @@ pub struct EvalRequest {
     /// That layout's fingerprint (`EnvLayout::digest`): an actor whose layout of the same name
     /// differs (a layout file edited on one machine) refuses too.
     pub env_digest: String,
-    /// The fingerprint of the simulator settings (`SimConfig::digest`: robot, physics,
-    /// reward) the asker wants the set run under: an actor running others refuses. `None`
-    /// takes each actor's own, which its acceptance names.
-    pub sim_digest: Option<String>,
+    /// The settings the asker wants the set run under: an actor running others refuses.
+    /// `None` takes each actor's own, which its acceptance names.
+    pub settings: Option<EvalSettings>,
     /// Step limit of one evaluation episode, env steps.
     pub max_env_steps: u32,
     /// Reset seed of target `index` is `seed + index` (the start heading), as in offline eval.
@@ -44,6 +43,43 @@ pub struct EvalRequest {
     pub targets: Vec<EvalTarget>,
 }
 
+/// What, besides the layout, makes two evaluations of one target set the same task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalSettings {
+    /// The fingerprint of the simulator settings (`SimConfig::digest`: robot, physics,
+    /// reward, the success radius among them).
+    pub sim_digest: String,
+    /// The start heading is drawn within ± this many degrees of the layout's
+    /// (`sim.start_yaw_jitter_deg`, which the fingerprint leaves out: training actors may
+    /// differ in it).
+    pub start_yaw_jitter_deg: f32,
+}
+
+impl std::fmt::Display for EvalSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "simulator settings {} with a start heading within ±{}°",
+            self.sim_digest, self.start_yaw_jitter_deg
+        )
+    }
+}
+
+impl EvalSettings {
+    fn validate(&self) -> Result<(), EvalError> {
+        if self.sim_digest.len() > MAX_NAME_LEN {
+            return Err(EvalError::Name {
+                what: "simulator settings' fingerprint",
+                len: self.sim_digest.len(),
+            });
+        }
+        if !(0.0..=180.0).contains(&self.start_yaw_jitter_deg) {
+            return Err(EvalError::Jitter(self.start_yaw_jitter_deg));
+        }
+        Ok(())
+    }
+}
+
 /// One of an actor's replies to an [`EvalRequest`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum EvalReply {
@@ -52,8 +88,8 @@ pub enum EvalReply {
         actor_id: u32,
         policy_version: u64,
         targets: u32,
-        /// The fingerprint of the simulator settings the actor runs the share under.
-        sim_digest: String,
+        /// The settings the actor runs the share under.
+        settings: EvalSettings,
     },
     /// One target's greedy episode.
     Target(EvalTargetResult),
@@ -89,6 +125,8 @@ pub enum EvalError {
     StepLimit(u32),
     #[error("evaluation {what} of {len} bytes, over the limit of {MAX_NAME_LEN}")]
     Name { what: &'static str, len: usize },
+    #[error("evaluation settings with a start-heading jitter of {0}°; it must be 0 ..= 180")]
+    Jitter(f32),
     #[error("evaluation target {index} at ({x}, {y}) is not finite")]
     NonFinite { index: u32, x: f32, y: f32 },
     #[error("evaluation result for target {index}: final distance {distance} m")]
@@ -117,14 +155,13 @@ impl EvalRequest {
             ("run id", &self.run_id),
             ("environment name", &self.env_id),
             ("environment fingerprint", &self.env_digest),
-            (
-                "simulator settings' fingerprint",
-                self.sim_digest.as_ref().unwrap_or(&String::new()),
-            ),
         ] {
             if s.len() > MAX_NAME_LEN {
                 return Err(EvalError::Name { what, len: s.len() });
             }
+        }
+        if let Some(settings) = &self.settings {
+            settings.validate()?;
         }
         if self.targets.is_empty() {
             return Err(EvalError::NoTargets);
@@ -144,8 +181,7 @@ impl EvalRequest {
 impl EvalReply {
     pub fn validate(&self) -> Result<(), EvalError> {
         match self {
-            // The reply's size limit bounds the fingerprint's length.
-            EvalReply::Accepted { .. } => Ok(()),
+            EvalReply::Accepted { settings, .. } => settings.validate(),
             EvalReply::Target(r) => {
                 check_goal(r.index, r.goal)?;
                 if !(r.final_distance_m.is_finite() && r.final_distance_m >= 0.0) {
@@ -178,12 +214,19 @@ mod tests {
     use super::*;
     use crate::{DecodeError, decode, encode};
 
+    fn settings() -> EvalSettings {
+        EvalSettings {
+            sim_digest: "f690cf607740f321".into(),
+            start_yaw_jitter_deg: 180.0,
+        }
+    }
+
     fn request() -> EvalRequest {
         EvalRequest {
             run_id: "r".into(),
             env_id: "train".into(),
             env_digest: "0318c388745526a4".into(),
-            sim_digest: Some("f690cf607740f321".into()),
+            settings: Some(settings()),
             max_env_steps: 500,
             seed: 7,
             timeout_ms: 60_000,
@@ -209,7 +252,7 @@ mod tests {
                 actor_id: 3,
                 policy_version: 1200,
                 targets: 2,
-                sim_digest: "f690cf607740f321".into(),
+                settings: settings(),
             },
             EvalReply::Target(EvalTargetResult {
                 index: 5,
@@ -248,13 +291,16 @@ mod tests {
         let mut digest = request();
         digest.env_digest = "f".repeat(MAX_NAME_LEN + 1);
         let mut sim = request();
-        sim.sim_digest = Some("f".repeat(MAX_NAME_LEN + 1));
+        sim.settings.as_mut().unwrap().sim_digest = "f".repeat(MAX_NAME_LEN + 1);
+        let mut jitter = request();
+        jitter.settings.as_mut().unwrap().start_yaw_jitter_deg = f32::NAN;
         for (bad, says) in [
             (empty, "without targets"),
             (zero, "step limit of 0"),
             (nan, "target 5"),
             (digest, "environment fingerprint of 257 bytes"),
             (sim, "simulator settings' fingerprint of 257 bytes"),
+            (jitter, "start-heading jitter of NaN°"),
         ] {
             let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
             assert!(matches!(err, DecodeError::Eval(_)), "{err}");
@@ -265,7 +311,7 @@ mod tests {
             actor_id: 0,
             policy_version: 0,
             targets: 1,
-            sim_digest: "f690cf607740f321".into(),
+            settings: settings(),
         };
         assert!(matches!(
             decode::<EvalRequest>(&encode(&reply)),
@@ -286,12 +332,24 @@ mod tests {
             policy_version: 9,
         };
         assert!(decode::<EvalReply>(&encode(&EvalReply::Target(good))).is_ok());
-        let long = EvalReply::Accepted {
+        // An acceptance's settings are checked as a request's; a fingerprint too long for the
+        // reply's size limit is refused by it.
+        let accepted = |settings| EvalReply::Accepted {
             actor_id: 1,
             policy_version: 9,
             targets: 3,
-            sim_digest: "f".repeat(MAX_NAME_LEN + 1),
+            settings,
         };
+        let wide = accepted(EvalSettings {
+            start_yaw_jitter_deg: 200.0,
+            ..settings()
+        });
+        let err = decode::<EvalReply>(&encode(&wide)).unwrap_err();
+        assert!(err.to_string().contains("jitter of 200°"), "{err}");
+        let long = accepted(EvalSettings {
+            sim_digest: "f".repeat(MAX_NAME_LEN + 1),
+            ..settings()
+        });
         let err = decode::<EvalReply>(&encode(&long)).unwrap_err();
         assert!(matches!(err, DecodeError::Oversize { .. }), "{err}");
         let mut distance = good;

@@ -373,11 +373,22 @@ pub async fn run(
     keys::check_chunk("run id", &config.run_id)?;
     let buffer = match &config.snapshot_path {
         Some(path) if config.resume && path.exists() => {
-            let b =
-                ReplayBuffer::restore(path, config.replay, config.reward, Some(&config.sim_digest))
-                    .with_context(|| {
-                        format!("restoring the replay buffer from {}", path.display())
-                    })?;
+            let (b, label) = ReplayBuffer::restore_labelled(
+                path,
+                config.replay,
+                config.reward,
+                Some(&config.sim_digest),
+            )
+            .with_context(|| format!("restoring the replay buffer from {}", path.display()))?;
+            if label.is_none() {
+                tracing::warn!(
+                    sim_digest = config.sim_digest,
+                    "the replay snapshot {} does not say under which simulator settings its \
+                     episodes ran (an older build wrote it): it is taken as this run's, and \
+                     its next write says so",
+                    path.display()
+                );
+            }
             tracing::info!(
                 transitions = b.len(),
                 episodes = b.counters().episodes,

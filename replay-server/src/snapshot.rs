@@ -27,6 +27,11 @@ use crate::config::ReplayConfig;
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
+/// Most bytes a header may take (it takes a few hundred).
+const MAX_HEADER_BYTES: usize = 1 << 16;
+/// Longest simulator settings' fingerprint a header may carry (`SimConfig::digest` gives 16).
+const MAX_DIGEST_LEN: usize = 256;
+
 /// Bump on any change to the file layout.
 /// 2: the header ends with the simulator settings' fingerprint ([`Snapshot::with_sim_digest`]).
 pub const SNAPSHOT_VERSION: u32 = 2;
@@ -130,6 +135,18 @@ impl ReplayBuffer {
         reward: RewardParams,
         sim_digest: Option<&str>,
     ) -> Result<Self, SnapshotError> {
+        Self::restore_labelled(path, config, reward, sim_digest).map(|(buffer, _)| buffer)
+    }
+
+    /// [`restore`](Self::restore), also returning the simulator settings' fingerprint the
+    /// snapshot was labelled with: `None` for a version 1 file or an unlabelled one, which
+    /// nothing was checked against.
+    pub fn restore_labelled(
+        path: &Path,
+        config: ReplayConfig,
+        reward: RewardParams,
+        sim_digest: Option<&str>,
+    ) -> Result<(Self, Option<String>), SnapshotError> {
         // Checks the settings first, so a bad config is named before the file is read.
         config
             .validate()
@@ -148,16 +165,24 @@ impl ReplayBuffer {
         let mut r = Reader { bytes: payload };
         let header_len = r.u64().map_err(&malformed)? as usize;
         let header_bytes = r.take(header_len).map_err(&malformed)?;
-        let decoded = if envelope::version_of(&bytes) == 1 {
-            bincode::serde::decode_from_slice(header_bytes, bincode::config::standard())
+        // The limit bounds what a crafted length prefix (the fingerprint's) can allocate.
+        let limited = bincode::config::standard().with_limit::<MAX_HEADER_BYTES>();
+        let decoded = if envelope::version_of(&bytes) == Some(1) {
+            bincode::serde::decode_from_slice(header_bytes, limited)
                 .map(|(h, used)| ((h, None), used))
         } else {
-            bincode::serde::decode_from_slice(header_bytes, bincode::config::standard())
+            bincode::serde::decode_from_slice(header_bytes, limited)
         };
         let ((header, recorded), used): ((Header, Option<String>), usize) =
             decoded.map_err(|e| malformed(format!("header: {e}")))?;
         if used != header_len {
             return Err(malformed("header has trailing bytes".into()));
+        }
+        if let Some(d) = recorded.as_ref().filter(|d| d.len() > MAX_DIGEST_LEN) {
+            return Err(malformed(format!(
+                "a simulator settings' fingerprint of {} bytes, over {MAX_DIGEST_LEN}",
+                d.len()
+            )));
         }
         if header.capacity != config.capacity as u64 {
             return Err(SnapshotError::Mismatch {
@@ -222,7 +247,7 @@ impl ReplayBuffer {
         {
             index.reorder(order).map_err(&malformed)?;
         }
-        Ok(buffer)
+        Ok((buffer, recorded))
     }
 }
 
@@ -537,9 +562,44 @@ mod tests {
             b.snapshot().write_as(&path, version).unwrap();
             assert_eq!(
                 envelope::version_of(&std::fs::read(&path).unwrap()),
-                version
+                Some(version)
             );
             assert!(restored(&path, Some("bc11edb208a241f1")).unwrap() == contents);
+            let (_, label) =
+                ReplayBuffer::restore_labelled(&path, config, reward, Some("bc11edb208a241f1"))
+                    .unwrap();
+            assert_eq!(label, None, "{name}");
+        }
+
+        // A crafted fingerprint length (2^40 bytes) behind a valid checksum is refused as
+        // malformed, not allocated; so is one over the length limit.
+        let good = std::fs::read(&labelled).unwrap();
+        let payload = &good[12..good.len() - 12];
+        let header_len = u64::from_le_bytes(payload[..8].try_into().unwrap()) as usize;
+        let rest = &payload[8 + header_len..];
+        let header =
+            bincode::serde::encode_to_vec(&b.snapshot().header, bincode::config::standard())
+                .unwrap();
+        let mut huge = header.clone();
+        huge.extend([1, 253]);
+        huge.extend((1u64 << 40).to_le_bytes());
+        let mut long = header;
+        long.extend([1, 251]);
+        long.extend(300u16.to_le_bytes());
+        long.extend([b'f'; 300]);
+        for (name, header, says) in [("huge", huge, "header"), ("long", long, "300 bytes")] {
+            let path = dir.join(name);
+            envelope::write_atomic(&path, KIND, |w| {
+                w.write_all(&(header.len() as u64).to_le_bytes())?;
+                w.write_all(&header)?;
+                w.write_all(rest)
+            })
+            .unwrap();
+            let err = restored(&path, None).unwrap_err();
+            assert!(
+                matches!(err, SnapshotError::Malformed { .. }) && err.to_string().contains(says),
+                "{name}: {err}"
+            );
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -204,6 +204,15 @@ impl SimConfig {
         lalb_proto::digest::fingerprint(&(self.robot, self.physics, self.reward))
     }
 
+    /// What an evaluation of a target set runs under besides the layout and the step limit:
+    /// the fingerprint, and the start heading's jitter (which draws each target's start).
+    pub fn eval_settings(&self) -> lalb_proto::EvalSettings {
+        lalb_proto::EvalSettings {
+            sim_digest: self.digest(),
+            start_yaw_jitter_deg: self.start_yaw_jitter_deg,
+        }
+    }
+
     /// Reads a config file (TOML, the layout of `configs/sim.toml`; absent fields keep their
     /// defaults) and validates it.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, SimError> {
