@@ -95,6 +95,19 @@ pub fn run(
         .build()?;
     runtime.block_on(async {
         let session = net::open_session(&args.zenoh).await?;
+        // While this token lives the actors run its shares; once it goes (this command ends,
+        // however it ends, the process killed too) they drop what is left of them.
+        let asker = session.zid().to_string();
+        let token = session
+            .liveliness()
+            .declare_token(keys::alive(run_id, Role::Evaluator, &asker))
+            .await
+            .map_err(|e| {
+                anyhow!(
+                    "declaring this evaluation's liveliness token: {}",
+                    crate::net::zenoh_error(e)
+                )
+            })?;
         let round = Round {
             session: &session,
             run: run_id,
@@ -103,8 +116,10 @@ pub fn run(
             max_steps,
             seed,
             settings: run.map(|c| c.sim.eval_settings()),
+            asker: &asker,
         };
         let result = round.evaluate(discover, timeout, &args.zenoh).await;
+        let _ = token.undeclare().await;
         let _ = session.close().await;
         result
     })
@@ -122,7 +137,7 @@ fn mixed_settings(sims: &[(EvalSettings, BTreeSet<u32>)]) -> String {
         })
         .collect();
     format!(
-        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only (the shares already taken run on until --timeout-s)",
+        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only",
         each.join("; ")
     )
 }
@@ -138,6 +153,8 @@ struct Round<'a> {
     /// The settings an actor must run to take a share (`--config`'s), or `None` for the
     /// actors' own, which must then be one for all.
     settings: Option<EvalSettings>,
+    /// The id of this command's liveliness token (its session's).
+    asker: &'a str,
 }
 
 impl Round<'_> {
@@ -243,6 +260,7 @@ impl Round<'_> {
                     max_env_steps: self.max_steps,
                     seed: self.seed,
                     timeout_ms: left.as_millis() as u64,
+                    asker: self.asker.to_owned(),
                     targets: share.clone(),
                 };
                 let replies = self

@@ -234,7 +234,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     // A target set injected into the running cluster: both actors run a share with their
     // current policy and every target is answered.
     let run_id = format!("cluster-{}", std::process::id());
-    let eval_run = |run: &str, targets: &Path, extra: &[&str]| {
+    let eval_args = |run: &str, targets: &Path, extra: &[&str]| {
         let mut args = vec![
             "eval",
             "--cluster",
@@ -251,8 +251,11 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             args.extend(["--env", arena.to_str().unwrap()]);
         }
         args.extend_from_slice(extra);
+        args.into_iter().map(str::to_owned).collect::<Vec<_>>()
+    };
+    let eval_run = |run: &str, targets: &Path, extra: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args(&args)
+            .args(eval_args(run, targets, extra))
             .output()
             .unwrap()
     };
@@ -329,6 +332,34 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         assert_eq!(report["complete"], false, "{report}");
         assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
     }
+    // A set whose asker is killed mid-way (no goodbye: its liveliness token goes with its
+    // session) is dropped by both actors at their next target, not run on for nobody until
+    // its timeout of 300 s.
+    let t400 = set(400);
+    let targets_run = |i: usize| get(i, "lalb_actor_eval_targets_total");
+    let gone = |i: usize| {
+        get(
+            i,
+            "lalb_actor_eval_requests_abandoned_total{reason=\"asker_gone\"}",
+        )
+    };
+    let before = [targets_run(2), targets_run(3)];
+    let asker_args = eval_args(&run_id, &t400, &["--timeout-s", "300"]);
+    let mut asker = spawn(
+        "asker",
+        &dir,
+        &asker_args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    wait_until(Duration::from_secs(120), &all, || {
+        targets_run(2) > before[0] && targets_run(3) > before[1]
+    });
+    asker.child.kill().unwrap();
+    asker.wait(Duration::from_secs(10));
+    wait_until(Duration::from_secs(30), &all, || {
+        gone(2) >= 1.0 && gone(3) >= 1.0
+    });
+    let ran = targets_run(2) - before[0] + targets_run(3) - before[1];
+    assert!(ran < 400.0, "{ran} targets run for a killed asker");
     // Another environment is refused by the actors, by name; another run has no actors.
     let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
     let err = String::from_utf8_lossy(&o.stderr);

@@ -32,6 +32,7 @@ use zenoh::Session;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
+use zenoh::sample::SampleKind;
 
 use crate::controller::Demonstrator;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
@@ -101,6 +102,7 @@ pub struct ActorMetrics {
     pub policies_rejected: IntCounterVec,
     pub eval_targets: IntCounterVec,
     pub eval_requests_refused: IntCounter,
+    pub eval_requests_abandoned: IntCounterVec,
     pub demonstrations: IntCounter,
     pub failed_goal_episodes: IntCounter,
     pub failed_goals_held: IntGauge,
@@ -172,6 +174,14 @@ impl ActorMetrics {
                 "lalb_actor_eval_requests_refused_total",
                 "Evaluation requests refused (malformed, another run or environment, no policy yet)",
             )?,
+            eval_requests_abandoned: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_eval_requests_abandoned_total",
+                    "Evaluation requests dropped unfinished because their asker stopped waiting, \
+                     by reason (asker_gone: its liveliness token went; timeout)",
+                ),
+                &["reason"],
+            )?,
             demonstrations: IntCounter::new(
                 "lalb_actor_demonstrations_total",
                 "Episodes the gait drove (train.gait_episodes), counted in episodes_total too",
@@ -207,11 +217,15 @@ impl ActorMetrics {
         registry.register(Box::new(m.policies_rejected.clone()))?;
         registry.register(Box::new(m.eval_targets.clone()))?;
         registry.register(Box::new(m.eval_requests_refused.clone()))?;
+        registry.register(Box::new(m.eval_requests_abandoned.clone()))?;
         registry.register(Box::new(m.demonstrations.clone()))?;
         registry.register(Box::new(m.failed_goal_episodes.clone()))?;
         registry.register(Box::new(m.failed_goals_held.clone()))?;
         registry.register(Box::new(m.collision_takeovers.clone()))?;
         registry.register(Box::new(m.random_actions.clone()))?;
+        for reason in ["asker_gone", "timeout"] {
+            m.eval_requests_abandoned.with_label_values(&[reason]);
+        }
         for o in Outcome::ALL {
             m.episodes.with_label_values(&[o.name()]);
             m.eval_targets.with_label_values(&[o.name()]);
@@ -347,6 +361,34 @@ fn admitted(
 /// when it arrived.
 type PendingEval = (Query, EvalRequest, Instant);
 
+/// The askers (`EvalRequest::asker`) whose liveliness token has gone: `lalb eval --cluster`
+/// finished, failed, was interrupted or killed, and nobody reads what is left of their
+/// requests. The newest [`GONE_ASKERS_KEPT`] only: a request waits in the queue behind at most
+/// a few others.
+#[derive(Debug, Default)]
+struct GoneAskers(Mutex<VecDeque<String>>);
+
+/// How many gone askers an actor remembers.
+const GONE_ASKERS_KEPT: usize = 1024;
+
+impl GoneAskers {
+    fn insert(&self, asker: &str) {
+        let mut gone = self.0.lock().expect("gone askers");
+        if gone.len() == GONE_ASKERS_KEPT {
+            gone.pop_front();
+        }
+        gone.push_back(asker.to_owned());
+    }
+
+    fn contains(&self, asker: &str) -> bool {
+        self.0
+            .lock()
+            .expect("gone askers")
+            .iter()
+            .any(|a| a == asker)
+    }
+}
+
 /// Checks an evaluation query in the Zenoh callback: a malformed request, or one for another
 /// run, environment or simulator settings, is refused at once with the reason; a good one goes
 /// to the actor thread.
@@ -400,10 +442,11 @@ fn accept_eval(
 
 /// Runs the waiting evaluation requests with the newest policy, one greedy episode per target,
 /// replying after each. Stops between targets at shutdown, or once the asker has stopped
-/// waiting: the request is then answered in part, and the CLI reports it so. Returns the
-/// targets run.
+/// waiting (its token has gone, or the request's timeout has passed): the request is then
+/// answered in part, and the CLI, if still there, reports it so. Returns the targets run.
 fn serve_evaluations(
     queue: &mpsc::Receiver<PendingEval>,
+    gone: &GoneAskers,
     newest: &NewestPolicy,
     config: &ActorServiceConfig,
     shutdown: &Shutdown,
@@ -412,6 +455,21 @@ fn serve_evaluations(
     let mut run = 0;
     while let Ok((query, request, arrived)) = queue.try_recv() {
         let give_up = arrived + Duration::from_millis(request.timeout_ms);
+        let abandoned = |reason: &str| {
+            metrics
+                .eval_requests_abandoned
+                .with_label_values(&[reason])
+                .inc();
+            tracing::warn!(
+                asker = request.asker,
+                reason,
+                "evaluation request given up: its asker stopped waiting"
+            );
+        };
+        if gone.contains(&request.asker) {
+            abandoned("asker_gone");
+            continue;
+        }
         let Some((version, policy)) = newest.current() else {
             metrics.eval_requests_refused.inc();
             let _ = query
@@ -448,11 +506,12 @@ fn serve_evaluations(
             if shutdown.is_set() {
                 return Ok(run);
             }
+            if gone.contains(&request.asker) {
+                abandoned("asker_gone");
+                break;
+            }
             if Instant::now() >= give_up {
-                tracing::warn!(
-                    timeout_ms = request.timeout_ms,
-                    "evaluation request given up: its asker stopped waiting"
-                );
+                abandoned("timeout");
                 break;
             }
             let e = run_greedy(
@@ -529,6 +588,23 @@ pub async fn run(
     }
     let (env_digest, sim_digest) = (config.layout.digest(), config.sim.digest());
     let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
+    // Declared before the queryable, so no asker's token can go unseen while its request waits.
+    let gone = Arc::new(GoneAskers::default());
+    let _asker_subscriber = {
+        let gone = gone.clone();
+        session
+            .liveliness()
+            .declare_subscriber(keys::all_alive(&run_id, Role::Evaluator))
+            .callback(move |sample| {
+                if sample.kind() == SampleKind::Delete
+                    && let Some(asker) = keys::alive_id(sample.key_expr().as_str(), Role::Evaluator)
+                {
+                    gone.insert(asker);
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring the evaluation askers' subscriber: {e}"))?
+    };
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
         let (env, digest) = (config.layout.name.clone(), env_digest.clone());
@@ -589,6 +665,7 @@ pub async fn run(
                     if eval_failure.is_none() {
                         match serve_evaluations(
                             &eval_requests,
+                            &gone,
                             &newest,
                             &config,
                             &shutdown,

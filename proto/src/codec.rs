@@ -24,7 +24,9 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 /// 6: episodes carry the fingerprint of their simulator settings (`Episode::sim_digest`).
 /// 7: evaluation requests may name the simulator settings they are for
 ///    (`EvalRequest::sim_digest`), and an actor's acceptance names its own.
-pub const FORMAT_VERSION: u16 = 7;
+/// 8: evaluation requests name their asker's liveliness token (`EvalRequest::asker`), so
+///    actors drop what is left of a request whose asker has gone.
+pub const FORMAT_VERSION: u16 = 8;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 
@@ -129,10 +131,11 @@ impl Message for SampleWait {
 
 impl Message for EvalRequest {
     const KIND: MessageKind = MessageKind::EvalRequest;
-    // Four names (the simulator settings' fingerprint behind its option tag, with the
-    // jitter), the fixed fields, and every target's index and goal at their widest.
+    // Five names (the simulator settings' fingerprint behind its option tag, with the
+    // jitter; the asker's id), the fixed fields, and every target's index and goal at their
+    // widest.
     const MAX_BYTES: usize =
-        HEADER_LEN + 4 * (10 + MAX_NAME_LEN) + 1 + 4 + 48 + MAX_EVAL_TARGETS * 16;
+        HEADER_LEN + 5 * (10 + MAX_NAME_LEN) + 1 + 4 + 48 + MAX_EVAL_TARGETS * 16;
     type Invalid = EvalError;
     fn validate(&self) -> Result<(), EvalError> {
         EvalRequest::validate(self)

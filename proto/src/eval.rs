@@ -40,6 +40,11 @@ pub struct EvalRequest {
     /// The actor gives the request up this many milliseconds after it arrived: the CLI has
     /// stopped waiting by then, and training should not wait for an answer nobody reads.
     pub timeout_ms: u64,
+    /// The id of the asker's liveliness token (`alive/eval/<asker>`, `keys::Role::Evaluator`):
+    /// once the token goes (the CLI finished, failed, was interrupted or killed), the actor
+    /// drops what is left of the request instead of running it on for nobody until
+    /// `timeout_ms`.
+    pub asker: String,
     pub targets: Vec<EvalTarget>,
 }
 
@@ -125,6 +130,8 @@ pub enum EvalError {
     StepLimit(u32),
     #[error("evaluation {what} of {len} bytes, over the limit of {MAX_NAME_LEN}")]
     Name { what: &'static str, len: usize },
+    #[error("evaluation request from an asker whose id is no key-expression chunk: {0}")]
+    Asker(crate::keys::KeyError),
     #[error("evaluation settings with a start-heading jitter of {0}°; it must be 0 ..= 180")]
     Jitter(f32),
     #[error("evaluation target {index} at ({x}, {y}) is not finite")]
@@ -155,11 +162,13 @@ impl EvalRequest {
             ("run id", &self.run_id),
             ("environment name", &self.env_id),
             ("environment fingerprint", &self.env_digest),
+            ("asker id", &self.asker),
         ] {
             if s.len() > MAX_NAME_LEN {
                 return Err(EvalError::Name { what, len: s.len() });
             }
         }
+        crate::keys::check_chunk("the asker id", &self.asker).map_err(EvalError::Asker)?;
         if let Some(settings) = &self.settings {
             settings.validate()?;
         }
@@ -230,6 +239,7 @@ mod tests {
             max_env_steps: 500,
             seed: 7,
             timeout_ms: 60_000,
+            asker: "8f3a0c1d".into(),
             targets: vec![
                 EvalTarget {
                     index: 0,
@@ -294,6 +304,10 @@ mod tests {
         sim.settings.as_mut().unwrap().sim_digest = "f".repeat(MAX_NAME_LEN + 1);
         let mut jitter = request();
         jitter.settings.as_mut().unwrap().start_yaw_jitter_deg = f32::NAN;
+        let mut asker = request();
+        asker.asker = "eval/*".into();
+        let mut no_asker = request();
+        no_asker.asker.clear();
         for (bad, says) in [
             (empty, "without targets"),
             (zero, "step limit of 0"),
@@ -301,6 +315,8 @@ mod tests {
             (digest, "environment fingerprint of 257 bytes"),
             (sim, "simulator settings' fingerprint of 257 bytes"),
             (jitter, "start-heading jitter of NaN°"),
+            (asker, "the asker id \"eval/*\" contains '/'"),
+            (no_asker, "the asker id is empty"),
         ] {
             let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
             assert!(matches!(err, DecodeError::Eval(_)), "{err}");

@@ -10,6 +10,7 @@
 //! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
 //! | `lalb/<run>/eval/<actor>` | each actor's queryable | an [`EvalRequest`](crate::EvalRequest) → an [`EvalReply`](crate::EvalReply) stream, or an error reply naming why not |
 //! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
+//! | `lalb/<run>/alive/eval/<asker>` | `lalb eval --cluster`, a liveliness token | its shares are wanted; the actors drop them once it goes |
 
 /// Why a name cannot be one chunk of a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -51,6 +52,9 @@ pub enum Role {
     Actor,
     Replay,
     Learner,
+    /// A `lalb eval --cluster` waiting for its answers: while its token lives, the actors run
+    /// its shares; once it goes, they drop what is left of them.
+    Evaluator,
 }
 
 impl Role {
@@ -59,6 +63,7 @@ impl Role {
             Role::Actor => "actor",
             Role::Replay => "replay",
             Role::Learner => "learner",
+            Role::Evaluator => "eval",
         }
     }
 }
