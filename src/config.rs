@@ -13,7 +13,7 @@ use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::LearnerServiceConfig;
 use lalb_replay::ReplayConfig;
-use lalb_replay::service::ReplayServiceConfig;
+use lalb_replay::service::{ReplayServiceConfig, RunEnv};
 use serde::{Deserialize, Serialize};
 
 /// `[train]`: the budget and the seed of the actors.
@@ -261,10 +261,12 @@ impl RunConfig {
         resume: bool,
     ) -> ReplayServiceConfig {
         ReplayServiceConfig {
-            run_id: self.service.run_id.clone(),
-            env_id: layout.name.clone(),
-            env_digest: layout.digest(),
-            sim_digest: self.sim.digest(),
+            run: RunEnv {
+                run_id: self.service.run_id.clone(),
+                env_id: layout.name.clone(),
+                env_digest: layout.digest(),
+                sim_digest: self.sim.digest(),
+            },
             replay: self.replay,
             reward: self.sim.reward,
             snapshot_path,

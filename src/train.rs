@@ -365,7 +365,7 @@ async fn embedded(
     let replay_config = cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume);
     // The recorder counts what the replay server stores: with --listen an actor of another
     // config may publish on the run's key, and its episodes must not spend the budget.
-    let run_env = replay_config.run_env();
+    let run_env = replay_config.run.clone();
     let replay_task = tokio::spawn(replay::run(
         session.clone(),
         replay_config,

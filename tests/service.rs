@@ -14,7 +14,7 @@ use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
 use lalb_proto::{Shutdown, keys};
-use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig};
+use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig, RunEnv};
 use lalb_replay::{RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
 
@@ -156,10 +156,12 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let (learner_tx, learner_rx) = Shutdown::new();
     let (actor_tx, actor_rx) = Shutdown::new();
     let replay_service = |sim_digest: &str, resume: bool| ReplayServiceConfig {
-        run_id: run.clone(),
-        env_id: "train".into(),
-        env_digest: EnvLayout::load("train").unwrap().digest(),
-        sim_digest: sim_digest.to_owned(),
+        run: RunEnv {
+            run_id: run.clone(),
+            env_id: "train".into(),
+            env_digest: EnvLayout::load("train").unwrap().digest(),
+            sim_digest: sim_digest.to_owned(),
+        },
         replay: replay_config,
         reward,
         snapshot_path: Some(snapshot.clone()),

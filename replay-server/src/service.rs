@@ -32,18 +32,9 @@ use crate::store::TransitionKind;
 /// What the replay server needs besides its Zenoh session.
 #[derive(Clone, Debug)]
 pub struct ReplayServiceConfig {
-    pub run_id: String,
-    /// The layout the run trains in, by name and fingerprint (`EnvLayout::digest`): an episode
-    /// of another is refused (`lalb_replay_rejected_messages_total{reason="env"}`), so one
-    /// actor started with another layout, or with an edited copy of the run's, cannot mix its
-    /// episodes into the buffer.
-    pub env_id: String,
-    pub env_digest: String,
-    /// The fingerprint of the run's robot, physics and reward settings (`SimConfig::digest`):
-    /// an episode run under others is refused (`reason="sim"`), so one actor started with
-    /// another config file cannot train the learner on another robot, or have its rewards
-    /// relabelled under a reward it did not earn them by.
-    pub sim_digest: String,
+    /// Whose episodes the buffer takes: an episode of another run, layout or simulator
+    /// settings is refused and counted by reason.
+    pub run: RunEnv,
     pub replay: ReplayConfig,
     /// The reward the stored rewards are computed with (the simulator's).
     pub reward: RewardParams,
@@ -204,8 +195,16 @@ impl Rejections {
 #[derive(Clone, Debug)]
 pub struct RunEnv {
     pub run_id: String,
+    /// The layout the run trains in, by name and fingerprint (`EnvLayout::digest`): an episode
+    /// of another is refused (`lalb_replay_rejected_messages_total{reason="env"}`), so one
+    /// actor started with another layout, or with an edited copy of the run's, cannot mix its
+    /// episodes into the buffer.
     pub env_id: String,
     pub env_digest: String,
+    /// The fingerprint of the run's robot, physics and reward settings (`SimConfig::digest`):
+    /// an episode run under others is refused (`reason="sim"`), so one actor started with
+    /// another config file cannot train the learner on another robot, or have its rewards
+    /// relabelled under a reward it did not earn them by.
     pub sim_digest: String,
 }
 
@@ -236,18 +235,6 @@ impl RunEnv {
             return Some(("sim", detail));
         }
         None
-    }
-}
-
-impl ReplayServiceConfig {
-    /// Whose episodes this server stores.
-    pub fn run_env(&self) -> RunEnv {
-        RunEnv {
-            run_id: self.run_id.clone(),
-            env_id: self.env_id.clone(),
-            env_digest: self.env_digest.clone(),
-            sim_digest: self.sim_digest.clone(),
-        }
     }
 }
 
@@ -370,19 +357,19 @@ pub async fn run(
     metrics: Arc<ReplayMetrics>,
     shutdown: Shutdown,
 ) -> Result<ReplayReport> {
-    keys::check_chunk("run id", &config.run_id)?;
+    keys::check_chunk("run id", &config.run.run_id)?;
     let buffer = match &config.snapshot_path {
         Some(path) if config.resume && path.exists() => {
             let (b, label) = ReplayBuffer::restore_labelled(
                 path,
                 config.replay,
                 config.reward,
-                Some(&config.sim_digest),
+                Some(&config.run.sim_digest),
             )
             .with_context(|| format!("restoring the replay buffer from {}", path.display()))?;
             if label.is_none() {
                 tracing::warn!(
-                    sim_digest = config.sim_digest,
+                    sim_digest = config.run.sim_digest,
                     "the replay snapshot {} does not say under which simulator settings its \
                      episodes ran (an older build wrote it): it is taken as this run's, and \
                      its next write says so",
@@ -402,11 +389,11 @@ pub async fn run(
     metrics.buffer_changed(&buffer);
     let buffer = Arc::new(Mutex::new(buffer));
     let episodes: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>> = session
-        .declare_subscriber(keys::all_episodes(&config.run_id))
+        .declare_subscriber(keys::all_episodes(&config.run.run_id))
         .await
         .map_err(|e| anyhow::anyhow!("declaring the episodes subscriber: {e}"))?;
     let queries: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
-        .declare_queryable(keys::sample(&config.run_id))
+        .declare_queryable(keys::sample(&config.run.run_id))
         .complete(true)
         .await
         .map_err(|e| anyhow::anyhow!("declaring the sample queryable: {e}"))?;
@@ -414,7 +401,7 @@ pub async fn run(
     let _admit = {
         let (buffer, metrics) = (buffer.clone(), metrics.clone());
         session
-            .declare_queryable(keys::admit(&config.run_id))
+            .declare_queryable(keys::admit(&config.run.run_id))
             .callback(move |query| {
                 let verdict = {
                     let b = buffer.lock().unwrap();
@@ -440,21 +427,21 @@ pub async fn run(
     };
     let _token = session
         .liveliness()
-        .declare_token(keys::alive(&config.run_id, Role::Replay, "0"))
+        .declare_token(keys::alive(&config.run.run_id, Role::Replay, "0"))
         .await
         .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
     tracing::info!(
-        run = config.run_id,
-        env = config.env_id,
-        env_digest = config.env_digest,
-        sim_digest = config.sim_digest,
+        run = config.run.run_id,
+        env = config.run.env_id,
+        env_digest = config.run.env_digest,
+        sim_digest = config.run.sim_digest,
         "replay server started"
     );
 
     const POLL: Duration = Duration::from_millis(50);
     let ingest = {
         let (buffer, metrics, shutdown) = (buffer.clone(), metrics.clone(), shutdown.clone());
-        let run = config.run_env();
+        let run = config.run.clone();
         std::thread::Builder::new()
             .name("replay-ingest".into())
             .spawn(move || {
@@ -502,7 +489,7 @@ pub async fn run(
                 _ = tokio::time::sleep(interval) => {
                     let (buffer, path, metrics) =
                         (buffer.clone(), config.snapshot_path.clone().unwrap(), metrics.clone());
-                    let sim = config.sim_digest.clone();
+                    let sim = config.run.sim_digest.clone();
                     tokio::task::spawn_blocking(move || {
                         write_snapshot(&buffer, &path, &sim, &metrics)
                     })
@@ -534,7 +521,7 @@ pub async fn run(
         }
     };
     if let Some(path) = config.snapshot_path.clone() {
-        let (m, sim) = (metrics.clone(), config.sim_digest.clone());
+        let (m, sim) = (metrics.clone(), config.run.sim_digest.clone());
         tokio::task::spawn_blocking(move || write_snapshot(&buffer, &path, &sim, &m)).await??;
         report.snapshot = config.snapshot_path;
     }
