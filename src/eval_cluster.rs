@@ -4,6 +4,9 @@
 //! training episodes and replies once per target. Shares an actor refused (no policy yet) or
 //! left unanswered (it stopped) go to the actors that answered, in rounds, until every target is
 //! answered or the deadline passes; what is still unanswered then makes the report incomplete.
+//! While it waits the CLI holds a liveliness token, `lalb/<run>/alive/eval-asker/<its session
+//! id>`; once the token goes, however the command ends, the actors drop what is left of its
+//! shares.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -98,13 +101,14 @@ pub fn run(
         // While this token lives the actors run its shares; once it goes (this command ends,
         // however it ends, the process killed too) they drop what is left of them.
         let asker = session.zid().to_string();
+        let key = keys::alive(run_id, Role::EvalAsker, &asker);
         let token = session
             .liveliness()
-            .declare_token(keys::alive(run_id, Role::Evaluator, &asker))
+            .declare_token(&key)
             .await
             .map_err(|e| {
                 anyhow!(
-                    "declaring this evaluation's liveliness token: {}",
+                    "declaring the liveliness token {key}: {}",
                     crate::net::zenoh_error(e)
                 )
             })?;

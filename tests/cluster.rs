@@ -318,6 +318,46 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let reached = rows.iter().filter(|r| r.contains(",reached,")).count();
     assert_eq!(report["reached"], reached, "{report}");
 
+    // A set whose asker is killed mid-way (no goodbye: its liveliness token goes with its
+    // session) is dropped by both actors at their next target, not run on for nobody until
+    // its timeout of 300 s. (Before any set left unfinished, so nothing else is dropped.)
+    let t400 = set(400);
+    let targets_run = |i: usize| get(i, "lalb_actor_eval_targets_total");
+    let gone = |i: usize| {
+        get(
+            i,
+            "lalb_actor_eval_requests_abandoned_total{reason=\"asker_gone\"}",
+        )
+    };
+    let before = [targets_run(2), targets_run(3)];
+    assert_eq!([gone(2), gone(3)], [0.0, 0.0]);
+    let asker_args = eval_args(&run_id, &t400, &["--timeout-s", "300"]);
+    let mut asker = spawn(
+        "asker",
+        &dir,
+        &asker_args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    wait_until(Duration::from_secs(120), &[&asker], || {
+        asker.log().contains("sending 400 targets")
+    });
+    wait_until(Duration::from_secs(120), &all, || {
+        targets_run(2) > before[0] && targets_run(3) > before[1]
+    });
+    asker.child.kill().unwrap();
+    asker.wait(Duration::from_secs(10));
+    wait_until(Duration::from_secs(30), &all, || {
+        gone(2) >= 1.0 && gone(3) >= 1.0
+    });
+    // Dropped, not run on: nothing more is run once both have given it up.
+    let ran = [targets_run(2), targets_run(3)];
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(
+        [targets_run(2), targets_run(3)],
+        ran,
+        "run on after the asker went"
+    );
+    assert!(ran[0] - before[0] + ran[1] - before[1] < 400.0, "{ran:?}");
+
     // A set the actors cannot finish within the timeout is reported as incomplete, never as
     // complete: the row covers only the answered targets and the exit code says it failed.
     let o = eval(&t60, &["--max-steps", "40", "--timeout-s", "0.3", "--json"]);
@@ -332,34 +372,6 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         assert_eq!(report["complete"], false, "{report}");
         assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
     }
-    // A set whose asker is killed mid-way (no goodbye: its liveliness token goes with its
-    // session) is dropped by both actors at their next target, not run on for nobody until
-    // its timeout of 300 s.
-    let t400 = set(400);
-    let targets_run = |i: usize| get(i, "lalb_actor_eval_targets_total");
-    let gone = |i: usize| {
-        get(
-            i,
-            "lalb_actor_eval_requests_abandoned_total{reason=\"asker_gone\"}",
-        )
-    };
-    let before = [targets_run(2), targets_run(3)];
-    let asker_args = eval_args(&run_id, &t400, &["--timeout-s", "300"]);
-    let mut asker = spawn(
-        "asker",
-        &dir,
-        &asker_args.iter().map(String::as_str).collect::<Vec<_>>(),
-    );
-    wait_until(Duration::from_secs(120), &all, || {
-        targets_run(2) > before[0] && targets_run(3) > before[1]
-    });
-    asker.child.kill().unwrap();
-    asker.wait(Duration::from_secs(10));
-    wait_until(Duration::from_secs(30), &all, || {
-        gone(2) >= 1.0 && gone(3) >= 1.0
-    });
-    let ran = targets_run(2) - before[0] + targets_run(3) - before[1];
-    assert!(ran < 400.0, "{ran} targets run for a killed asker");
     // Another environment is refused by the actors, by name; another run has no actors.
     let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
     let err = String::from_utf8_lossy(&o.stderr);

@@ -372,8 +372,13 @@ struct GoneAskers(Mutex<VecDeque<String>>);
 const GONE_ASKERS_KEPT: usize = 1024;
 
 impl GoneAskers {
+    /// A token that comes back (a link flap) is not taken back: the CLI does not ask an actor
+    /// again once its share was cut short.
     fn insert(&self, asker: &str) {
         let mut gone = self.0.lock().expect("gone askers");
+        if gone.iter().any(|a| a == asker) {
+            return;
+        }
         if gone.len() == GONE_ASKERS_KEPT {
             gone.pop_front();
         }
@@ -592,18 +597,19 @@ pub async fn run(
     let gone = Arc::new(GoneAskers::default());
     let _asker_subscriber = {
         let gone = gone.clone();
+        let key = keys::all_alive(&run_id, Role::EvalAsker);
         session
             .liveliness()
-            .declare_subscriber(keys::all_alive(&run_id, Role::Evaluator))
+            .declare_subscriber(&key)
             .callback(move |sample| {
                 if sample.kind() == SampleKind::Delete
-                    && let Some(asker) = keys::alive_id(sample.key_expr().as_str(), Role::Evaluator)
+                    && let Some(asker) = keys::alive_id(sample.key_expr().as_str(), Role::EvalAsker)
                 {
                     gone.insert(asker);
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the evaluation askers' subscriber: {e}"))?
+            .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber on {key}: {e}"))?
     };
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());

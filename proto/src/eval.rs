@@ -40,7 +40,7 @@ pub struct EvalRequest {
     /// The actor gives the request up this many milliseconds after it arrived: the CLI has
     /// stopped waiting by then, and training should not wait for an answer nobody reads.
     pub timeout_ms: u64,
-    /// The id of the asker's liveliness token (`alive/eval/<asker>`, `keys::Role::Evaluator`):
+    /// The id of the asker's liveliness token (`alive/eval-asker/<asker>`, `keys::Role::EvalAsker`):
     /// once the token goes (the CLI finished, failed, was interrupted or killed), the actor
     /// drops what is left of the request instead of running it on for nobody until
     /// `timeout_ms`.
@@ -130,7 +130,7 @@ pub enum EvalError {
     StepLimit(u32),
     #[error("evaluation {what} of {len} bytes, over the limit of {MAX_NAME_LEN}")]
     Name { what: &'static str, len: usize },
-    #[error("evaluation request from an asker whose id is no key-expression chunk: {0}")]
+    #[error("evaluation request: {0}")]
     Asker(crate::keys::KeyError),
     #[error("evaluation settings with a start-heading jitter of {0}°; it must be 0 ..= 180")]
     Jitter(f32),
@@ -168,7 +168,7 @@ impl EvalRequest {
                 return Err(EvalError::Name { what, len: s.len() });
             }
         }
-        crate::keys::check_chunk("the asker id", &self.asker).map_err(EvalError::Asker)?;
+        crate::keys::check_chunk("asker id", &self.asker).map_err(EvalError::Asker)?;
         if let Some(settings) = &self.settings {
             settings.validate()?;
         }
@@ -315,8 +315,8 @@ mod tests {
             (digest, "environment fingerprint of 257 bytes"),
             (sim, "simulator settings' fingerprint of 257 bytes"),
             (jitter, "start-heading jitter of NaN°"),
-            (asker, "the asker id \"eval/*\" contains '/'"),
-            (no_asker, "the asker id is empty"),
+            (asker, "asker id \"eval/*\" contains '/'"),
+            (no_asker, "asker id is empty"),
         ] {
             let err = decode::<EvalRequest>(&encode(&bad)).unwrap_err();
             assert!(matches!(err, DecodeError::Eval(_)), "{err}");

@@ -10,7 +10,7 @@
 //! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
 //! | `lalb/<run>/eval/<actor>` | each actor's queryable | an [`EvalRequest`](crate::EvalRequest) → an [`EvalReply`](crate::EvalReply) stream, or an error reply naming why not |
 //! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
-//! | `lalb/<run>/alive/eval/<asker>` | `lalb eval --cluster`, a liveliness token | its shares are wanted; the actors drop them once it goes |
+//! | `lalb/<run>/alive/eval-asker/<asker>` | `lalb eval --cluster`, a liveliness token | its shares are wanted; the actors drop them once it goes |
 
 /// Why a name cannot be one chunk of a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -54,7 +54,7 @@ pub enum Role {
     Learner,
     /// A `lalb eval --cluster` waiting for its answers: while its token lives, the actors run
     /// its shares; once it goes, they drop what is left of them.
-    Evaluator,
+    EvalAsker,
 }
 
 impl Role {
@@ -63,7 +63,7 @@ impl Role {
             Role::Actor => "actor",
             Role::Replay => "replay",
             Role::Learner => "learner",
-            Role::Evaluator => "eval",
+            Role::EvalAsker => "eval-asker",
         }
     }
 }
@@ -158,5 +158,9 @@ mod tests {
             Some("7")
         );
         assert_eq!(alive_id(&alive("r", Role::Learner, "0"), Role::Actor), None);
+        let asker = alive("r", Role::EvalAsker, "8f3a0c1d");
+        assert_eq!(asker, "lalb/r/alive/eval-asker/8f3a0c1d");
+        assert_eq!(alive_id(&asker, Role::EvalAsker), Some("8f3a0c1d"));
+        assert_eq!(alive_id(&asker, Role::Actor), None);
     }
 }
