@@ -64,6 +64,11 @@ struct Common {
     /// Seeds, comma-separated: each variant runs once per seed.
     #[arg(long, value_delimiter = ',', default_value = "0")]
     seeds: Vec<u64>,
+    /// Only these variants, comma-separated, by their runs' names (ablation: sac-her,
+    /// sac-lalb, td3-her, td3-lalb; grid: k5-kh30 … k15-kh50); all of them by default. Runs of
+    /// the others already in OUT are left alone and kept out of the report.
+    #[arg(long, value_delimiter = ',')]
+    variants: Vec<String>,
     /// Base run config; each variant changes only its own settings and the seeds.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -154,6 +159,29 @@ fn grid() -> Vec<Variant> {
     v
 }
 
+/// The variants named by `--variants`, in the experiment's order; all of them when none is.
+fn chosen(all: Vec<Variant>, names: &[String]) -> Result<Vec<Variant>> {
+    if names.is_empty() {
+        return Ok(all);
+    }
+    for (i, name) in names.iter().enumerate() {
+        if !all.iter().any(|v| v.name == *name) {
+            let known: Vec<&str> = all.iter().map(|v| v.name.as_str()).collect();
+            bail!(
+                "--variants: unknown variant {name:?}; this experiment's are {}",
+                known.join(", ")
+            );
+        }
+        if names[..i].contains(name) {
+            bail!("--variants: {name:?} is given twice");
+        }
+    }
+    Ok(all
+        .into_iter()
+        .filter(|v| names.contains(&v.name))
+        .collect())
+}
+
 /// The target set every run is evaluated on: its file, its size, its fingerprint
 /// (`targets::digest`) and its environment's name.
 struct EvalSet {
@@ -203,6 +231,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if common.eval_max_steps == 0 {
         bail!("--eval-max-steps 0: an evaluation episode needs at least 1 env step");
     }
+    let variants = chosen(variants, &common.variants)?;
     if let Some(seed) = common
         .seeds
         .iter()
@@ -698,6 +727,10 @@ fn write_report(
         common.eval_max_steps,
         common.out.display()
     )?;
+    if !common.variants.is_empty() {
+        let names: Vec<&str> = variants.iter().map(|v| v.name.as_str()).collect();
+        writeln!(md, "Only the variants {} (--variants).\n", names.join(", "))?;
+    }
     let pct = |v: f64| format!("{:.1} %", 100.0 * v);
     let hours = |s: f64| {
         if s < 3600.0 {
@@ -871,6 +904,25 @@ mod tests {
         assert_eq!(seeds_of_both(&rows, &[3, 1, 2], names), [3, 1]);
         assert_eq!(seeds_of_both(&rows, &[2], names), Vec::<u64>::new());
         assert_eq!(seeds_of_both(&rows, &[1, 2], ["sac-lalb", "td3-her"]), [2]);
+    }
+
+    #[test]
+    fn variants_are_chosen_by_name_in_the_experiments_order() {
+        let names = |v: Vec<Variant>| v.into_iter().map(|v| v.name).collect::<Vec<_>>();
+        let pick = |s: &[&str]| s.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(names(chosen(grid(), &[]).unwrap()).len(), 9);
+        assert_eq!(
+            names(chosen(grid(), &pick(&["k10-kh50", "k10-kh30"])).unwrap()),
+            ["k10-kh30", "k10-kh50"]
+        );
+        let err = chosen(grid(), &pick(&["k10-kh60"]))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("\"k10-kh60\"") && err.contains("k15-kh50"),
+            "{err}"
+        );
     }
 
     #[test]

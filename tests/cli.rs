@@ -1185,8 +1185,8 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     )
     .unwrap();
     let out = dir.join("ablation");
-    let run = |budget: &str, jobs: &str| {
-        lalb_ok(&[
+    let run_with = |budget: &str, jobs: &str, extra: &[&str]| {
+        let args = [
             "experiment",
             "ablation",
             "--out",
@@ -1199,8 +1199,10 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             "5",
             "--jobs",
             jobs,
-        ])
+        ];
+        lalb_ok(&[&args[..], extra].concat())
     };
+    let run = |budget: &str, jobs: &str| run_with(budget, jobs, &[]);
     // Two runs at a time: each one's output goes to its log, the command says where.
     let o = run("150", "2");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -1633,6 +1635,24 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         "{}",
         stderr(&o)
     );
+    // SAC's variants alone: their runs skipped, the report of them only, TD3's runs left.
+    let o = run_with("150", "1", &["--variants", "sac-lalb,sac-her"]);
+    assert_eq!(
+        stderr(&o).matches("done, skipped").count(),
+        2,
+        "{}",
+        stderr(&o)
+    );
+    let sac_only = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        sac_only.contains("| SAC+HER |")
+            && sac_only.contains("| SAC+LALB-HER |")
+            && sac_only.contains("## LALB-HER against HER, SAC")
+            && sac_only.contains("Only the variants sac-her, sac-lalb (--variants)")
+            && !sac_only.contains("| TD3"),
+        "{sac_only}"
+    );
+    assert!(out.join("td3-lalb-seed0/eval/eval.json").is_file());
     // Runs trained in `train` are not an experiment in `planks`: refused before anything runs.
     let before = std::fs::read_to_string(out.join("report.md")).unwrap();
     let o = lalb(&[
@@ -1670,22 +1690,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         "-o",
         other_set.to_str().unwrap(),
     ]);
-    let o = lalb_ok(&[
-        "experiment",
-        "ablation",
-        "--out",
-        out.to_str().unwrap(),
-        "--env-steps",
-        "150",
-        "--config",
-        config.to_str().unwrap(),
-        "--eval-max-steps",
-        "5",
-        "--jobs",
-        "2",
-        "--targets",
-        other_set.to_str().unwrap(),
-    ]);
+    let o = run_with("150", "2", &["--targets", other_set.to_str().unwrap()]);
     let err = stderr(&o);
     assert_eq!(err.matches("evaluating").count(), 4, "{err}");
     assert!(
@@ -1725,6 +1730,14 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
         (["--seeds", "1,2,1"], "seed 1 is given twice"),
         (["--eval-max-steps", "0"], "--eval-max-steps 0"),
         (["--env", "moon"], "unknown environment \"moon\""),
+        (
+            ["--variants", "sac-her,dqn-her"],
+            "unknown variant \"dqn-her\"; this experiment's are sac-her, sac-lalb, td3-her, td3-lalb",
+        ),
+        (
+            ["--variants", "sac-her,sac-her"],
+            "\"sac-her\" is given twice",
+        ),
     ] {
         let o = experiment(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
