@@ -28,9 +28,38 @@ pub struct CompareArgs {
     /// The two variants' names in the report: BASELINE,CANDIDATE.
     #[arg(long, value_delimiter = ',', default_value = "baseline,candidate")]
     names: Vec<String>,
+    /// Also compare how often each run's training episodes reached their goal over this
+    /// window of env steps, FROM..TO (its metrics.csv: the policy's episodes, exploring;
+    /// demonstrations left out): how fast each variant learns, beside where it ended.
+    #[arg(long, value_name = "FROM..TO")]
+    training_window: Option<EnvStepWindow>,
     /// Print the comparison as JSON instead of Markdown.
     #[arg(long)]
     json: bool,
+}
+
+/// A window of a run's env steps, `from` included, `to` not.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EnvStepWindow {
+    pub from: u64,
+    pub to: u64,
+}
+
+impl std::str::FromStr for EnvStepWindow {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?}: give the window as FROM..TO in env steps, e.g. 20000..40000");
+        let (from, to) = s.split_once("..").ok_or_else(bad)?;
+        let (from, to) = (
+            from.trim().parse::<u64>().map_err(|_| bad())?,
+            to.trim().parse::<u64>().map_err(|_| bad())?,
+        );
+        if from >= to {
+            return Err(format!("{s:?}: FROM must be below TO"));
+        }
+        Ok(Self { from, to })
+    }
 }
 
 pub fn run(args: CompareArgs) -> Result<()> {
@@ -54,11 +83,24 @@ pub fn run(args: CompareArgs) -> Result<()> {
             .map(|d| Evaluated::load(d))
             .collect::<Result<Vec<_>>>()
     };
-    let c = Comparison::new(
-        [baseline_name.clone(), candidate_name.clone()],
+    let names = [baseline_name.clone(), candidate_name.clone()];
+    let mut c = Comparison::new(
+        names.clone(),
         &load(&args.baseline)?,
         &load(&args.candidate)?,
     )?;
+    if let Some(window) = args.training_window {
+        let trained = |dirs: &[PathBuf]| {
+            dirs.iter()
+                .map(|d| Trained::load(d, window))
+                .collect::<Result<Vec<_>>>()
+        };
+        c.training = Some(TrainingComparison::new(
+            window,
+            trained(&args.baseline)?,
+            trained(&args.candidate)?,
+        ));
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&c)?);
     } else {
@@ -143,14 +185,7 @@ impl Evaluated {
             .with_context(|| format!("reading {}", csv_path.display()))?;
         let mut lines = csv.lines();
         let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-        let column = |name: &str| {
-            header.iter().position(|h| *h == name).with_context(|| {
-                format!(
-                    "{}: no column `{name}` in its header; not an eval.csv",
-                    csv_path.display()
-                )
-            })
-        };
+        let column = |name: &str| column_of(&header, name, &csv_path, "an eval.csv");
         let (x, y, outcome) = (column("x")?, column("y")?, column("outcome")?);
         let mut places = Vec::new();
         let mut reached = Vec::new();
@@ -198,6 +233,236 @@ impl Evaluated {
             targets: places,
             reached,
         })
+    }
+}
+
+/// The place of column `name` in a CSV header; refused, naming the file, where it has none
+/// (the file is then not `what`).
+fn column_of(header: &[&str], name: &str, path: &Path, what: &str) -> Result<usize> {
+    header.iter().position(|h| *h == name).with_context(|| {
+        format!(
+            "{}: no column `{name}` in its header; not {what}",
+            path.display()
+        )
+    })
+}
+
+/// How often one run's training episodes reached their goal over a window of env steps.
+#[derive(Debug, Serialize)]
+pub struct Trained {
+    /// The run's metrics.csv.
+    metrics: PathBuf,
+    /// The policy's episodes that ended within the window, and those of them that reached
+    /// their goal.
+    episodes: usize,
+    reached: usize,
+    success_rate: f64,
+}
+
+impl Trained {
+    /// Reads the metrics.csv of the run `dir` names (a run directory, or its evaluation
+    /// directory), counting the policy's episodes whose env steps at their end lie in
+    /// `window`. Refused, naming the file: none there, or no such episode.
+    pub fn load(dir: &Path, window: EnvStepWindow) -> Result<Self> {
+        let run = match dir.parent() {
+            Some(parent) if dir.join("eval.json").is_file() => parent,
+            _ => dir,
+        };
+        let path = crate::run_dir::RunDir::csv_path(run);
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "reading {} (--training-window reads each run's training episodes)",
+                path.display()
+            )
+        })?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let column = |name: &str| column_of(&header, name, &path, "a run's metrics.csv");
+        let (steps, outcome, demo) = (
+            column("env_steps")?,
+            column("outcome")?,
+            column("demonstration")?,
+        );
+        let (mut episodes, mut reached, mut last) = (0, 0, 0);
+        let rows: Vec<&str> = lines.collect();
+        for (i, line) in rows.iter().enumerate() {
+            let f: Vec<&str> = line.split(',').collect();
+            if f.len() != header.len() {
+                // A line cut by a crash can only be the last.
+                if i + 1 == rows.len() {
+                    break;
+                }
+                bail!(
+                    "{} line {}: not {} columns",
+                    path.display(),
+                    i + 2,
+                    header.len()
+                );
+            }
+            let at: u64 = f[steps].parse().with_context(|| {
+                format!(
+                    "{} line {}: env steps {:?} is not a count",
+                    path.display(),
+                    i + 2,
+                    f[steps]
+                )
+            })?;
+            last = last.max(at);
+            if f[demo] != "1" && (window.from..window.to).contains(&at) {
+                episodes += 1;
+                reached += usize::from(f[outcome] == "reached");
+            }
+        }
+        if episodes == 0 {
+            bail!(
+                "{}: no policy episode ended between {} and {} env steps (the run recorded {last}); \
+                 give a --training-window within every run's",
+                path.display(),
+                window.from,
+                window.to
+            );
+        }
+        Ok(Self {
+            metrics: path,
+            episodes,
+            reached,
+            success_rate: reached as f64 / episodes as f64,
+        })
+    }
+}
+
+/// Two variants' training success over one window of env steps, run by run and paired by
+/// seed as their evaluations are.
+#[derive(Serialize)]
+pub struct TrainingComparison {
+    window: EnvStepWindow,
+    baseline: Vec<Trained>,
+    candidate: Vec<Trained>,
+    baseline_mean: f64,
+    baseline_sd: Option<f64>,
+    candidate_mean: f64,
+    candidate_sd: Option<f64>,
+    mean_difference: f64,
+    /// Candidate minus baseline, pair by pair.
+    differences: Vec<f64>,
+    welch: Option<TTest>,
+    paired: Option<TTest>,
+}
+
+impl TrainingComparison {
+    pub fn new(window: EnvStepWindow, baseline: Vec<Trained>, candidate: Vec<Trained>) -> Self {
+        let rates = |runs: &[Trained]| runs.iter().map(|t| t.success_rate).collect::<Vec<_>>();
+        let (b, c) = (rates(&baseline), rates(&candidate));
+        let differences: Vec<f64> = b.iter().zip(&c).map(|(b, c)| c - b).collect();
+        let ((baseline_mean, baseline_sd), (candidate_mean, candidate_sd)) =
+            (mean_sd(&b), mean_sd(&c));
+        Self {
+            window,
+            welch: welch(&b, &c),
+            paired: paired_t(&differences),
+            baseline,
+            candidate,
+            baseline_mean,
+            baseline_sd,
+            candidate_mean,
+            candidate_sd,
+            mean_difference: candidate_mean - baseline_mean,
+            differences,
+        }
+    }
+
+    fn markdown(&self, [bn, cn]: &[String; 2], md: &mut String) {
+        let pct = |v: f64| format!("{:.1} %", 100.0 * v);
+        let _ = writeln!(
+            md,
+            "\n## Training episodes reaching their goal, {}–{} env steps\n\n\
+             The policy's episodes that ended in that window, from each run's metrics.csv \
+             (exploring; demonstrations left out).\n\n\
+             | pair | {bn} (episodes) | {cn} (episodes) | {cn} − {bn}, points |\n|---|---|---|---|",
+            self.window.from, self.window.to
+        );
+        let cell = |t: Option<&Trained>| {
+            t.map_or("—".to_owned(), |t| {
+                format!("{} ({})", pct(t.success_rate), t.episodes)
+            })
+        };
+        for i in 0..self.baseline.len().max(self.candidate.len()) {
+            let diff = self
+                .differences
+                .get(i)
+                .map_or("—".to_owned(), |&d| points(d));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {diff} |",
+                i + 1,
+                cell(self.baseline.get(i)),
+                cell(self.candidate.get(i))
+            );
+        }
+        let ahead = |f: fn(&f64) -> bool| self.differences.iter().filter(|d| f(d)).count();
+        let _ = writeln!(
+            md,
+            "\n{cn} {} against {bn} {}: {} points on average; {cn} ahead in {} of {} pairs, {bn} in {}.",
+            spread(self.candidate_mean, self.candidate_sd, self.candidate.len()),
+            spread(self.baseline_mean, self.baseline_sd, self.baseline.len()),
+            points(self.mean_difference),
+            ahead(|d| *d > 0.0),
+            self.differences.len(),
+            ahead(|d| *d < 0.0)
+        );
+        write_tests(md, self.welch.as_ref(), self.paired.as_ref());
+    }
+}
+
+/// A difference of rates in points, with a true minus sign.
+fn points(v: f64) -> String {
+    format!("{:+.1}", 100.0 * v).replace('-', "−")
+}
+
+/// A variant's mean rate, its spread and how many runs.
+fn spread(mean: f64, sd: Option<f64>, runs: usize) -> String {
+    match sd {
+        Some(sd) => format!("{:.1} % ± {:.1} ({runs} runs)", 100.0 * mean, 100.0 * sd),
+        None => format!("{:.1} % ({runs} run)", 100.0 * mean),
+    }
+}
+
+/// The lines of Welch's and the paired test, or why there is no test.
+fn write_tests(md: &mut String, welch: Option<&TTest>, paired: Option<&TTest>) {
+    let verdict = |p: f64| {
+        if p < 0.05 {
+            "significant at the 5 % level"
+        } else {
+            "not significant at the 5 % level"
+        }
+    };
+    match welch {
+        Some(w) => {
+            let _ = writeln!(
+                md,
+                "Welch's t = {:.2} ({:.1} degrees of freedom), two-sided p = {:.3}: {}.",
+                w.t,
+                w.df,
+                w.p,
+                verdict(w.p)
+            );
+        }
+        None => {
+            let _ = writeln!(
+                md,
+                "No t test: it needs at least two runs a variant, with some spread."
+            );
+        }
+    }
+    if let Some(w) = paired {
+        let _ = writeln!(
+            md,
+            "Paired by seed, t = {:.2} ({} degrees of freedom), two-sided p = {:.3}: {}.",
+            w.t,
+            w.df,
+            w.p,
+            verdict(w.p)
+        );
     }
 }
 
@@ -260,6 +525,9 @@ pub struct Comparison {
     /// Runs a variant for 80 % power to find a difference of `mean_difference` at a two-sided
     /// 5 % level, by the normal approximation with the pooled standard deviation.
     runs_for_significance: Option<u64>,
+    /// With `--training-window`: the runs' training success over that window.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    training: Option<TrainingComparison>,
 }
 
 /// Whether two paths name one directory (as written, or once resolved).
@@ -425,6 +693,7 @@ impl Comparison {
             pairs,
             welch: welch(&b, &c),
             runs_for_significance,
+            training: None,
         })
     }
 
@@ -432,7 +701,6 @@ impl Comparison {
     pub fn markdown(&self) -> String {
         let [bn, cn] = &self.names;
         let pct = |v: f64| format!("{:.1} %", 100.0 * v);
-        let points = |v: f64| format!("{:+.1}", 100.0 * v).replace('-', "−");
         let steps = |r: &RunRow| {
             let avg = r.avg_steps.map_or("—".to_owned(), |a| format!("{a:.1}"));
             let max = r.max_steps.map_or("—".to_owned(), |m| m.to_string());
@@ -471,10 +739,6 @@ impl Comparison {
                 cell(self.candidate.get(i))
             );
         }
-        let spread = |mean: f64, sd: Option<f64>, runs: usize| match sd {
-            Some(sd) => format!("{} ± {:.1} ({runs} runs)", pct(mean), 100.0 * sd),
-            None => format!("{} ({runs} run)", pct(mean)),
-        };
         let _ = writeln!(
             md,
             "\n{cn} {} against {bn} {} on {} targets in `{}`: {} points on average; {cn} ahead in \
@@ -499,47 +763,16 @@ impl Comparison {
             "Summed over the pairs, {cn} reaches {only_c} targets that {bn} misses and misses \
              {only_b} that {bn} reaches."
         );
-        let verdict = |p: f64| {
-            if p < 0.05 {
-                "significant at the 5 % level"
-            } else {
-                "not significant at the 5 % level"
-            }
-        };
-        match &self.welch {
-            Some(w) => {
-                let _ = writeln!(
-                    md,
-                    "Welch's t = {:.2} ({:.1} degrees of freedom), two-sided p = {:.3}: {}.",
-                    w.t,
-                    w.df,
-                    w.p,
-                    verdict(w.p)
-                );
-            }
-            None => {
-                let _ = writeln!(
-                    md,
-                    "No t test: it needs at least two runs a variant, with some spread."
-                );
-            }
-        }
-        if let Some(w) = &self.paired {
-            let _ = writeln!(
-                md,
-                "Paired by seed, t = {:.2} ({} degrees of freedom), two-sided p = {:.3}: {}.",
-                w.t,
-                w.df,
-                w.p,
-                verdict(w.p)
-            );
-        }
+        write_tests(&mut md, self.welch.as_ref(), self.paired.as_ref());
         if let Some(n) = self.runs_for_significance {
             let _ = writeln!(
                 md,
                 "About {n} runs a variant would find a difference of this size at the 5 % level \
                  with 80 % power (normal approximation, the pooled spread)."
             );
+        }
+        if let Some(t) = &self.training {
+            t.markdown(&self.names, &mut md);
         }
         md
     }
@@ -663,6 +896,62 @@ fn beta_continued_fraction(a: f64, b: f64, x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_training_window_counts_the_policys_episodes_that_ended_in_it() {
+        assert_eq!(
+            "20000..40000".parse::<EnvStepWindow>(),
+            Ok(EnvStepWindow {
+                from: 20000,
+                to: 40000
+            })
+        );
+        for (bad, says) in [
+            ("40000..20000", "FROM must be below TO"),
+            ("5..5", "FROM must be below TO"),
+            ("20000-40000", "give the window as FROM..TO"),
+            ("..40000", "give the window as FROM..TO"),
+        ] {
+            let err = bad.parse::<EnvStepWindow>().unwrap_err();
+            assert!(err.contains(bad) && err.contains(says), "{err}");
+        }
+        let dir = std::env::temp_dir().join(format!("lalb-window-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("eval")).unwrap();
+        std::fs::write(dir.join("eval/eval.json"), "{}").unwrap();
+        // Episodes ending at 10, 20, ..., 100 env steps; every third a demonstration (reached,
+        // never counted), every other policy episode reached; the last line cut by a crash.
+        let mut csv = format!("{}\n", crate::run_dir::CSV_HEADER);
+        for i in 1..=10u64 {
+            let demo = u8::from(i % 3 == 0);
+            let outcome = if demo == 1 || i % 2 == 0 {
+                "reached"
+            } else {
+                "truncated"
+            };
+            csv.push_str(&format!(
+                "{i},0,{},-1.0,10,{outcome},1,1,1,1.0,{demo}\n",
+                10 * i
+            ));
+        }
+        csv.push_str("11,0,110,-1");
+        std::fs::write(dir.join("metrics.csv"), csv).unwrap();
+        let window = |from, to| EnvStepWindow { from, to };
+        // 30..80: episodes 3 (a demonstration), 4, 5, 6 (a demonstration), 7.
+        for d in [dir.clone(), dir.join("eval")] {
+            let t = Trained::load(&d, window(30, 80)).unwrap();
+            assert_eq!((t.episodes, t.reached), (3, 1), "{}", d.display());
+        }
+        let err = Trained::load(&dir, window(200, 300))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("metrics.csv")
+                && err.contains("between 200 and 300")
+                && err.contains("recorded 100"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn student_t_p_values_match_the_closed_forms_and_the_tables() {

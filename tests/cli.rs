@@ -1380,6 +1380,41 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             "{c}"
         );
     }
+    // Their training success over a window of env steps: each run's policy episodes that
+    // ended in it, from its metrics.csv.
+    let window = |run: &str| {
+        let csv = std::fs::read_to_string(out.join(run).join("metrics.csv")).unwrap();
+        let rows: Vec<Vec<String>> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .filter(|f: &Vec<String>| f[10] == "0" && f[2].parse::<u64>().unwrap() < 100)
+            .collect();
+        let reached = rows.iter().filter(|f| f[5] == "reached").count();
+        (rows.len(), reached)
+    };
+    let (all_baseline, all_candidate) = (runs(&baseline), runs(&candidate));
+    let windowed = |window: &'static str| {
+        let pairs = ["--baseline", &all_baseline, "--candidate", &all_candidate];
+        [&["compare"][..], &pairs, &["--training-window", window]].concat()
+    };
+    let t = lalb_json(&[&windowed("0..100")[..], &["--json"]].concat());
+    for (i, (b, k)) in baseline.iter().zip(candidate).enumerate() {
+        for (side, run) in [("baseline", b), ("candidate", &k)] {
+            let row = &t["training"][side][i];
+            assert_eq!(
+                (&row["episodes"], &row["reached"]),
+                (&window(run).0.into(), &window(run).1.into()),
+                "{run}: {t}"
+            );
+        }
+    }
+    let o = lalb(&windowed("5000..6000"));
+    assert!(
+        !o.status.success() && stderr(&o).contains("no policy episode ended between 5000 and 6000"),
+        "{}",
+        stderr(&o)
+    );
     let mean = |names: &[&str]| names.iter().map(|n| rate(n)).sum::<f64>() / 2.0;
     let difference = c["mean_difference"].as_f64().unwrap();
     assert!(
