@@ -6,7 +6,9 @@
 //! HER against LALB-HER into its report.
 //!
 //! A run's evaluation is what `lalb eval --out DIR` wrote (`eval.json`, `eval.csv`); only
-//! complete evaluations of one target set, in one environment, are compared.
+//! complete evaluations of one target set, in one environment, are compared. With
+//! `--training-window` the runs' training success over a window of env steps (their
+//! `metrics.csv`) is compared the same way: how fast each learned, beside where it ended.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -14,6 +16,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde::Serialize;
+
+use crate::run_dir::RunDir;
 
 #[derive(Args)]
 pub struct CompareArgs {
@@ -29,8 +33,10 @@ pub struct CompareArgs {
     #[arg(long, value_delimiter = ',', default_value = "baseline,candidate")]
     names: Vec<String>,
     /// Also compare how often each run's training episodes reached their goal over this
-    /// window of env steps, FROM..TO (its metrics.csv: the policy's episodes, exploring;
-    /// demonstrations left out): how fast each variant learns, beside where it ended.
+    /// window of env steps, FROM..TO: those whose row in its metrics.csv has env steps from
+    /// FROM up to, not including, TO (exploring, the random warm-up's included;
+    /// demonstrations left out): how fast each variant learns, beside where it ended. Every
+    /// run must have reached TO.
     #[arg(long, value_name = "FROM..TO")]
     training_window: Option<EnvStepWindow>,
     /// Print the comparison as JSON instead of Markdown.
@@ -84,11 +90,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             .collect::<Result<Vec<_>>>()
     };
     let names = [baseline_name.clone(), candidate_name.clone()];
-    let mut c = Comparison::new(
-        names.clone(),
-        &load(&args.baseline)?,
-        &load(&args.candidate)?,
-    )?;
+    let mut c = Comparison::new(names, &load(&args.baseline)?, &load(&args.candidate)?)?;
     if let Some(window) = args.training_window {
         let trained = |dirs: &[PathBuf]| {
             dirs.iter()
@@ -99,7 +101,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             window,
             trained(&args.baseline)?,
             trained(&args.candidate)?,
-        ));
+        )?);
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&c)?);
@@ -261,14 +263,17 @@ pub struct Trained {
 
 impl Trained {
     /// Reads the metrics.csv of the run `dir` names (a run directory, or its evaluation
-    /// directory), counting the policy's episodes whose env steps at their end lie in
-    /// `window`. Refused, naming the file: none there, or no such episode.
+    /// directory `RUN/eval`), counting the episodes the demonstrator did not drive whose env
+    /// steps at their end lie in `window`. Refused, naming the file: none there, a run that
+    /// stopped before the window's end, or no such episode.
     pub fn load(dir: &Path, window: EnvStepWindow) -> Result<Self> {
         let run = match dir.parent() {
-            Some(parent) if dir.join("eval.json").is_file() => parent,
+            Some(parent) if !RunDir::csv_path(dir).is_file() && dir.join("eval.json").is_file() => {
+                parent
+            }
             _ => dir,
         };
-        let path = crate::run_dir::RunDir::csv_path(run);
+        let path = RunDir::csv_path(run);
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!(
                 "reading {} (--training-window reads each run's training episodes)",
@@ -287,15 +292,18 @@ impl Trained {
         let rows: Vec<&str> = lines.collect();
         for (i, line) in rows.iter().enumerate() {
             let f: Vec<&str> = line.split(',').collect();
-            if f.len() != header.len() {
-                // A line cut by a crash can only be the last.
+            // A line cut by a crash (short, or its last field empty) can only be the last.
+            if f.len() != header.len() || !matches!(f[demo], "0" | "1") {
                 if i + 1 == rows.len() {
                     break;
                 }
                 bail!(
-                    "{} line {}: not {} columns",
+                    "{} line {}: {} columns and demonstration {:?}; a row has {} columns and \
+                     demonstration 0 or 1",
                     path.display(),
                     i + 2,
+                    f.len(),
+                    f.get(demo).copied().unwrap_or(""),
                     header.len()
                 );
             }
@@ -313,10 +321,19 @@ impl Trained {
                 reached += usize::from(f[outcome] == "reached");
             }
         }
+        // A run stopped short would have only the early part of the window counted.
+        if last < window.to {
+            bail!(
+                "{}: the run recorded only {last} env steps, short of the window's end {}; give \
+                 a --training-window that every run has reached",
+                path.display(),
+                window.to
+            );
+        }
         if episodes == 0 {
             bail!(
-                "{}: no policy episode ended between {} and {} env steps (the run recorded {last}); \
-                 give a --training-window within every run's",
+                "{}: no episode of the policy ended from {} up to {} env steps; a wider window \
+                 may hold some",
                 path.display(),
                 window.from,
                 window.to
@@ -350,13 +367,32 @@ pub struct TrainingComparison {
 }
 
 impl TrainingComparison {
-    pub fn new(window: EnvStepWindow, baseline: Vec<Trained>, candidate: Vec<Trained>) -> Self {
+    pub fn new(
+        window: EnvStepWindow,
+        baseline: Vec<Trained>,
+        candidate: Vec<Trained>,
+    ) -> Result<Self> {
+        // Two evaluations of one run (RUN/eval and RUN/eval2) would be one training as two.
+        let all: Vec<&Trained> = baseline.iter().chain(&candidate).collect();
+        if let Some((i, t)) = all
+            .iter()
+            .enumerate()
+            .find(|(i, t)| all[..*i].iter().any(|o| same_dir(&o.metrics, &t.metrics)))
+        {
+            bail!(
+                "{} is the training of two of the runs compared (run {} of {}); each run is one \
+                 seed",
+                t.metrics.display(),
+                i + 1,
+                all.len()
+            );
+        }
         let rates = |runs: &[Trained]| runs.iter().map(|t| t.success_rate).collect::<Vec<_>>();
         let (b, c) = (rates(&baseline), rates(&candidate));
         let differences: Vec<f64> = b.iter().zip(&c).map(|(b, c)| c - b).collect();
         let ((baseline_mean, baseline_sd), (candidate_mean, candidate_sd)) =
             (mean_sd(&b), mean_sd(&c));
-        Self {
+        Ok(Self {
             window,
             welch: welch(&b, &c),
             paired: paired_t(&differences),
@@ -368,7 +404,7 @@ impl TrainingComparison {
             candidate_sd,
             mean_difference: candidate_mean - baseline_mean,
             differences,
-        }
+        })
     }
 
     fn markdown(&self, [bn, cn]: &[String; 2], md: &mut String) {
@@ -376,10 +412,11 @@ impl TrainingComparison {
         let _ = writeln!(
             md,
             "\n## Training episodes reaching their goal, {}–{} env steps\n\n\
-             The policy's episodes that ended in that window, from each run's metrics.csv \
-             (exploring; demonstrations left out).\n\n\
+             The episodes whose row in each run's metrics.csv has env steps from {} up to, not \
+             including, {} (exploring, the random warm-up's included; demonstrations left \
+             out).\n\n\
              | pair | {bn} (episodes) | {cn} (episodes) | {cn} − {bn}, points |\n|---|---|---|---|",
-            self.window.from, self.window.to
+            self.window.from, self.window.to, self.window.from, self.window.to
         );
         let cell = |t: Option<&Trained>| {
             t.map_or("—".to_owned(), |t| {
@@ -941,13 +978,36 @@ mod tests {
             let t = Trained::load(&d, window(30, 80)).unwrap();
             assert_eq!((t.episodes, t.reached), (3, 1), "{}", d.display());
         }
-        let err = Trained::load(&dir, window(200, 300))
-            .unwrap_err()
-            .to_string();
+        // A window past the run's end, or one no policy episode ended in, is refused.
+        let refused = |from, to| {
+            Trained::load(&dir, window(from, to))
+                .unwrap_err()
+                .to_string()
+        };
+        let err = refused(200, 300);
         assert!(
             err.contains("metrics.csv")
-                && err.contains("between 200 and 300")
-                && err.contains("recorded 100"),
+                && err.contains("recorded only 100 env steps, short of the window's end 300"),
+            "{err}"
+        );
+        let err = refused(85, 90);
+        assert!(
+            err.contains("no episode of the policy ended from 85 up to 90"),
+            "{err}"
+        );
+        // A run evaluated into itself (`lalb eval --out RUN`) is read from its own directory.
+        std::fs::write(dir.join("eval.json"), "{}").unwrap();
+        assert_eq!(Trained::load(&dir, window(30, 80)).unwrap().episodes, 3);
+        // A row cut in the middle of the file is refused, by line.
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        std::fs::write(
+            dir.join("metrics.csv"),
+            text.replacen(",10,reached,1,1,1,1.0,0\n", ",10,reached,1,1,1,1.0,\n", 1),
+        )
+        .unwrap();
+        let err = refused(30, 80);
+        assert!(
+            err.contains("line 3: 11 columns and demonstration \"\""),
             "{err}"
         );
         std::fs::remove_dir_all(&dir).unwrap();

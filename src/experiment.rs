@@ -727,7 +727,11 @@ fn write_report(
         common.eval_max_steps,
         common.out.display()
     )?;
-    if !common.variants.is_empty() {
+    let every = match threshold {
+        None => ablation().len(),
+        Some(_) => grid().len(),
+    };
+    if variants.len() < every {
         let names: Vec<&str> = variants.iter().map(|v| v.name.as_str()).collect();
         writeln!(md, "Only the variants {} (--variants).\n", names.join(", "))?;
     }

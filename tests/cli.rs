@@ -1409,9 +1409,15 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
             );
         }
     }
+    let table = String::from_utf8(lalb_ok(&windowed("0..100")).stdout).unwrap();
+    assert!(
+        table.contains("## Training episodes reaching their goal, 0–100 env steps"),
+        "{table}"
+    );
+    assert!(c.get("training").is_none(), "{c}");
     let o = lalb(&windowed("5000..6000"));
     assert!(
-        !o.status.success() && stderr(&o).contains("no policy episode ended between 5000 and 6000"),
+        !o.status.success() && stderr(&o).contains("short of the window's end 6000"),
         "{}",
         stderr(&o)
     );
