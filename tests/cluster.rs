@@ -122,6 +122,15 @@ impl Drop for Proc {
     }
 }
 
+/// Asserts that a command failed and that its error says each of `says`.
+fn refused(o: &std::process::Output, says: &[&str]) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && says.iter().all(|s| err.contains(s)),
+        "wanted a failure saying {says:?}:\n{err}"
+    );
+}
+
 /// Polls until `done` holds, at most `limit`; fails with the processes' logs.
 fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bool) {
     let start = Instant::now();
@@ -374,8 +383,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     }
     // Another environment is refused by the actors, by name; another run has no actors.
     let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("\"planks\""), "{err}");
+    refused(&o, &["\"planks\""]);
     // A layout of the actors' name that is not theirs (a file edited on one machine) is
     // refused by its fingerprint.
     let edited = dir.join("edited").join("arena.toml");
@@ -389,18 +397,10 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         &t8,
         &["--env", edited.to_str().unwrap(), "--max-steps", "10"],
     );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("the same name, another layout"),
-        "{err}"
-    );
+    refused(&o, &["the same name, another layout"]);
     let start = Instant::now();
     let o = eval_run("nobody", &t8, &["--discover-timeout-s", "1"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("no actors of run \"nobody\""),
-        "{err}"
-    );
+    refused(&o, &["no actors of run \"nobody\""]);
     assert!(
         start.elapsed() < Duration::from_secs(20),
         "{:?}",
@@ -435,13 +435,9 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         || get(4, "lalb_actor_policy_version") > 0.0,
     );
     let o = eval(&t8, &["--max-steps", "10"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success()
-            && err.contains("different simulator settings")
-            && err.contains("actor 2 under ")
-            && err.contains("--config"),
-        "{err}"
+    refused(
+        &o,
+        &["different simulator settings", "actor 2 under ", "--config"],
     );
     // --config gives the run id and the environment as well (the layout file).
     let eval_config = |config: &str| {
@@ -487,14 +483,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     )
     .unwrap();
     let o = eval_config(fixed.to_str().unwrap());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success()
-            && err.contains("no target of")
-            && err.contains("actor 0 refused")
-            && err.contains("within ±0°"),
-        "{err}"
-    );
+    refused(&o, &["no target of", "actor 0 refused", "within ±0°"]);
 
     // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.
     let mut procs = [actor0, actor1, actor2, learner, replay];
