@@ -254,8 +254,8 @@ fn column_of(header: &[&str], name: &str, path: &Path, what: &str) -> Result<usi
 pub struct Trained {
     /// The run's metrics.csv.
     metrics: PathBuf,
-    /// The policy's episodes that ended within the window, and those of them that reached
-    /// their goal.
+    /// The episodes the demonstrator did not drive (the random warm-up's included) that
+    /// ended within the window, and those of them that reached their goal.
     episodes: usize,
     reached: usize,
     success_rate: f64,
