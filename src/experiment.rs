@@ -15,7 +15,8 @@
 //! (its actor threads, unless the config sets them, and its evaluation's threads), with its
 //! output in `OUT/<run>.log`: on a machine of many cores, many seeds. Running the command again
 //! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
-//! an interrupted one is resumed with `lalb train --resume`. Ctrl-C or SIGTERM stops the runs in
+//! an interrupted one is resumed with `lalb train --resume`, and one trained to a larger budget
+//! is refused (its figures are not this budget's). Ctrl-C or SIGTERM stops the runs in
 //! progress (they checkpoint) and the command, which says how to go on.
 
 use std::fmt::Write as _;
@@ -274,6 +275,21 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         }
         // Nor in a layout file edited since it started.
         RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
+        // Nor past this budget: a run stops within one episode of its budget (the episode
+        // that crosses it is the last recorded), so one further on was trained to a larger
+        // budget, and its figures would be reported as this budget's.
+        let done = crate::run_dir::Progress::read(&dir)?;
+        let episode = u64::from(RunDir::load_config(&dir)?.sim.max_env_steps);
+        if done.env_steps >= common.env_steps.saturating_add(episode) {
+            bail!(
+                "{} has {} env steps on record, more than a run with --env-steps {} stops at \
+                 (within one episode of at most {episode} env steps): it was trained to a \
+                 larger budget; give that budget or another --out; no run was started",
+                dir.display(),
+                done.env_steps,
+                common.env_steps
+            );
+        }
     }
     if let Some(t) = &common.targets {
         crate::targets::read_usable(t, &layout, "; no run was started")?;

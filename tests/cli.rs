@@ -1694,28 +1694,27 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         "{sac_only}"
     );
     assert!(out.join("td3-lalb-seed0/eval/eval.json").is_file());
-    // Runs trained in `train` are not an experiment in `planks`: refused before anything runs.
-    let before = std::fs::read_to_string(out.join("report.md")).unwrap();
-    let o = lalb(&[
-        "experiment",
-        "ablation",
-        "--out",
-        out.to_str().unwrap(),
-        "--env-steps",
-        "150",
-        "--env",
-        "planks",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("sac-her-seed0 trained in `train`")
-            && stderr(&o).contains("no run was started"),
-        "{}",
-        stderr(&o)
-    );
-    assert_eq!(
-        std::fs::read_to_string(out.join("report.md")).unwrap(),
-        before
+    // Refused before any run starts, saying `says`, the report left as it was.
+    let refused_before_any_run = |args: &[&str], says: &str| {
+        let before = std::fs::read_to_string(out.join("report.md")).unwrap();
+        let common = ["experiment", "ablation", "--out", out.to_str().unwrap()];
+        let o = lalb(&[&common[..], args].concat());
+        assert!(
+            !o.status.success()
+                && stderr(&o).contains(says)
+                && stderr(&o).contains("no run was started"),
+            "{args:?}: no {says:?} in {}",
+            stderr(&o)
+        );
+        assert_eq!(
+            std::fs::read_to_string(out.join("report.md")).unwrap(),
+            before
+        );
+    };
+    // Runs trained in `train` are not an experiment in `planks`.
+    refused_before_any_run(
+        &["--env-steps", "150", "--env", "planks"],
+        "sac-her-seed0 trained in `train`",
     );
     // Another target set of the same size: every run is evaluated again on it, none trained.
     let other_set = dir.join("other-targets.csv");
@@ -1753,6 +1752,15 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     assert!(budget_of("td3-her-seed0") >= 270);
     let csv = std::fs::read_to_string(out.join("td3-her-seed0/metrics.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",demonstration"));
+    // Back to the smaller budget: the runs trained past it are not 150-step runs.
+    let steps = budget_of("sac-her-seed0");
+    refused_before_any_run(
+        &["--env-steps", "150", "--config", config.to_str().unwrap()],
+        &format!(
+            "sac-her-seed0 has {steps} env steps on record, more than a run with \
+             --env-steps 150 stops at (within one episode of at most 30 env steps)"
+        ),
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
