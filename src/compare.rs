@@ -84,24 +84,14 @@ pub fn run(args: CompareArgs) -> Result<()> {
             );
         }
     }
-    let load = |dirs: &[PathBuf]| {
-        dirs.iter()
-            .map(|d| Evaluated::load(d))
-            .collect::<Result<Vec<_>>>()
-    };
     let names = [baseline_name.clone(), candidate_name.clone()];
-    let mut c = Comparison::new(names, &load(&args.baseline)?, &load(&args.candidate)?)?;
+    let (baseline, candidate) = (
+        Evaluated::load_all(&args.baseline)?,
+        Evaluated::load_all(&args.candidate)?,
+    );
+    let mut c = Comparison::new(names, &baseline, &candidate)?;
     if let Some(window) = args.training_window {
-        let trained = |dirs: &[PathBuf]| {
-            dirs.iter()
-                .map(|d| Trained::load(d, window))
-                .collect::<Result<Vec<_>>>()
-        };
-        c.training = Some(TrainingComparison::new(
-            window,
-            trained(&args.baseline)?,
-            trained(&args.candidate)?,
-        )?);
+        c.add_training(window, &args.baseline, &args.candidate)?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&c)?);
@@ -136,6 +126,11 @@ impl Evaluated {
     /// Reads `dir/eval.json` and `dir/eval.csv`, or the same under `dir/eval/` (a run
     /// directory evaluated with `--out RUN/eval`). Refused, naming the file: no evaluation, an
     /// incomplete one, or a CSV that disagrees with its JSON.
+    /// `load` of each directory, in order.
+    pub fn load_all(dirs: &[PathBuf]) -> Result<Vec<Self>> {
+        dirs.iter().map(|d| Self::load(d)).collect()
+    }
+
     pub fn load(dir: &Path) -> Result<Self> {
         let eval_dir = if dir.join("eval.json").is_file() {
             dir.to_path_buf()
@@ -407,11 +402,11 @@ impl TrainingComparison {
         })
     }
 
-    fn markdown(&self, [bn, cn]: &[String; 2], md: &mut String) {
+    fn markdown(&self, [bn, cn]: &[String; 2], heading: &str, md: &mut String) {
         let pct = |v: f64| format!("{:.1} %", 100.0 * v);
         let _ = writeln!(
             md,
-            "\n## Training episodes reaching their goal, {}–{} env steps\n\n\
+            "\n{heading} Training episodes reaching their goal, {}–{} env steps\n\n\
              The episodes whose row in each run's metrics.csv has env steps from {} up to, not \
              including, {} (exploring, the random warm-up's included; demonstrations left \
              out).\n\n\
@@ -734,8 +729,37 @@ impl Comparison {
         })
     }
 
+    /// Adds the runs' training success over `window`, from the run directories `baseline`
+    /// and `candidate` name (or their evaluation directories), in the order of their
+    /// evaluations.
+    /// Left as it was when a run cannot give it.
+    pub fn add_training(
+        &mut self,
+        window: EnvStepWindow,
+        baseline: &[PathBuf],
+        candidate: &[PathBuf],
+    ) -> Result<()> {
+        let trained = |dirs: &[PathBuf]| {
+            dirs.iter()
+                .map(|d| Trained::load(d, window))
+                .collect::<Result<Vec<_>>>()
+        };
+        self.training = Some(TrainingComparison::new(
+            window,
+            trained(baseline)?,
+            trained(candidate)?,
+        )?);
+        Ok(())
+    }
+
     /// The comparison as Markdown: a table of the seed pairs, then the summary.
     pub fn markdown(&self) -> String {
+        self.markdown_under("##")
+    }
+
+    /// As `markdown`, its training section headed by `heading` (`##`, or `###` beneath a
+    /// heading of the caller's).
+    pub fn markdown_under(&self, heading: &str) -> String {
         let [bn, cn] = &self.names;
         let pct = |v: f64| format!("{:.1} %", 100.0 * v);
         let steps = |r: &RunRow| {
@@ -809,7 +833,7 @@ impl Comparison {
             );
         }
         if let Some(t) = &self.training {
-            t.markdown(&self.names, &mut md);
+            t.markdown(&self.names, heading, &mut md);
         }
         md
     }

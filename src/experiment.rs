@@ -16,7 +16,8 @@
 //! output in `OUT/<run>.log`: on a machine of many cores, many seeds. Running the command again
 //! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
 //! an interrupted one is resumed with `lalb train --resume`, and one trained to a larger budget
-//! is refused (its figures are not this budget's). Ctrl-C or SIGTERM stops the runs in
+//! is refused (its figures are not this budget's). The ablation's report pairs the training
+//! episodes of the budget's second half as well (`lalb compare --training-window`). Ctrl-C or SIGTERM stops the runs in
 //! progress (they checkpoint) and the command, which says how to go on.
 
 use std::fmt::Write as _;
@@ -275,16 +276,15 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         }
         // Nor in a layout file edited since it started.
         RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
-        // Nor past this budget: a run stops within one episode of its budget (the episode
-        // that crosses it is the last recorded), so one further on was trained to a larger
-        // budget, and its figures would be reported as this budget's.
+        // Nor trained to a larger budget, whose figures would be reported as this one's: the
+        // budget it was last given is its config's, or that of the last `lalb train` to
+        // finish on it (its report.json), whichever is larger.
         let done = crate::run_dir::Progress::read(&dir)?;
-        let episode = u64::from(RunDir::load_config(&dir)?.sim.max_env_steps);
-        if done.env_steps >= common.env_steps.saturating_add(episode) {
+        let (asked, source) = given_budget(&dir)?;
+        if done.env_steps >= common.env_steps && asked > common.env_steps {
             bail!(
-                "{} has {} env steps on record, more than a run with --env-steps {} stops at \
-                 (within one episode of at most {episode} env steps): it was trained to a \
-                 larger budget; give that budget or another --out; no run was started",
+                "{} was trained to a budget of {asked} env steps ({source}; {} on record), more \
+                 than --env-steps {}: give that budget or another --out; no run was started",
                 dir.display(),
                 done.env_steps,
                 common.env_steps
@@ -687,6 +687,22 @@ fn run_one(
     })
 }
 
+/// The largest env-step budget a run was given, and where it is written: its config.toml's
+/// `[train] env_steps`, or its report.json's `env_steps_budget` (the last `lalb train` on it
+/// to finish, a resumed one's new total).
+fn given_budget(dir: &Path) -> Result<(u64, String)> {
+    let config = RunDir::load_config(dir)?.train.env_steps;
+    let mut given = (config, format!("{}", RunDir::config_path(dir).display()));
+    let report = RunDir::report_path(dir);
+    if report.exists()
+        && let Some(n) = read_json(&report)?["env_steps_budget"].as_u64()
+        && n > config
+    {
+        given = (n, format!("{}", report.display()));
+    }
+    Ok(given)
+}
+
 /// Wall seconds until the success over the last 100 training episodes (demonstrations left
 /// out) first reached `threshold`, from the run's metrics CSV.
 fn time_to_threshold(dir: &Path, threshold: f64) -> Result<Option<f64>> {
@@ -860,20 +876,32 @@ fn write_report(
             if seeds.is_empty() {
                 continue;
             }
-            let runs = |variant: &str| -> Result<Vec<crate::compare::Evaluated>> {
+            let dirs = |variant: &str| -> Vec<PathBuf> {
                 seeds
                     .iter()
-                    .map(|seed| {
-                        crate::compare::Evaluated::load(
-                            &common.out.join(format!("{variant}-seed{seed}")),
-                        )
-                    })
+                    .map(|seed| common.out.join(format!("{variant}-seed{seed}")))
                     .collect()
             };
-            let (her, lalb) = (runs(&her)?, runs(&lalb)?);
+            let (her, lalb) = (dirs(&her), dirs(&lalb));
             let names = [format!("{name}+HER"), format!("{name}+LALB-HER")];
-            let c = crate::compare::Comparison::new(names, &her, &lalb)?;
-            writeln!(md, "\n## LALB-HER against HER, {name}\n\n{}", c.markdown())?;
+            let evaluated = crate::compare::Evaluated::load_all;
+            let mut c =
+                crate::compare::Comparison::new(names, &evaluated(&her)?, &evaluated(&lalb)?)?;
+            // How fast each learns: its training episodes over the budget's second half. A
+            // budget too short for an episode to end there has no such section, and says why.
+            let window = crate::compare::EnvStepWindow {
+                from: common.env_steps / 2,
+                to: common.env_steps,
+            };
+            let no_training = c.add_training(window, &her, &lalb).err();
+            writeln!(
+                md,
+                "\n## LALB-HER against HER, {name}\n\n{}",
+                c.markdown_under("###")
+            )?;
+            if let Some(e) = no_training {
+                writeln!(md, "\nNo training comparison: {e:#}.")?;
+            }
         }
     }
     let path = common.out.join("report.md");

@@ -1382,17 +1382,37 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     }
     // Their training success over a window of env steps: each run's policy episodes that
     // ended in it, from its metrics.csv.
-    let window = |run: &str| {
+    let window_of = |run: &str, steps: std::ops::Range<u64>| {
         let csv = std::fs::read_to_string(out.join(run).join("metrics.csv")).unwrap();
         let rows: Vec<Vec<String>> = csv
             .lines()
             .skip(1)
             .map(|l| l.split(',').map(str::to_owned).collect())
-            .filter(|f: &Vec<String>| f[10] == "0" && f[2].parse::<u64>().unwrap() < 100)
+            .filter(|f: &Vec<String>| f[10] == "0" && steps.contains(&f[2].parse::<u64>().unwrap()))
             .collect();
         let reached = rows.iter().filter(|f| f[5] == "reached").count();
         (rows.len(), reached)
     };
+    let window = |run: &str| window_of(run, 0..100);
+    // The report has the same over the budget's second half, for each algorithm.
+    assert_eq!(
+        report
+            .matches("### Training episodes reaching their goal, 75–150 env steps")
+            .count(),
+        2,
+        "{report}"
+    );
+    for (her, lalb) in baseline.iter().zip(candidate) {
+        let cell = |run: &str| {
+            let (episodes, reached) = window_of(run, 75..150);
+            format!(
+                "{:.1} % ({episodes})",
+                100.0 * reached as f64 / episodes as f64
+            )
+        };
+        let row = format!("| 1 | {} | {} |", cell(her), cell(lalb));
+        assert!(report.contains(&row), "no {row:?} in\n{report}");
+    }
     let (all_baseline, all_candidate) = (runs(&baseline), runs(&candidate));
     let windowed = |window: &'static str| {
         let pairs = ["--baseline", &all_baseline, "--candidate", &all_candidate];
@@ -1752,13 +1772,14 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     assert!(budget_of("td3-her-seed0") >= 270);
     let csv = std::fs::read_to_string(out.join("td3-her-seed0/metrics.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",demonstration"));
-    // Back to the smaller budget: the runs trained past it are not 150-step runs.
+    // Back to the smaller budget: the runs trained to 300 are not 150-step runs.
     let steps = budget_of("sac-her-seed0");
     refused_before_any_run(
         &["--env-steps", "150", "--config", config.to_str().unwrap()],
         &format!(
-            "sac-her-seed0 has {steps} env steps on record, more than a run with \
-             --env-steps 150 stops at (within one episode of at most 30 env steps)"
+            "sac-her-seed0 was trained to a budget of 300 env steps ({}; {steps} on record), \
+             more than --env-steps 150",
+            out.join("sac-her-seed0/report.json").display()
         ),
     );
     std::fs::remove_dir_all(&dir).unwrap();
