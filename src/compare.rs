@@ -123,14 +123,14 @@ pub struct Evaluated {
 }
 
 impl Evaluated {
-    /// Reads `dir/eval.json` and `dir/eval.csv`, or the same under `dir/eval/` (a run
-    /// directory evaluated with `--out RUN/eval`). Refused, naming the file: no evaluation, an
-    /// incomplete one, or a CSV that disagrees with its JSON.
     /// `load` of each directory, in order.
     pub fn load_all(dirs: &[PathBuf]) -> Result<Vec<Self>> {
         dirs.iter().map(|d| Self::load(d)).collect()
     }
 
+    /// Reads `dir/eval.json` and `dir/eval.csv`, or the same under `dir/eval/` (a run
+    /// directory evaluated with `--out RUN/eval`). Refused, naming the file: no evaluation, an
+    /// incomplete one, or a CSV that disagrees with its JSON.
     pub fn load(dir: &Path) -> Result<Self> {
         let eval_dir = if dir.join("eval.json").is_file() {
             dir.to_path_buf()
@@ -326,13 +326,11 @@ impl Trained {
             );
         }
         if episodes == 0 {
-            bail!(
-                "{}: no episode of the policy ended from {} up to {} env steps; a wider window \
-                 may hold some",
-                path.display(),
-                window.from,
-                window.to
-            );
+            return Err(NoEpisodeInWindow {
+                metrics: path,
+                window,
+            }
+            .into());
         }
         Ok(Self {
             metrics: path,
@@ -342,6 +340,28 @@ impl Trained {
         })
     }
 }
+
+/// A run none of whose policy's episodes ended in the window asked for.
+#[derive(Debug)]
+pub struct NoEpisodeInWindow {
+    pub metrics: PathBuf,
+    pub window: EnvStepWindow,
+}
+
+impl std::fmt::Display for NoEpisodeInWindow {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: no episode of the policy ended from {} up to {} env steps; a wider window may \
+             hold some",
+            self.metrics.display(),
+            self.window.from,
+            self.window.to
+        )
+    }
+}
+
+impl std::error::Error for NoEpisodeInWindow {}
 
 /// Two variants' training success over one window of env steps, run by run and paired by
 /// seed as their evaluations are.
@@ -752,7 +772,8 @@ impl Comparison {
         Ok(())
     }
 
-    /// The comparison as Markdown: a table of the seed pairs, then the summary.
+    /// The comparison as Markdown: a table of the seed pairs, then the summary, then the
+    /// training section if there is one.
     pub fn markdown(&self) -> String {
         self.markdown_under("##")
     }

@@ -15,9 +15,10 @@
 //! (its actor threads, unless the config sets them, and its evaluation's threads), with its
 //! output in `OUT/<run>.log`: on a machine of many cores, many seeds. Running the command again
 //! resumes: a run with its evaluation is skipped, a run that stopped on its budget is evaluated,
-//! an interrupted one is resumed with `lalb train --resume`, and one trained to a larger budget
-//! is refused (its figures are not this budget's). The ablation's report pairs the training
-//! episodes of the budget's second half as well (`lalb compare --training-window`). Ctrl-C or SIGTERM stops the runs in
+//! an interrupted one is resumed with `lalb train --resume`, and one trained past this budget
+//! toward a larger one it was given is refused (its figures are not this budget's). The
+//! ablation's report pairs the training episodes of the budget's second half as well (`lalb
+//! compare --training-window`). Ctrl-C or SIGTERM stops the runs in
 //! progress (they checkpoint) and the command, which says how to go on.
 
 use std::fmt::Write as _;
@@ -276,19 +277,32 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         }
         // Nor in a layout file edited since it started.
         RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
-        // Nor trained to a larger budget, whose figures would be reported as this one's: the
-        // budget it was last given is its config's, or that of the last `lalb train` to
-        // finish on it (its report.json), whichever is larger.
+        // Nor trained to a larger budget, whose figures would be reported as this one's (a
+        // run short of this budget is resumed to it, whatever it was given before).
         let done = crate::run_dir::Progress::read(&dir)?;
-        let (asked, source) = given_budget(&dir)?;
-        if done.env_steps >= common.env_steps && asked > common.env_steps {
-            bail!(
-                "{} was trained to a budget of {asked} env steps ({source}; {} on record), more \
-                 than --env-steps {}: give that budget or another --out; no run was started",
-                dir.display(),
-                done.env_steps,
-                common.env_steps
-            );
+        let whole = done.last_opt_steps <= RunDir::checkpointed_opt_steps(&dir)?;
+        if whole && done.env_steps >= common.env_steps {
+            let on_record = done.env_steps;
+            match given_budget(&dir, &done)? {
+                GivenBudget::Recorded { budget, file } if budget > common.env_steps => bail!(
+                    "{} was trained to a budget of {budget} env steps ({}; {on_record} on \
+                     record), more than --env-steps {}: give that budget or another --out; no \
+                     run was started",
+                    dir.display(),
+                    file.display(),
+                    common.env_steps
+                ),
+                GivenBudget::WentOn { reported, file } => bail!(
+                    "{} trained on after the budget of {reported} env steps its {} records, in \
+                     a `lalb train` that did not finish ({on_record} env steps on record): its \
+                     budget is not on record; resume it with `lalb train --resume DIR \
+                     --env-steps N` to the one it was given, or give another --out; no run was \
+                     started",
+                    dir.display(),
+                    file.display()
+                ),
+                _ => {}
+            }
         }
     }
     if let Some(t) = &common.targets {
@@ -687,20 +701,42 @@ fn run_one(
     })
 }
 
-/// The largest env-step budget a run was given, and where it is written: its config.toml's
-/// `[train] env_steps`, or its report.json's `env_steps_budget` (the last `lalb train` on it
-/// to finish, a resumed one's new total).
-fn given_budget(dir: &Path) -> Result<(u64, String)> {
-    let config = RunDir::load_config(dir)?.train.env_steps;
-    let mut given = (config, format!("{}", RunDir::config_path(dir).display()));
-    let report = RunDir::report_path(dir);
-    if report.exists()
-        && let Some(n) = read_json(&report)?["env_steps_budget"].as_u64()
-        && n > config
-    {
-        given = (n, format!("{}", report.display()));
+/// The env-step budget a run was last given.
+#[derive(Debug, PartialEq)]
+enum GivenBudget {
+    /// The `env_steps_budget` of its report.json (the last `lalb train` to finish on it; a
+    /// resumed one's new total), or, before any finished, its config.toml's `[train]
+    /// env_steps`: `file` is the one it is read from.
+    Recorded { budget: u64, file: PathBuf },
+    /// Episodes were recorded after the report.json of a run stopped on its budget: a
+    /// `lalb train` given a larger one went on and did not finish.
+    WentOn { reported: u64, file: PathBuf },
+}
+
+fn given_budget(dir: &Path, done: &crate::run_dir::Progress) -> Result<GivenBudget> {
+    let file = RunDir::report_path(dir);
+    if !file.exists() {
+        return Ok(GivenBudget::Recorded {
+            budget: RunDir::load_config(dir)?.train.env_steps,
+            file: RunDir::config_path(dir),
+        });
     }
-    Ok(given)
+    let r = read_json(&file)?;
+    let Some(budget) = r["env_steps_budget"].as_u64() else {
+        bail!(
+            "{}: no env_steps_budget; a report.json of lalb train has one",
+            file.display()
+        );
+    };
+    let went_on =
+        r["stopped_by"] == "budget" && r["episodes"].as_u64().is_some_and(|n| done.episodes > n);
+    Ok(match went_on {
+        true => GivenBudget::WentOn {
+            reported: budget,
+            file,
+        },
+        false => GivenBudget::Recorded { budget, file },
+    })
 }
 
 /// Wall seconds until the success over the last 100 training episodes (demonstrations left
@@ -893,14 +929,27 @@ fn write_report(
                 from: common.env_steps / 2,
                 to: common.env_steps,
             };
-            let no_training = c.add_training(window, &her, &lalb).err();
+            let no_training = match c.add_training(window, &her, &lalb) {
+                Ok(()) => None,
+                Err(e) => match e.downcast::<crate::compare::NoEpisodeInWindow>() {
+                    Ok(none) => Some(none),
+                    Err(e) => return Err(e),
+                },
+            };
             writeln!(
                 md,
                 "\n## LALB-HER against HER, {name}\n\n{}",
                 c.markdown_under("###")
             )?;
-            if let Some(e) = no_training {
-                writeln!(md, "\nNo training comparison: {e:#}.")?;
+            if let Some(none) = no_training {
+                writeln!(
+                    md,
+                    "\nNo comparison of the training episodes over the budget's second half: in \
+                     {}, no episode of the policy ended from {} up to {} env steps.",
+                    none.metrics.display(),
+                    none.window.from,
+                    none.window.to
+                )?;
             }
         }
     }
@@ -971,6 +1020,55 @@ mod tests {
             err.contains("\"k10-kh60\"") && err.contains("k15-kh50"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_runs_budget_is_its_last_finished_trainings_or_else_its_configs() {
+        let dir = std::env::temp_dir().join(format!("lalb-budget-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut cfg = RunConfig::default();
+        cfg.train.env_steps = 300;
+        std::fs::write(RunDir::config_path(&dir), toml::to_string(&cfg).unwrap()).unwrap();
+        let done = |episodes| crate::run_dir::Progress {
+            episodes,
+            ..Default::default()
+        };
+        let recorded = |budget, file| GivenBudget::Recorded { budget, file };
+        // No lalb train has finished: the config's.
+        assert_eq!(
+            given_budget(&dir, &done(4)).unwrap(),
+            recorded(300, RunDir::config_path(&dir))
+        );
+        // Started at 300, stopped and resumed to 150, which finished: the report's.
+        let report = |stopped_by: &str| {
+            let r = serde_json::json!({
+                "stopped_by": stopped_by,
+                "env_steps_budget": 150,
+                "episodes": 5,
+            });
+            std::fs::write(RunDir::report_path(&dir), r.to_string()).unwrap();
+        };
+        report("budget");
+        let file = RunDir::report_path(&dir);
+        assert_eq!(
+            given_budget(&dir, &done(5)).unwrap(),
+            recorded(150, file.clone())
+        );
+        // Episodes after a report of a run stopped on its budget: a larger budget went on.
+        assert_eq!(
+            given_budget(&dir, &done(7)).unwrap(),
+            GivenBudget::WentOn {
+                reported: 150,
+                file: file.clone()
+            }
+        );
+        // After one stopped by a signal, its resumption may have had the same budget.
+        report("signal");
+        assert_eq!(given_budget(&dir, &done(7)).unwrap(), recorded(150, file));
+        std::fs::write(RunDir::report_path(&dir), "{}").unwrap();
+        let err = given_budget(&dir, &done(7)).unwrap_err().to_string();
+        assert!(err.contains("report.json: no env_steps_budget"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -1773,7 +1773,8 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
     let csv = std::fs::read_to_string(out.join("td3-her-seed0/metrics.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",demonstration"));
     // Back to the smaller budget: the runs trained to 300 are not 150-step runs.
-    let steps = budget_of("sac-her-seed0");
+    let csv = std::fs::read_to_string(out.join("sac-her-seed0/metrics.csv")).unwrap();
+    let steps = csv.lines().last().unwrap().split(',').nth(2).unwrap();
     refused_before_any_run(
         &["--env-steps", "150", "--config", config.to_str().unwrap()],
         &format!(
@@ -1781,6 +1782,30 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
              more than --env-steps 150",
             out.join("sac-her-seed0/report.json").display()
         ),
+    );
+    // A budget shorter than an episode: no episode ends in its second half, and the report
+    // says so instead of comparing the training episodes.
+    let short = dir.join("short");
+    lalb_ok(&[
+        "experiment",
+        "ablation",
+        "--out",
+        short.to_str().unwrap(),
+        "--env-steps",
+        "20",
+        "--config",
+        config.to_str().unwrap(),
+        "--eval-max-steps",
+        "5",
+        "--variants",
+        "sac-her,sac-lalb",
+    ]);
+    let report = std::fs::read_to_string(short.join("report.md")).unwrap();
+    assert!(
+        report.contains("No comparison of the training episodes over the budget's second half")
+            && report.contains("no episode of the policy ended from 10 up to 20 env steps")
+            && !report.contains("### Training episodes"),
+        "{report}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
