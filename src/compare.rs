@@ -21,13 +21,14 @@ use crate::run_dir::RunDir;
 
 #[derive(Args)]
 pub struct CompareArgs {
-    /// The baseline's runs, comma-separated, in seed order: run directories evaluated with
-    /// `lalb eval --out RUN/eval`, or evaluation directories themselves.
-    #[arg(long, value_delimiter = ',', required = true)]
+    /// The baseline's runs in seed order, comma- or space-separated (`--baseline
+    /// runs/her-s{1..8}` in bash): run directories evaluated with `lalb eval --out RUN/eval`,
+    /// or evaluation directories themselves.
+    #[arg(long, value_delimiter = ',', num_args = 1.., required = true)]
     baseline: Vec<PathBuf>,
     /// The candidate's runs in the same seed order: the i-th is paired with the baseline's
     /// i-th.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',', num_args = 1.., required = true)]
     candidate: Vec<PathBuf>,
     /// The two variants' names in the report: BASELINE,CANDIDATE.
     #[arg(long, value_delimiter = ',', default_value = "baseline,candidate")]

@@ -1342,13 +1342,13 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         .unwrap();
         r["success_rate"].as_f64().unwrap()
     };
-    let runs = |names: &[&str]| {
+    let each = |names: &[&str]| {
         names
             .iter()
             .map(|n| out.join(n).to_str().unwrap().to_owned())
             .collect::<Vec<_>>()
-            .join(",")
     };
+    let runs = |names: &[&str]| each(names).join(",");
     let (baseline, candidate) = (
         ["sac-her-seed0", "td3-her-seed0"],
         ["sac-lalb-seed0", "td3-lalb-seed0"],
@@ -1364,6 +1364,14 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         "--json",
     ]);
     assert_eq!(c["names"], serde_json::json!(["HER", "LALB-HER"]), "{c}");
+    // The runs given space-separated, as `RUN-s{1..8}` expands in a shell: the same.
+    let mut spaced = vec!["compare".to_owned(), "--baseline".to_owned()];
+    spaced.extend(each(&baseline));
+    spaced.push("--candidate".to_owned());
+    spaced.extend(each(&candidate));
+    spaced.extend(["--names", "HER,LALB-HER", "--json"].map(str::to_owned));
+    let spaced: Vec<&str> = spaced.iter().map(String::as_str).collect();
+    assert_eq!(lalb_json(&spaced), c);
     for (i, (b, k)) in baseline.iter().zip(candidate).enumerate() {
         assert_eq!(c["baseline"][i]["success_rate"], rate(b), "{c}");
         assert_eq!(c["candidate"][i]["success_rate"], rate(k), "{c}");
