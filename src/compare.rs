@@ -752,8 +752,7 @@ impl Comparison {
 
     /// Adds the runs' training success over `window`, from the run directories `baseline`
     /// and `candidate` name (or their evaluation directories), in the order of their
-    /// evaluations.
-    /// Left as it was when a run cannot give it.
+    /// evaluations; left as it was when a run cannot give it.
     pub fn add_training(
         &mut self,
         window: EnvStepWindow,

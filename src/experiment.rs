@@ -279,9 +279,8 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         RunDir::check_env_digest(&dir, &layout, &env).context("no run was started")?;
         // Nor trained to a larger budget, whose figures would be reported as this one's (a
         // run short of this budget is resumed to it, whatever it was given before).
-        let done = crate::run_dir::Progress::read(&dir)?;
-        let whole = done.last_opt_steps <= RunDir::checkpointed_opt_steps(&dir)?;
-        if whole && done.env_steps >= common.env_steps {
+        if trained_to(&dir, common.env_steps)? {
+            let done = crate::run_dir::Progress::read(&dir)?;
             let on_record = done.env_steps;
             match given_budget(&dir, &done)? {
                 GivenBudget::Recorded { budget, file } if budget > common.env_steps => bail!(
@@ -564,19 +563,9 @@ fn run_one(
     let log = dir.with_extension("log");
     let eval_dir = dir.join("eval");
     let eval_path = eval_dir.join("eval.json");
-    // Trained: its metrics CSV has the budget's env steps (the budget counts published
-    // episodes, so a run stopped by it has them on record however it was stopped after),
-    // none of them recorded after the learner checkpoint (a run killed between checkpoints
-    // is resumed, which runs those again).
+    // Trained: `trained_to` the budget.
     // Evaluated: on the checkpoint written since, with this target set and these settings.
-    let trained = || -> Result<bool> {
-        if !RunDir::csv_path(dir).exists() {
-            return Ok(false);
-        }
-        let p = crate::run_dir::Progress::read(dir)?;
-        Ok(p.env_steps >= common.env_steps
-            && p.last_opt_steps <= RunDir::checkpointed_opt_steps(dir)?)
-    };
+    let trained = || trained_to(dir, common.env_steps);
     let evaluated = || -> Result<bool> {
         if !eval_path.exists() {
             return Ok(false);
@@ -699,6 +688,18 @@ fn run_one(
         max_steps: eval["max_steps"].as_u64(),
         look_back_per_env_step: train["look_back_per_env_step"].as_f64(),
     })
+}
+
+/// Whether the run in `dir` is trained to `budget`: its metrics CSV has the budget's env steps
+/// (the budget counts published episodes, so a run stopped by it has them on record however
+/// it was stopped after), none of them recorded after the learner checkpoint (a run killed
+/// between checkpoints is resumed, which runs those again).
+fn trained_to(dir: &Path, budget: u64) -> Result<bool> {
+    if !RunDir::csv_path(dir).exists() {
+        return Ok(false);
+    }
+    let p = crate::run_dir::Progress::read(dir)?;
+    Ok(p.env_steps >= budget && p.last_opt_steps <= RunDir::checkpointed_opt_steps(dir)?)
 }
 
 /// The env-step budget a run was last given.
