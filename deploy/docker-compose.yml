@@ -1,30 +1,37 @@
-# Multi-process training: the replay server (also the Zenoh router), the learner and two actors
-# as separate containers over Zenoh, scraped by Prometheus and shown by Grafana.
+# Multi-process training: the replay server (also the Zenoh router), the learner and the actors
+# as separate containers over Zenoh, scraped by Prometheus.
 #
-#   cd deploy && docker compose up --build
+#   cd deploy && docker compose up --build            # two actors
+#   docker compose up -d --scale actor=4              # four: ids handed out by the replay server
+#   docker compose run --rm eval                      # 100 targets through the running actors
+#   docker compose --profile grafana up -d            # Grafana too, for who can pull its image
 #
-# Grafana: http://localhost:3000 (dashboard "lalb", no login); Prometheus: http://localhost:9090.
-# The run directory (replay snapshot, learner checkpoint) is the `runs` volume; `docker compose
-# up` again resumes from it. More actors: copy an actor service with the next --id and add its
-# target to prometheus.yml. Test targets go to the running actors from a one-off container:
+# Prometheus: http://127.0.0.1:9090; Grafana: http://127.0.0.1:3000 (dashboard "lalb"; anyone
+# on this host may view it, signing in as admin is needed to change it). Both listen on the
+# host's loopback only. The run directory (replay snapshot, learner checkpoint, CSV) is the
+# `runs` volume; `docker compose up` again resumes from it.
 #
-#   docker compose run --rm eval
-#
+# Images: the defaults are public ones (rust, debian, prom/prometheus). Without a registry,
+# deploy/base-image.sh makes local ones from Debian's packages and writes deploy/.env, which
+# sets BUILDER_IMAGE, BASE_IMAGE, PROMETHEUS_IMAGE and LALB_BUILD=prebuilt (deploy/README.md).
 # LALB_CONFIG picks the run config inside the image (default: the setting that learns here).
 x-lalb: &lalb
   build:
     context: ..
     dockerfile: deploy/Dockerfile
+    args:
+      BUILDER_IMAGE: ${BUILDER_IMAGE:-rust:1.95-bookworm}
+      BASE_IMAGE: ${BASE_IMAGE:-debian:bookworm-slim}
+      LALB_BUILD: ${LALB_BUILD:-source}
   image: lalb:latest
   restart: unless-stopped
   stop_signal: SIGTERM
   stop_grace_period: 60s
-  environment:
-    RUST_LOG: info
+  # Logs: the binary's default (its own crates at info, Zenoh's warnings); RUST_LOG overrides.
   volumes:
     - runs:/runs
 
-# What the learner and the actors add: they wait for the router.
+# What the learner and the actors add: they wait for the router, and answer on /metrics.
 x-client: &client
   depends_on:
     replay:
@@ -62,8 +69,10 @@ services:
       - --run-dir=/runs/lalb
       - --resume
 
-  actor-0:
+  # One service, any number of containers: each asks the replay server for its id.
+  actor:
     <<: [*lalb, *client]
+    scale: ${LALB_ACTORS:-2}
     command:
       - actor
       - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
@@ -71,18 +80,7 @@ services:
       - --connect=tcp/replay:7447
       - --connect-timeout-s=60
       - --metrics=0.0.0.0:9464
-      - --id=0
-
-  actor-1:
-    <<: [*lalb, *client]
-    command:
-      - actor
-      - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
-      - --mode=client
-      - --connect=tcp/replay:7447
-      - --connect-timeout-s=60
-      - --metrics=0.0.0.0:9464
-      - --id=1
+      - --id=auto
 
   # One-off: `docker compose run --rm eval` sends 100 random targets to the running actors
   # and prints the Table 4 row (the set is generated with seed 1, like docs/results' t100).
@@ -93,6 +91,7 @@ services:
     depends_on:
       replay:
         condition: service_healthy
+    volumes: []
     entrypoint: ["sh", "-c"]
     command:
       - >-
@@ -101,28 +100,35 @@ services:
         --config /configs/${LALB_CONFIG:-demonstrations-long.toml}
 
   prometheus:
-    image: prom/prometheus:v2.53.0
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
     restart: unless-stopped
+    command:
+      - --config.file=/etc/prometheus/prometheus.yml
+      - --storage.tsdb.path=/prometheus
     volumes:
       - ./prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - prometheus:/prometheus
     ports:
-      - "9090:9090"
+      - "127.0.0.1:${PROMETHEUS_PORT:-9090}:9090"
 
   grafana:
     image: grafana/grafana:11.1.0
     restart: unless-stopped
+    profiles: ["grafana"]
     environment:
+      # Visitors may look; changing anything takes the admin's sign-in.
       GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Admin
-      GF_AUTH_DISABLE_LOGIN_FORM: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/lalb.json
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
     ports:
-      - "3000:3000"
+      - "127.0.0.1:3000:3000"
     depends_on:
       - prometheus
 
 volumes:
   runs:
+  prometheus:

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs a replay server (as the Zenoh router), a learner and N actors as separate processes on
 # loopback for SECONDS, then stops them with SIGTERM and prints the learner's and the actors'
-# throughput from their /metrics endpoints.
+# throughput from their /metrics endpoints (the fields of deploy/compose-throughput.sh, which
+# measures the same as containers).
 #   deploy/local-cluster.sh [SECONDS=60] [ACTORS=2] [CONFIG=configs/throughput.toml] [RUN_DIR]
 set -euo pipefail
 seconds=${1:-60}
@@ -17,7 +18,7 @@ for held in replay.snapshot checkpoints/learner.ckpt; do
     exit 2
   fi
 done
-lalb=${LALB:-target/release/lalb}
+lalb=${LALB:-${CARGO_TARGET_DIR:-target}/release/lalb}
 router=tcp/127.0.0.1:${ZENOH_PORT:-17447}
 pids=()
 trap 'kill -TERM "${pids[@]}" 2>/dev/null || true' EXIT
@@ -53,9 +54,10 @@ t0=$(date +%s.%N); u0=$(metric 9463 lalb_learner_updates_total); e0=$(sum_actors
 sleep "$seconds"
 t1=$(date +%s.%N); u1=$(metric 9463 lalb_learner_updates_total); e1=$(sum_actors lalb_actor_env_steps_total)
 busy=$(metric 9463 lalb_learner_busy_ratio)
+lag=$(echo "$(sum_actors lalb_actor_policy_lag_versions) / $actors" | bc -l)
 dt=$(echo "$t1 - $t0" | bc -l)
-printf '{"actors": %d, "seconds": %.1f, "env_steps_per_s": %.1f, "updates_per_s": %.1f, "learner_busy_ratio": %.3f}\n' \
-  "$actors" "$dt" "$(echo "($e1 - $e0) / $dt" | bc -l)" "$(echo "($u1 - $u0) / $dt" | bc -l)" "$busy"
+printf '{"mode": "processes", "actors": %d, "seconds": %.1f, "env_steps_per_s": %.1f, "updates_per_s": %.1f, "learner_busy_ratio": %.3f, "policy_lag_opt_steps": %.0f}\n' \
+  "$actors" "$dt" "$(echo "($e1 - $e0) / $dt" | bc -l)" "$(echo "($u1 - $u0) / $dt" | bc -l)" "$busy" "$lag"
 kill -TERM "${pids[@]}"
 status=0
 for p in "${pids[@]}"; do wait "$p" || status=$?; done

@@ -1,5 +1,6 @@
 # Prometheus scrape config of deploy/docker-compose.yml: every role serves /metrics on port
-# 9464 of its container (tests/deploy.rs checks these targets against the compose file).
+# 9464 of its container. The actors are found by DNS: the compose network's DNS answers the
+# service name `actor` with every container of it, so `--scale actor=N` needs no edit here.
 global:
   scrape_interval: 5s
   evaluation_interval: 5s
@@ -11,5 +12,8 @@ scrape_configs:
     static_configs:
       - targets: ["learner:9464"]
   - job_name: actor
-    static_configs:
-      - targets: ["actor-0:9464", "actor-1:9464"]
+    dns_sd_configs:
+      - names: ["actor"]
+        type: A
+        port: 9464
+        refresh_interval: 5s

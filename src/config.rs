@@ -272,6 +272,7 @@ impl RunConfig {
             snapshot_path,
             snapshot_interval_s: self.service.snapshot_interval_s,
             resume,
+            tap: None,
         }
     }
 

@@ -318,7 +318,7 @@ async fn wait_for_signal() -> &'static str {
 pub fn init_logging() {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("warn,zenoh::api::handlers=off,lalb=info,lalb_actor=info,lalb_replay=info,lalb_learner=info"));
+        .unwrap_or_else(|_| EnvFilter::new("warn,zenoh::api::handlers=off,zenoh::net::routing::dispatcher::queries=error,lalb=info,lalb_actor=info,lalb_replay=info,lalb_learner=info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

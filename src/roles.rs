@@ -3,6 +3,7 @@
 //! an unfinished episode, the learner checkpoints, the replay server snapshots.
 
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -34,9 +35,10 @@ pub struct CommonArgs {
 pub struct ActorArgs {
     #[command(flatten)]
     common: CommonArgs,
-    /// This actor's id, unique in the run.
-    #[arg(long, default_value_t = 0)]
-    id: u32,
+    /// This actor's id, unique in the run, or `auto`: the replay server hands out the lowest
+    /// free one (for copies of one command line, as `docker compose up --scale actor=N`).
+    #[arg(long, default_value = "0", value_parser = parse_actor_id)]
+    id: ActorId,
     /// Stop after this many episodes (default: until SIGTERM).
     #[arg(long)]
     episodes: Option<u64>,
@@ -44,6 +46,70 @@ pub struct ActorArgs {
     /// is `train`).
     #[arg(long)]
     env: Option<String>,
+}
+
+/// `lalb actor --id`: a number, or one the replay server hands out.
+#[derive(Clone, Copy, Debug)]
+enum ActorId {
+    Fixed(u32),
+    Auto,
+}
+
+fn parse_actor_id(value: &str) -> Result<ActorId, String> {
+    if value == "auto" {
+        return Ok(ActorId::Auto);
+    }
+    value.parse().map(ActorId::Fixed).map_err(|_| {
+        format!(
+            "{value:?} is neither an actor id (0 to {}) nor auto",
+            u32::MAX
+        )
+    })
+}
+
+/// Asks the replay server for an actor id (`keys::actor_ids`), once a second until it answers
+/// or `patience` has passed: the router may still be starting.
+async fn claim_actor_id(
+    session: &zenoh::Session,
+    run: &str,
+    patience: Duration,
+    shutdown: &lalb_proto::Shutdown,
+) -> Result<u32> {
+    let key = lalb_proto::keys::actor_ids(run);
+    let asker = session.zid().to_string();
+    let deadline = Instant::now() + patience;
+    let mut last = String::from("no replay server answered");
+    while Instant::now() < deadline && !shutdown.is_set() {
+        let replies = session
+            .get(&key)
+            .payload(asker.clone())
+            .timeout(Duration::from_secs(2))
+            .await
+            .map_err(|e| {
+                anyhow::anyhow!("asking {key} for an actor id: {}", net::zenoh_error(e))
+            })?;
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(sample) => {
+                    let text = sample.payload().try_to_string().unwrap_or_default();
+                    return text.parse().map_err(|_| {
+                        anyhow::anyhow!("{key} answered {text:?}, which is not an actor id")
+                    });
+                }
+                Err(e) => {
+                    last = format!(
+                        "the replay server refused: {}",
+                        e.payload().try_to_string().unwrap_or_default()
+                    )
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    }
+    bail!(
+        "--id auto: no actor id from the replay server on {key} within {} s ({last}); start the replay server first, or give --id a number",
+        patience.as_secs_f64()
+    )
 }
 
 #[derive(Args)]
@@ -122,10 +188,22 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
         cfg,
         |session, cfg, registry, shutdown| async move {
             let metrics = ActorMetrics::register(&registry)?;
+            let id = match args.id {
+                ActorId::Fixed(id) => id,
+                ActorId::Auto => {
+                    let patience = args.common.zenoh.connect_timeout_s.unwrap_or(10.0);
+                    let run = &cfg.service.run_id;
+                    let id =
+                        claim_actor_id(&session, run, Duration::from_secs_f64(patience), &shutdown)
+                            .await?;
+                    tracing::info!(id, "actor id from the replay server");
+                    id
+                }
+            };
             // Each start of an actor process draws a fresh stream: it cannot know where an
             // earlier process of the same id stopped.
-            let seed = cfg.train.seed ^ (u64::from(args.id) << 32) ^ u64::from(std::process::id());
-            let config = cfg.actor_service(args.id, &layout, seed, 0, args.episodes);
+            let seed = cfg.train.seed ^ (u64::from(id) << 32) ^ u64::from(std::process::id());
+            let config = cfg.actor_service(id, &layout, seed, 0, args.episodes);
             actor::run(session, config, metrics, shutdown).await
         },
     )

@@ -13,8 +13,8 @@ use clap::Args;
 use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
 use lalb_learner::service::{self as learner, LearnerMetrics};
-use lalb_proto::{Episode, Outcome, Shutdown, decode, keys};
-use lalb_replay::service::{self as replay, ReplayMetrics};
+use lalb_proto::{Outcome, Shutdown};
+use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, Verdict};
 use prometheus::Registry;
 use serde::Serialize;
 
@@ -346,26 +346,19 @@ async fn embedded(
         .map(|dir| RunDir::open(dir, &cfg, &layout, resume))
         .transpose()?;
     let n_actors = cfg.service.actor_threads(cfg.learner.threads);
-    let run_id = cfg.service.run_id.clone();
     let (actors_tx, actors_rx) = Shutdown::new();
     let (learner_tx, learner_rx) = Shutdown::new();
     let (replay_tx, replay_rx) = Shutdown::new();
 
-    // The recorder: every episode published, as the replay server sees it, into the CSV.
-    let (episodes_tx, episodes_rx) = std::sync::mpsc::channel::<Vec<u8>>();
-    let _recorder_subscriber = session
-        .declare_subscriber(keys::all_episodes(&run_id))
-        .callback(move |s| {
-            let _ = episodes_tx.send(s.payload().to_bytes().into_owned());
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring the recorder: {}", crate::net::zenoh_error(e)))?;
-
+    // The recorder: every episode the replay server stores, into the CSV. Only those: with
+    // --listen an actor of another config may deliver on the run's key, and its refused
+    // episodes must not spend the budget.
+    let (episodes_tx, episodes_rx) = std::sync::mpsc::channel::<Delivery>();
     let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
-    let replay_config = cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume);
-    // The recorder counts what the replay server stores: with --listen an actor of another
-    // config may publish on the run's key, and its episodes must not spend the budget.
-    let run_env = replay_config.run.clone();
+    let replay_config = ReplayServiceConfig {
+        tap: Some(episodes_tx),
+        ..cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume)
+    };
     let replay_task = tokio::spawn(replay::run(
         session.clone(),
         replay_config,
@@ -447,15 +440,11 @@ async fn embedded(
             move || -> Result<(Option<RunDir>, std::collections::VecDeque<bool>)> {
                 let mut recent = std::collections::VecDeque::new();
                 loop {
-                    let bytes = match episodes_rx.recv_timeout(Duration::from_millis(100)) {
-                        Ok(b) => b,
+                    let e = match episodes_rx.recv_timeout(Duration::from_millis(100)) {
+                        Ok(d) if d.verdict == Verdict::Stored => d.episode,
+                        Ok(_) => continue,
                         Err(RecvTimeoutError::Timeout) if !stop.load(Ordering::Acquire) => continue,
                         Err(_) => break,
-                    };
-                    // Refused and counted by the replay server.
-                    let e: Episode = match decode(&bytes) {
-                        Ok(e) if run_env.refusal(&e).is_none() => e,
-                        _ => continue,
                     };
                     env_steps += e.steps() as u64;
                     // The env-step budget stops the actors as the episode budget does, counted
@@ -579,7 +568,6 @@ async fn embedded(
         None => replay_task.await?,
     };
     progress.abort();
-    drop(_recorder_subscriber);
     session
         .close()
         .await

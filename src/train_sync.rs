@@ -71,6 +71,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
         let meta = EpisodeMeta {
             run_id: "sync".into(),
             actor_id: 0,
+            incarnation: 0,
             episode_id,
             policy_version: if warm_up { 0 } else { policy_version },
             demonstration: false,

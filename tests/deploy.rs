@@ -1,6 +1,6 @@
 //! deploy/: the compose file, Prometheus's scrape config and the Grafana dashboard agree with
-//! each other and with the code. Docker itself does not run here; these checks catch what a
-//! change to the CLI, a port or a metric name would break in the deployment.
+//! each other and with the code, without Docker: these checks catch what a change to the CLI,
+//! a port or a metric name would break in the deployment. tests/compose.rs runs the stack.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -100,11 +100,11 @@ fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
         assert_eq!(words[0], "lalb", "{part}");
         assert_parses("eval", &words[1..]);
     }
-    // Every client connects to the router's endpoint; actor ids are distinct.
+    // Every client connects to the router's endpoint; the actors, one service scaled to any
+    // number of containers, take their ids from the replay server.
     let router = &services["replay"];
     assert_eq!(flag(router, "mode"), Some("router"));
     let port = flag(router, "listen").unwrap().rsplit(':').next().unwrap();
-    let mut ids = Vec::new();
     for (name, command) in services.iter().filter(|(n, _)| *n != "replay") {
         assert_eq!(flag(command, "mode"), Some("client"), "{name}");
         assert_eq!(
@@ -113,27 +113,32 @@ fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
             "{name}"
         );
         if command[0] == "actor" {
-            ids.push(flag(command, "id").expect("an actor id"));
+            assert_eq!(flag(command, "id"), Some("auto"), "{name}");
         }
     }
-    let n = ids.len();
-    ids.sort();
-    ids.dedup();
-    assert_eq!(ids.len(), n, "actor ids repeat");
 }
 
 #[test]
 fn prometheus_scrapes_every_role_where_it_serves_its_metrics() {
     let services = lalb_services();
     let prometheus = yaml("deploy/prometheus.yml");
-    let mut scraped: Vec<String> = prometheus["scrape_configs"]
-        .as_sequence()
-        .unwrap()
-        .iter()
-        .flat_map(|job| job["static_configs"].as_sequence().unwrap().clone())
-        .flat_map(|c| c["targets"].as_sequence().unwrap().clone())
-        .map(|t| t.as_str().unwrap().to_owned())
-        .collect();
+    // Static targets by name, DNS service discovery (every container of a scaled service) by
+    // service name and port.
+    let mut scraped: Vec<String> = Vec::new();
+    for job in prometheus["scrape_configs"].as_sequence().unwrap() {
+        for c in job["static_configs"].as_sequence().into_iter().flatten() {
+            for t in c["targets"].as_sequence().unwrap() {
+                scraped.push(t.as_str().unwrap().to_owned());
+            }
+        }
+        for c in job["dns_sd_configs"].as_sequence().into_iter().flatten() {
+            assert_eq!(c["type"].as_str(), Some("A"), "{c:?}");
+            let port = c["port"].as_u64().expect("a port");
+            for n in c["names"].as_sequence().unwrap() {
+                scraped.push(format!("{}:{port}", n.as_str().unwrap()));
+            }
+        }
+    }
     scraped.sort();
     let mut served: Vec<String> = services
         .iter()
@@ -149,6 +154,30 @@ fn prometheus_scrapes_every_role_where_it_serves_its_metrics() {
         datasource["datasources"][0]["url"].as_str(),
         Some("http://prometheus:9090")
     );
+}
+
+#[test]
+fn grafana_is_optional_and_gives_anonymous_visitors_no_more_than_viewing() {
+    let compose = yaml("deploy/docker-compose.yml");
+    let grafana = &compose["services"]["grafana"];
+    // Behind a profile: `docker compose up` needs no Grafana image.
+    let profiles = grafana["profiles"].as_sequence().expect("a profile");
+    assert!(profiles.iter().any(|p| p.as_str() == Some("grafana")));
+    let env = &grafana["environment"];
+    if env["GF_AUTH_ANONYMOUS_ENABLED"].as_str() == Some("true") {
+        assert_eq!(env["GF_AUTH_ANONYMOUS_ORG_ROLE"].as_str(), Some("Viewer"));
+    }
+    assert!(
+        env["GF_AUTH_DISABLE_LOGIN_FORM"].is_null(),
+        "the admin must be able to sign in"
+    );
+    // Published on the host's loopback only, as Prometheus is.
+    for service in ["grafana", "prometheus"] {
+        for port in compose["services"][service]["ports"].as_sequence().unwrap() {
+            let port = port.as_str().unwrap();
+            assert!(port.starts_with("127.0.0.1:"), "{service} publishes {port}");
+        }
+    }
 }
 
 #[test]
@@ -187,4 +216,53 @@ fn the_dashboard_shows_only_metrics_the_roles_export() {
         }
     }
     assert!(names >= 20, "only {names} metric references");
+}
+
+/// The features of every dependency as `cargo tree` resolves them for `targets`.
+fn resolved_features(args: &[&str]) -> BTreeMap<String, String> {
+    let o = Command::new(env!("CARGO"))
+        .args([
+            "tree",
+            "--locked",
+            "--offline",
+            "--prefix",
+            "none",
+            "-f",
+            "{p}|{f}",
+        ])
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| l.split_once('|'))
+        .filter(|(_, f)| !f.contains("(*)"))
+        .map(|(p, f)| {
+            (
+                p.split(" (").next().unwrap().trim().to_owned(),
+                f.to_owned(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_binary_and_the_tests_share_one_build_of_every_dependency() {
+    // `cargo run --release` builds the `lalb` package's normal dependencies; `cargo test
+    // --workspace --release` every member's, with the dev-dependencies. A dependency in both
+    // with other features is compiled twice (zenoh and burn among its dependents, many minutes).
+    let run = resolved_features(&["-p", "lalb", "-e", "normal,build"]);
+    let test = resolved_features(&["--workspace", "-e", "normal,build,dev"]);
+    let differ: Vec<String> = run
+        .iter()
+        .filter(|(p, f)| test.get(*p).is_some_and(|t| t != *f))
+        .map(|(p, f)| format!("{p}: [{f}] built, [{}] tested", test[p]))
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "pin these features in Cargo.toml's feature-only dependencies:\n{}",
+        differ.join("\n")
+    );
 }

@@ -1,11 +1,12 @@
 //! The three roles in one test process, each on its own Zenoh session, talking over loopback
-//! TCP; and a rogue publisher sending garbage and messages of another format version on the
+//! TCP; and a rogue sender delivering garbage and messages of another format version on the
 //! episodes key.
 
 mod common;
 use common::free_port;
 
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use lalb_actor::controller::Demonstrator;
@@ -14,7 +15,7 @@ use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
 use lalb_proto::{Shutdown, keys};
-use lalb_replay::service::{self as replay, ReplayMetrics, ReplayServiceConfig, RunEnv};
+use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, RunEnv};
 use lalb_replay::{RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
 
@@ -70,38 +71,91 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
     }
 }
 
-/// The next episode an actor published on `episodes`, decoded, within 10 s.
-async fn next_episode(
-    episodes: &zenoh::pubsub::Subscriber<
-        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-    >,
-    whose: &str,
-) -> lalb_proto::Episode {
-    let sample = tokio::time::timeout(Duration::from_secs(10), episodes.recv_async())
+/// Delivers `payload` on `key` as an actor would: the replay server answers with an error
+/// naming why it refused it.
+async fn refused_delivery(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(5))
         .await
-        .unwrap_or_else(|_| panic!("no episode of {whose} within 10 s"))
         .unwrap();
-    lalb_proto::decode(&sample.payload().to_bytes()).unwrap()
+    let reply = replies.recv_async().await.expect("an answer");
+    let err = reply.result().expect_err("a refusal");
+    let text = err.payload().try_to_string().unwrap().into_owned();
+    assert!(text.starts_with(keys::REFUSED), "{text}");
 }
-/// Runs one more actor with `config` on `session` until its `max_episodes`, subscribed first
-/// to the episodes it publishes: its report, and the subscriber that holds them in order.
+
+/// Every episode delivered to the replay server, in order of arrival, with what it did with
+/// it (the service's tap).
+#[derive(Clone, Default)]
+struct Deliveries(Arc<Mutex<Vec<Delivery>>>);
+
+impl Deliveries {
+    /// A tap for the replay server's config; what it tells is kept here.
+    fn tap(&self) -> mpsc::Sender<Delivery> {
+        let (tx, rx) = mpsc::channel();
+        let log = self.0.clone();
+        std::thread::spawn(move || {
+            while let Ok(d) = rx.recv() {
+                log.lock().unwrap().push(d);
+            }
+        });
+        tx
+    }
+}
+
+/// One actor's deliveries, read in order.
+struct Watched {
+    deliveries: Deliveries,
+    actor: u32,
+    read: usize,
+}
+
+/// The next episode the watched actor delivered, within 10 s.
+async fn next_episode(w: &mut Watched, whose: &str) -> lalb_proto::Episode {
+    let start = Instant::now();
+    loop {
+        let found = w
+            .deliveries
+            .0
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|d| d.episode.actor_id == w.actor)
+            .nth(w.read)
+            .map(|d| (*d.episode).clone());
+        if let Some(e) = found {
+            w.read += 1;
+            return e;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "no episode of {whose} within 10 s"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Runs one more actor with `config` on `session` until its `max_episodes`: its report, and
+/// its deliveries to read.
 async fn side_actor(
     session: &zenoh::Session,
+    deliveries: &Deliveries,
     config: ActorServiceConfig,
     metrics: std::sync::Arc<ActorMetrics>,
     shutdown: Shutdown,
-) -> (
-    actor::ActorReport,
-    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-) {
-    let episodes = session
-        .declare_subscriber(keys::episodes(&config.run_id, config.actor_id))
-        .await
-        .unwrap();
+) -> (actor::ActorReport, Watched) {
+    let actor = config.actor_id;
     let report = actor::run(session.clone(), config, metrics, shutdown)
         .await
         .unwrap();
-    (report, episodes)
+    let watched = Watched {
+        deliveries: deliveries.clone(),
+        actor,
+        read: 0,
+    };
+    (report, watched)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -167,10 +221,15 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         snapshot_path: Some(snapshot.clone()),
         snapshot_interval_s: 0.0,
         resume,
+        tap: None,
     };
+    let deliveries = Deliveries::default();
     let replay_task = tokio::spawn(replay::run(
         replay_session.clone(),
-        replay_service(&sim_digest, false),
+        ReplayServiceConfig {
+            tap: Some(deliveries.tap()),
+            ..replay_service(&sim_digest, false)
+        },
         rm.clone(),
         replay_rx,
     ));
@@ -213,7 +272,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await;
     let first_version = am.policy_version.get();
 
-    // A rogue publisher: garbage, a message of another format version, an empty payload.
+    // A rogue sender: garbage, a message of another format version, an empty payload.
     let rogue = keys::episodes(&run, 99);
     let mut other_version = vec![0u8; 64];
     other_version[0] = 77;
@@ -222,7 +281,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         1, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff,
     ]);
     for payload in [garbage, other_version, vec![]] {
-        rogue_session.put(&rogue, payload).await.unwrap();
+        refused_delivery(&rogue_session, &rogue, payload).await;
     }
     let rejected = |reason: &str| rm.rejected.with_label_values(&[reason]).get();
     until(limit, "the rogue messages are counted", || {
@@ -242,8 +301,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // A late-joining actor gets the current weights at once, not at the next publication. It
     // runs gait demonstrations only: toward a drawn target, marked as no policy's actions.
     let late_registry = Registry::new();
-    let (late, late_episodes) = side_actor(
+    let (late, mut late_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             gait_episodes: 1.0,
             max_episodes: Some(1),
@@ -255,7 +315,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await;
     assert!(late.joined_with_policy_version > 0, "{late:?}");
     assert_eq!(late.episodes, 1);
-    let demo = next_episode(&late_episodes, "the late actor").await;
+    let demo = next_episode(&mut late_episodes, "the late actor").await;
     assert_eq!(demo.policy_version, 0);
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     // An episode of another layout, or of an edited copy of the run's under its name, is
@@ -265,10 +325,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let mut edited = demo.clone();
     edited.env_digest = "0123456789abcdef".into();
     for episode in [planks, edited] {
-        rogue_session
-            .put(&rogue, lalb_proto::encode(&episode))
-            .await
-            .unwrap();
+        refused_delivery(&rogue_session, &rogue, lalb_proto::encode(&episode)).await;
     }
     until(limit, "the other layouts' episodes are counted", || {
         rejected("env") >= 2
@@ -278,8 +335,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
 
     // Demonstrations toward the training target (train.drawn_goal_demonstrations = 0), with
     // the late actor's seed, whose demonstration aimed at a drawn target.
-    let (aimed, aimed_episodes) = side_actor(
+    let (aimed, mut aimed_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             gait_episodes: 1.0,
             drawn_goal_demonstrations: 0.0,
@@ -292,14 +350,15 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await;
     assert_eq!(aimed.episodes, 2);
     for _ in 0..2 {
-        let e = next_episode(&aimed_episodes, "the training-target demonstrator").await;
+        let e = next_episode(&mut aimed_episodes, "the training-target demonstrator").await;
         assert!(e.demonstration && e.policy_version == 0, "{e:?}");
         assert_eq!(e.goal, EnvLayout::load("train").unwrap().target);
     }
 
     // An actor whose policy episodes all aim at drawn targets (train.random_goal_episodes).
-    let (drawn, drawn_episodes) = side_actor(
+    let (drawn, mut drawn_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             random_goal_episodes: 1.0,
             max_episodes: Some(1),
@@ -310,14 +369,15 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     )
     .await;
     assert_eq!(drawn.episodes, 1);
-    let e = next_episode(&drawn_episodes, "the drawn-goal actor").await;
+    let e = next_episode(&mut drawn_episodes, "the drawn-goal actor").await;
     assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
     assert_ne!(e.goal, EnvLayout::load("train").unwrap().target);
 
     // An actor whose demonstrations the demonstrator takes over from the policy after 0 to 10
     // env steps (train.demonstration_takeover_steps).
-    let (takeover, takeover_episodes) = side_actor(
+    let (takeover, mut takeover_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             gait_episodes: 1.0,
             demonstration_takeover_steps: 10,
@@ -331,7 +391,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_eq!(takeover.episodes, 4);
     let mut taken_over = 0;
     for _ in 0..4 {
-        let e = next_episode(&takeover_episodes, "the takeover actor").await;
+        let e = next_episode(&mut takeover_episodes, "the takeover actor").await;
         // Taken over at step 1-10 with the policy's actions before it, or driven from the reset;
         // not a demonstration only if it ended before the takeover.
         if !e.demonstration {
@@ -348,8 +408,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // (train.failed_goal_episodes): in 5 env steps it reaches none, so its first goal is
     // uniform and remembered, and the next three lie within the radius of it.
     let retry_metrics = ActorMetrics::register(&Registry::new()).unwrap();
-    let (retry, retry_episodes) = side_actor(
+    let (retry, mut retry_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             random_goal_episodes: 1.0,
             failed_goal_episodes: 1.0,
@@ -368,10 +429,10 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     );
     assert_eq!(retry_metrics.failed_goal_episodes.get(), 3);
     assert_eq!(retry_metrics.failed_goals_held.get(), 1);
-    let first = next_episode(&retry_episodes, "the failed-goal actor").await;
+    let first = next_episode(&mut retry_episodes, "the failed-goal actor").await;
     assert_ne!(first.outcome, lalb_proto::Outcome::Reached);
     for _ in 0..3 {
-        let e = next_episode(&retry_episodes, "the failed-goal actor").await;
+        let e = next_episode(&mut retry_episodes, "the failed-goal actor").await;
         let d = ((e.goal[0] - first.goal[0]).powi(2) + (e.goal[1] - first.goal[1]).powi(2)).sqrt();
         assert!(
             d <= 0.3 + 1e-5,
@@ -391,8 +452,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         let a = i as f32 * std::f32::consts::TAU / 5.0;
         stone.centre = [0.55 * a.cos(), 0.55 * a.sin()];
     }
-    let (rescue, rescue_episodes) = side_actor(
+    let (rescue, mut rescue_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             layout: ringed,
             random_goal_episodes: 1.0,
@@ -407,7 +469,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert!(rescue.collision_takeovers >= 1, "{rescue:?}");
     let mut rescued = 0;
     for _ in 0..2 {
-        let e = next_episode(&rescue_episodes, "the rescuing actor").await;
+        let e = next_episode(&mut rescue_episodes, "the rescuing actor").await;
         assert!(e.policy_version > 0, "{e:?}");
         if e.demonstration {
             // The policy's steps up to and including the first touch, the demonstrator's after.
@@ -421,8 +483,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // An actor whose policy gives way to a uniform action at half its env steps
     // (train.random_action_share), counted in its report and its metric.
     let random_metrics = ActorMetrics::register(&Registry::new()).unwrap();
-    let (random, random_episodes) = side_actor(
+    let (random, mut random_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             random_goal_episodes: 1.0,
             random_action_share: 0.5,
@@ -435,7 +498,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     .await;
     let mut policy_steps = 0;
     for _ in 0..2 {
-        let e = next_episode(&random_episodes, "the random-action actor").await;
+        let e = next_episode(&mut random_episodes, "the random-action actor").await;
         assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
         policy_steps += e.steps() as u64;
     }
@@ -450,8 +513,9 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     // its episodes are refused by the fingerprint of the settings (an episode of a wider
     // success radius, whose rewards the server would relabel under its own, as well), while
     // the side actors above, of other step limits, were stored.
-    let (moon, moon_episodes) = side_actor(
+    let (moon, mut moon_episodes) = side_actor(
         &rogue_session,
+        &deliveries,
         ActorServiceConfig {
             sim: SimConfig {
                 physics: lalb_actor::sim::PhysicsConfig {
@@ -469,16 +533,13 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     )
     .await;
     assert_eq!(moon.episodes, 1);
-    let moon_episode = next_episode(&moon_episodes, "the weaker-gravity actor").await;
+    let moon_episode = next_episode(&mut moon_episodes, "the weaker-gravity actor").await;
     assert_ne!(moon_episode.sim_digest, sim_digest);
     let mut wider = demo.clone();
     let mut wider_sim = SimConfig::default();
     wider_sim.reward.success_radius_m = 0.5;
     wider.sim_digest = wider_sim.digest();
-    rogue_session
-        .put(&rogue, lalb_proto::encode(&wider))
-        .await
-        .unwrap();
+    refused_delivery(&rogue_session, &rogue, lalb_proto::encode(&wider)).await;
     until(limit, "the other settings' episodes are counted", || {
         rejected("sim") >= 2
     })

@@ -12,6 +12,8 @@ use crate::sim::StepResult;
 pub struct EpisodeMeta {
     pub run_id: String,
     pub actor_id: u32,
+    /// Which start of the actor process (`Episode::incarnation`).
+    pub incarnation: u64,
     pub episode_id: u64,
     pub policy_version: u64,
     /// The actions are the gait's (a demonstration), not a policy's.
@@ -37,6 +39,7 @@ impl EpisodeRecorder {
             episode: Episode {
                 run_id: meta.run_id,
                 actor_id: meta.actor_id,
+                incarnation: meta.incarnation,
                 episode_id: meta.episode_id,
                 policy_version: meta.policy_version,
                 demonstration: meta.demonstration,

@@ -1,9 +1,15 @@
 //! The actor role over Zenoh: run episodes with the newest policy weights the learner has
-//! published (random actions until the first arrive: the paper's warm-up), and publish each
-//! finished episode once on `lalb/<run>/episodes/<actor>`.
+//! published (random actions until the first arrive: the paper's warm-up), and deliver each
+//! finished episode to the replay server on `lalb/<run>/episodes/<actor>`.
 //!
 //! Physics runs on its own thread; the async side only declares the Zenoh entities and waits.
-//! An episode cut short by shutdown is dropped, never published.
+//! An episode cut short by shutdown is dropped, never delivered.
+//!
+//! Delivery is a query the replay server answers once it has stored the episode, so an actor
+//! knows what arrived. Finished episodes wait in an outbox (at most [`OUTBOX_EPISODES`]) until
+//! answered, in order, and are sent again while unanswered; the replay server stores a repeat
+//! once (`Episode::incarnation`). While the replay server does not answer, the actor runs no
+//! new episode: it cannot ask the rate limiter, and its episodes could not be delivered.
 //!
 //! Each actor also answers evaluation requests (`lalb eval --cluster`) on
 //! `lalb/<run>/eval/<actor>`: between training episodes, and while the rate limiter holds the
@@ -21,7 +27,7 @@ use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
     Episode, EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Outcome, Policy,
-    PolicyWeights, decode, encode,
+    PolicyWeights, SampleWait, decode, encode,
 };
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
@@ -30,7 +36,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use zenoh::Session;
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
@@ -97,7 +102,12 @@ pub struct ActorMetrics {
     pub success_rate: Gauge,
     pub policy_version: IntGauge,
     pub policy_lag: IntGauge,
-    pub episodes_dropped: IntCounter,
+    /// By reason: `unfinished` (cut short by shutdown), `outbox_full` (the oldest waiting
+    /// episode, when another finished with the outbox full), `refused` (the replay server said
+    /// why), `undelivered` (still waiting at shutdown).
+    pub episodes_dropped: IntCounterVec,
+    pub episodes_delivered: IntCounter,
+    pub outbox: IntGauge,
     pub insert_waits: IntCounter,
     pub policies_rejected: IntCounterVec,
     pub eval_targets: IntCounterVec,
@@ -119,14 +129,11 @@ impl ActorMetrics {
         let m = Self {
             env_steps: IntCounter::new("lalb_actor_env_steps_total", "Env steps simulated")?,
             episodes: IntCounterVec::new(
-                Opts::new(
-                    "lalb_actor_episodes_total",
-                    "Episodes published, by outcome",
-                ),
+                Opts::new("lalb_actor_episodes_total", "Episodes finished, by outcome"),
                 &["outcome"],
             )?,
             episode_return: Histogram::with_opts(
-                HistogramOpts::new("lalb_actor_episode_return", "Return of published episodes")
+                HistogramOpts::new("lalb_actor_episode_return", "Return of finished episodes")
                     .buckets(vec![
                         -20000.0, -10000.0, -5000.0, -2000.0, -1000.0, -500.0, -200.0, 0.0, 200.0,
                         500.0, 1000.0, 2000.0,
@@ -148,9 +155,21 @@ impl ActorMetrics {
                 "lalb_actor_policy_lag_versions",
                 "Newest policy version received minus the one the last episode ran",
             )?,
-            episodes_dropped: IntCounter::new(
-                "lalb_actor_episodes_dropped_total",
-                "Episodes cut short by shutdown and not published",
+            episodes_dropped: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_episodes_dropped_total",
+                    "Episodes not delivered, by reason (unfinished at shutdown, outbox_full, \
+                     refused by the replay server, undelivered at shutdown)",
+                ),
+                &["reason"],
+            )?,
+            episodes_delivered: IntCounter::new(
+                "lalb_actor_episodes_delivered_total",
+                "Episodes the replay server answered as stored",
+            )?,
+            outbox: IntGauge::new(
+                "lalb_actor_outbox_episodes",
+                "Finished episodes waiting for the replay server's answer",
             )?,
             insert_waits: IntCounter::new(
                 "lalb_actor_insert_waits_total",
@@ -213,6 +232,11 @@ impl ActorMetrics {
         registry.register(Box::new(m.policy_version.clone()))?;
         registry.register(Box::new(m.policy_lag.clone()))?;
         registry.register(Box::new(m.episodes_dropped.clone()))?;
+        registry.register(Box::new(m.episodes_delivered.clone()))?;
+        registry.register(Box::new(m.outbox.clone()))?;
+        for reason in DROP_REASONS {
+            m.episodes_dropped.with_label_values(&[reason]);
+        }
         registry.register(Box::new(m.insert_waits.clone()))?;
         registry.register(Box::new(m.policies_rejected.clone()))?;
         registry.register(Box::new(m.eval_targets.clone()))?;
@@ -223,6 +247,10 @@ impl ActorMetrics {
         registry.register(Box::new(m.failed_goals_held.clone()))?;
         registry.register(Box::new(m.collision_takeovers.clone()))?;
         registry.register(Box::new(m.random_actions.clone()))?;
+        // "run": another run's weights; the codec's reasons ("invalid" for shapes and values).
+        for reason in lalb_proto::DecodeError::REASONS.iter().chain(&["run"]) {
+            m.policies_rejected.with_label_values(&[reason]);
+        }
         for reason in ["asker_gone", "timeout"] {
             m.eval_requests_abandoned.with_label_values(&[reason]);
         }
@@ -233,7 +261,7 @@ impl ActorMetrics {
         Ok(Arc::new(m))
     }
 
-    fn episode_published(&self, e: &Episode, episode_return: f64, lag: u64) {
+    fn episode_finished(&self, e: &Episode, episode_return: f64, lag: u64) {
         self.episodes.with_label_values(&[e.outcome.name()]).inc();
         if e.demonstration {
             // The gait's, not the policy's: kept out of the return, length and success figures.
@@ -254,12 +282,130 @@ impl ActorMetrics {
     }
 }
 
+/// The reasons of `lalb_actor_episodes_dropped_total`.
+const DROP_REASONS: [&str; 4] = ["unfinished", "outbox_full", "refused", "undelivered"];
+
+/// Finished episodes an actor holds while the replay server does not answer: about 150 KB
+/// each at 500 env steps. The actor runs no new episode while it gets no answer, so the outbox
+/// holds the one or two it finished as the replay server went away; the bound is for a server
+/// that answers the rate limiter but not deliveries.
+pub const OUTBOX_EPISODES: usize = 64;
+
+/// How long a delivery waits for the replay server's answer (storing takes milliseconds).
+const DELIVERY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Finished episodes not yet answered by the replay server, oldest first, encoded.
+struct Outbox {
+    waiting: VecDeque<(u64, Vec<u8>)>,
+    key: String,
+    /// When a delivery last went unanswered: deliveries pause for a second after one.
+    unanswered: Option<Instant>,
+}
+
+impl Outbox {
+    fn new(key: String) -> Self {
+        Self {
+            waiting: VecDeque::new(),
+            key,
+            unanswered: None,
+        }
+    }
+
+    fn push(&mut self, episode_id: u64, bytes: Vec<u8>, metrics: &ActorMetrics) {
+        if self.waiting.len() == OUTBOX_EPISODES {
+            let (dropped, _) = self.waiting.pop_front().expect("a full outbox");
+            metrics
+                .episodes_dropped
+                .with_label_values(&["outbox_full"])
+                .inc();
+            tracing::warn!(
+                episode = dropped,
+                "outbox full ({OUTBOX_EPISODES} episodes unanswered): dropped the oldest"
+            );
+        }
+        self.waiting.push_back((episode_id, bytes));
+        metrics.outbox.set(self.waiting.len() as i64);
+    }
+
+    /// Delivers the waiting episodes in order until one goes unanswered; returns how many
+    /// were answered (stored, or refused and dropped).
+    fn deliver(&mut self, session: &Session, metrics: &ActorMetrics, force: bool) -> usize {
+        if !force
+            && self
+                .unanswered
+                .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
+            return 0;
+        }
+        let mut answered = 0;
+        while let Some((episode_id, bytes)) = self.waiting.front() {
+            let replies = session
+                .get(&self.key)
+                .payload(bytes.clone())
+                .timeout(DELIVERY_TIMEOUT)
+                .wait();
+            let reply = match replies {
+                Ok(replies) => replies.recv().ok(),
+                Err(e) => {
+                    tracing::warn!("delivering episode {episode_id}: {e}");
+                    None
+                }
+            };
+            // Zenoh's own timeout comes as an error reply too: only the replay server's refusal
+            // is an answer.
+            let answer = |r: &zenoh::query::Reply| match r.result() {
+                Ok(_) => Some(None),
+                Err(e) => {
+                    let text = e.payload().try_to_string().unwrap_or_default().into_owned();
+                    text.starts_with(keys::REFUSED).then_some(Some(text))
+                }
+            };
+            let Some(refusal) = reply.as_ref().and_then(answer) else {
+                if self.unanswered.is_none() {
+                    tracing::warn!(
+                        episode = episode_id,
+                        waiting = self.waiting.len(),
+                        "no replay server answers a delivery; the episodes wait"
+                    );
+                }
+                self.unanswered = Some(Instant::now());
+                break;
+            };
+            if self.unanswered.take().is_some() {
+                tracing::info!(
+                    episode = episode_id,
+                    "the replay server answers deliveries again"
+                );
+            }
+            match refusal {
+                None => metrics.episodes_delivered.inc(),
+                Some(refusal) => {
+                    metrics
+                        .episodes_dropped
+                        .with_label_values(&["refused"])
+                        .inc();
+                    tracing::warn!(episode = episode_id, "the replay server {refusal}");
+                }
+            }
+            self.waiting.pop_front();
+            answered += 1;
+        }
+        metrics.outbox.set(self.waiting.len() as i64);
+        answered
+    }
+
+    fn len(&self) -> usize {
+        self.waiting.len()
+    }
+}
+
 /// What an actor did, returned when it stops.
 #[derive(Clone, Debug, Default)]
 pub struct ActorReport {
     pub episodes: u64,
     pub env_steps: u64,
     pub reached: u64,
+    /// Episodes not delivered: cut short by shutdown, or still unanswered when it stopped.
     pub dropped: u64,
     pub last_policy_version: u64,
     /// The policy version held right after the start-up query for the current weights (0:
@@ -321,8 +467,9 @@ fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &Actor
 }
 
 /// Asks the replay server whether to start an episode, waiting while it says the actors are
-/// ahead of the learner. Returns false if shutdown came first. Without an answer (no replay
-/// server yet) the episode goes ahead: the rate limiter is the replay server's to enforce.
+/// ahead of the learner, and while no replay server answers (the episode could neither be
+/// admitted by the rate limiter nor delivered). `meanwhile` runs before each ask. Returns false
+/// if shutdown came first.
 fn admitted(
     session: &Session,
     run: &str,
@@ -330,21 +477,27 @@ fn admitted(
     metrics: &ActorMetrics,
     mut meanwhile: impl FnMut(),
 ) -> bool {
-    let mut told = false;
+    let (mut told, mut unanswered) = (false, false);
     loop {
         meanwhile();
         if shutdown.is_set() {
             return false;
         }
-        let Ok(replies) = session
+        let reply = session
             .get(keys::admit(run))
             .timeout(Duration::from_secs(1))
             .wait()
-        else {
-            return true;
+            .ok()
+            .and_then(|replies| replies.recv().ok());
+        // An error reply is the rate limiter's wait (a SampleWait) or Zenoh's own timeout.
+        let waits = |reply: &zenoh::query::Reply| {
+            reply
+                .result()
+                .err()
+                .is_some_and(|e| decode::<SampleWait>(&e.payload().to_bytes()).is_ok())
         };
-        match replies.recv() {
-            Ok(reply) if reply.result().is_err() => {
+        match reply {
+            Some(reply) if waits(&reply) => {
                 metrics.insert_waits.inc();
                 if !told {
                     tracing::debug!("waiting for the learner before the next episode");
@@ -352,7 +505,19 @@ fn admitted(
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
-            _ => return true,
+            Some(reply) if reply.result().is_ok() => {
+                if unanswered {
+                    tracing::info!("the replay server answers again; episodes go on");
+                }
+                return true;
+            }
+            _ => {
+                if !unanswered {
+                    tracing::warn!("no replay server answers; the next episode waits for one");
+                    unanswered = true;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
         }
     }
 }
@@ -630,11 +795,13 @@ pub async fn run(
             .await
             .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?
     };
-    let publisher = session
-        .declare_publisher(keys::episodes(&run_id, config.actor_id))
-        .congestion_control(CongestionControl::Block)
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring the episodes publisher: {e}"))?;
+    let mut outbox = Outbox::new(keys::episodes(&run_id, config.actor_id));
+    // Which start of this actor: its episode ids begin again at each one.
+    let incarnation = u64::from_str_radix(
+        &lalb_proto::digest::fnv1a_hex(session.zid().to_string().into_bytes()),
+        16,
+    )
+    .expect("16 hex digits");
     let joined_with_policy_version = newest.version.load(Ordering::Acquire);
     tracing::info!(
         actor = config.actor_id,
@@ -668,6 +835,7 @@ pub async fn run(
                 }
                 let mut eval_failure = None;
                 let go = admitted(&session_thread, &config.run_id, &shutdown, &metrics, || {
+                    outbox.deliver(&session_thread, &metrics, false);
                     if eval_failure.is_none() {
                         match serve_evaluations(
                             &eval_requests,
@@ -738,6 +906,7 @@ pub async fn run(
                 let meta = EpisodeMeta {
                     run_id: config.run_id.clone(),
                     actor_id: config.actor_id,
+                    incarnation,
                     episode_id,
                     // 0: the actions were not the policy's (warm-up or demonstration).
                     policy_version: if from_reset { 0 } else { version },
@@ -753,7 +922,10 @@ pub async fn run(
                 loop {
                     if shutdown.is_set() {
                         report.dropped += 1;
-                        metrics.episodes_dropped.inc();
+                        metrics
+                            .episodes_dropped
+                            .with_label_values(&["unfinished"])
+                            .inc();
                         break 'episodes;
                     }
                     let demonstrating = (demo && recorder.steps() >= takeover) || rescued;
@@ -802,15 +974,13 @@ pub async fn run(
                 }
                 let episode_return = recorder.episode_return();
                 let episode = recorder.finish();
-                publisher
-                    .put(encode(&episode))
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("publishing episode {episode_id}: {e}"))?;
+                outbox.push(episode_id, encode(&episode), &metrics);
+                outbox.deliver(&session_thread, &metrics, true);
                 let lag = newest
                     .version
                     .load(Ordering::Acquire)
                     .saturating_sub(version);
-                metrics.episode_published(&episode, episode_return, lag);
+                metrics.episode_finished(&episode, episode_return, lag);
                 report.episodes += 1;
                 report.env_steps += episode.steps() as u64;
                 report.reached += u64::from(episode.outcome == Outcome::Reached);
@@ -827,6 +997,24 @@ pub async fn run(
                 }
                 report.last_policy_version = version;
                 episode_id += 1;
+            }
+            // What still waits gets a few more tries; the rest is counted as dropped.
+            let deadline = Instant::now() + DELIVERY_TIMEOUT;
+            while outbox.len() > 0 && Instant::now() < deadline {
+                if outbox.deliver(&session_thread, &metrics, true) == 0 {
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            }
+            if outbox.len() > 0 {
+                tracing::warn!(
+                    episodes = outbox.len(),
+                    "stopping with episodes no replay server answered: dropped"
+                );
+                metrics
+                    .episodes_dropped
+                    .with_label_values(&["undelivered"])
+                    .inc_by(outbox.len() as u64);
+                report.dropped += outbox.len() as u64;
             }
             Ok(report)
         })

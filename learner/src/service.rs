@@ -133,6 +133,9 @@ impl LearnerMetrics {
         registry.register(Box::new(m.sample_waits.clone()))?;
         registry.register(Box::new(m.batches_rejected.clone()))?;
         registry.register(Box::new(m.checkpoints.clone()))?;
+        for reason in lalb_proto::DecodeError::REASONS {
+            m.batches_rejected.with_label_values(&[reason]);
+        }
         Ok(Arc::new(m))
     }
 

@@ -26,7 +26,9 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 ///    (`EvalRequest::sim_digest`), and an actor's acceptance names its own.
 /// 8: evaluation requests name their asker's liveliness token (`EvalRequest::asker`), so
 ///    actors drop what is left of a request whose asker has gone.
-pub const FORMAT_VERSION: u16 = 8;
+/// 9: episodes say which start of their actor process ran them (`Episode::incarnation`), so
+///    the replay server stores a delivery repeated after a lost answer once.
+pub const FORMAT_VERSION: u16 = 9;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 
@@ -179,6 +181,17 @@ pub enum DecodeError {
 }
 
 impl DecodeError {
+    /// Every [`reason`](Self::reason), so a rejection counter can show each at 0 before the
+    /// first rejection (a dashboard's query then has a series to read).
+    pub const REASONS: [&'static str; 6] = [
+        "truncated",
+        "oversize",
+        "version",
+        "kind",
+        "malformed",
+        "invalid",
+    ];
+
     /// A short, fixed name for the failure: the `reason` label of rejection counters.
     pub fn reason(&self) -> &'static str {
         match self {
@@ -286,11 +299,11 @@ mod tests {
     #[test]
     fn wrong_version_and_kind_are_named() {
         let mut bytes = encode(&sample_episode(3));
-        bytes[0] = 9;
+        bytes[0] = 99;
         assert_eq!(
             decode::<Episode>(&bytes),
             Err(DecodeError::Version {
-                found: 9,
+                found: 99,
                 expected: FORMAT_VERSION
             })
         );

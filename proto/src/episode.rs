@@ -39,6 +39,10 @@ impl Outcome {
 pub struct Episode {
     pub run_id: String,
     pub actor_id: u32,
+    /// Which start of the actor process ran it (a hash of its Zenoh session id; 0 where no
+    /// session ran it): its episode ids start again at each start, so the replay server tells
+    /// a repeated delivery by actor, incarnation and episode id together.
+    pub incarnation: u64,
     pub episode_id: u64,
     /// Version of the policy that chose the actions (0: random actions of the warm-up, or a
     /// demonstration from the reset).
@@ -257,6 +261,7 @@ pub(crate) mod tests {
         Episode {
             run_id: "run-1".into(),
             actor_id: 3,
+            incarnation: 0x5eed,
             episode_id: 42,
             policy_version: 7,
             demonstration: false,

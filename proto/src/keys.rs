@@ -9,6 +9,7 @@
 //! | `lalb/<run>/policy` | the learner publishes | [`PolicyWeights`](crate::PolicyWeights), each with its policy version |
 //! | `lalb/<run>/policy/latest` | the learner's queryable | the newest weights, for a late-joining actor |
 //! | `lalb/<run>/eval/<actor>` | each actor's queryable | an [`EvalRequest`](crate::EvalRequest) → an [`EvalReply`](crate::EvalReply) stream, or an error reply naming why not |
+//! | `lalb/<run>/actor-id` | the replay server's queryable | an actor's Zenoh session id (text) → the actor id it is to use (text), for actors started with `--id auto` |
 //! | `lalb/<run>/alive/<role>/<id>` | every role, a liveliness token | presence |
 //! | `lalb/<run>/alive/eval-asker/<asker>` | `lalb eval --cluster`, a liveliness token | its shares are wanted; the actors drop them once it goes |
 
@@ -78,6 +79,16 @@ pub fn all_episodes(run: &str) -> String {
     format!("lalb/{run}/episodes/*")
 }
 
+/// How an error reply to an episode delivery begins when the replay server refused the
+/// episode (`refused <reason>: <detail>`); any other error reply (Zenoh's own timeout) means
+/// no answer, and the actor sends the episode again.
+pub const REFUSED: &str = "refused ";
+
+/// The text of the replay server's refusal of a delivered episode.
+pub fn refusal(reason: &str, detail: &str) -> String {
+    format!("{REFUSED}{reason}: {detail}")
+}
+
 /// The actor id in an episodes key, if the key is one.
 pub fn episodes_sender(key: &str) -> Option<&str> {
     key.rsplit_once("/episodes/").map(|(_, id)| id)
@@ -108,6 +119,12 @@ pub fn latest_policy(run: &str) -> String {
 /// An actor's evaluation queryable.
 pub fn eval(run: &str, actor: u32) -> String {
     format!("lalb/{run}/eval/{actor}")
+}
+
+/// The replay server's queryable that hands out actor ids to actors started without one
+/// (`lalb actor --id auto`, as `docker compose up --scale actor=N` starts them).
+pub fn actor_ids(run: &str) -> String {
+    format!("lalb/{run}/actor-id")
 }
 
 /// One process's liveliness token.

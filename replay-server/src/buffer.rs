@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, LookBackMode, ReplayConfig};
+use crate::delivered::DeliveryLog;
 use crate::index::SpatialIndex;
 use crate::limiter::{RateLimiter, Wait};
 use crate::store::{Rows, Slot, Slots, TransitionKind, meta_demo, meta_kind, meta_mask, pack_meta};
@@ -174,6 +175,8 @@ pub struct ReplayBuffer {
     pub(crate) counters: ReplayCounters,
     pub(crate) ingest_rng: ChaCha8Rng,
     pub(crate) sample_rng: ChaCha8Rng,
+    /// The newest episode stored per actor process: what a repeated delivery is told by.
+    pub(crate) delivered: DeliveryLog,
     plan: Vec<Planned>,
     chosen: Vec<u32>,
     group: Vec<Slot>,
@@ -226,6 +229,7 @@ impl ReplayBuffer {
             counters,
             ingest_rng,
             sample_rng,
+            delivered: DeliveryLog::default(),
             plan: Vec::new(),
             chosen: Vec::new(),
             group: Vec::new(),
@@ -411,7 +415,15 @@ impl ReplayBuffer {
         c.look_back_steps += report.look_back_steps;
         c.look_back_examined += report.look_back_examined;
         self.limiter.inserted(report.env_steps);
+        self.delivered.record(episode, c.episodes);
         Ok(report)
+    }
+
+    /// Whether `episode` was stored already: the same actor process's episode of this id or a
+    /// later one is in the delivery log (`delivered`). The replay service refuses a repeat
+    /// before [`ingest`](Self::ingest), which does not check it.
+    pub fn is_repeat(&self, episode: &Episode) -> bool {
+        self.delivered.is_repeat(episode)
     }
 
     /// Look-ahead: k' = min(k, T − t) distinct j in (t, T]; the goal is the body position (x, y)

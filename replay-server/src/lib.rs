@@ -6,8 +6,10 @@
 //! reward and mask comes from `lalb_proto`'s relabelling (`goal_reward` at ingestion, `relabel`
 //! for the observations of a minibatch).
 
+pub mod actor_ids;
 pub mod buffer;
 pub mod config;
+pub mod delivered;
 mod index;
 pub mod limiter;
 pub mod service;

@@ -14,7 +14,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{Batch, Episode, RewardParams, SampleRequest, SampleWait, decode, encode};
+use lalb_proto::{
+    Batch, DecodeError, Episode, RewardParams, SampleRequest, SampleWait, decode, encode,
+};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -22,9 +24,10 @@ use zenoh::Session;
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Query;
-use zenoh::sample::Sample;
+use zenoh::sample::SampleKind;
 
-use crate::buffer::{ReplayBuffer, SampleError};
+use crate::actor_ids::ActorIds;
+use crate::buffer::{IngestReport, ReplayBuffer, SampleError};
 use crate::config::ReplayConfig;
 use crate::limiter::Wait as LimiterWait;
 use crate::store::TransitionKind;
@@ -44,6 +47,25 @@ pub struct ReplayServiceConfig {
     pub snapshot_interval_s: f64,
     /// Restore from `snapshot_path` at start if the file exists.
     pub resume: bool,
+    /// Where to tell, in this process, what became of each episode delivered (`lalb train`'s
+    /// CSV counts the stored ones; tests watch an actor's).
+    pub tap: Option<std::sync::mpsc::Sender<Delivery>>,
+}
+
+/// One delivered episode and what the replay server did with it.
+#[derive(Clone, Debug)]
+pub struct Delivery {
+    pub episode: Arc<Episode>,
+    pub verdict: Verdict,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    Stored,
+    /// Stored before: a resend after a lost answer.
+    Repeat,
+    /// Refused, by the reason label of `lalb_replay_rejected_messages_total`.
+    Refused(&'static str),
 }
 
 /// The replay server's Prometheus metrics.
@@ -51,6 +73,8 @@ pub struct ReplayMetrics {
     pub transitions: IntGauge,
     pub memory_bytes: IntGauge,
     pub episodes_stored: IntCounter,
+    /// The same by the actor that ran them.
+    pub episodes_stored_by_actor: IntCounterVec,
     pub env_steps_stored: IntCounter,
     pub relabels: IntCounterVec,
     pub look_back_hit_rate: Gauge,
@@ -60,6 +84,8 @@ pub struct ReplayMetrics {
     pub rate_limiter_waits: IntCounter,
     pub insert_waits: IntCounter,
     pub rejected: IntCounterVec,
+    /// Deliveries of an episode stored before (answered as stored, not stored again).
+    pub repeats: IntCounter,
     pub snapshots: IntCounter,
 }
 
@@ -79,6 +105,13 @@ impl ReplayMetrics {
             episodes_stored: IntCounter::new(
                 "lalb_replay_episodes_stored_total",
                 "Episodes stored",
+            )?,
+            episodes_stored_by_actor: IntCounterVec::new(
+                Opts::new(
+                    "lalb_replay_actor_episodes_stored_total",
+                    "Episodes stored, by the actor that ran them",
+                ),
+                &["actor"],
             )?,
             env_steps_stored: IntCounter::new(
                 "lalb_replay_env_steps_stored_total",
@@ -119,11 +152,16 @@ impl ReplayMetrics {
                 ),
                 &["reason"],
             )?,
+            repeats: IntCounter::new(
+                "lalb_replay_episodes_repeated_total",
+                "Deliveries of an episode stored before (a resend after a lost answer), not stored again",
+            )?,
             snapshots: IntCounter::new("lalb_replay_snapshots_total", "Snapshots written")?,
         };
         registry.register(Box::new(m.transitions.clone()))?;
         registry.register(Box::new(m.memory_bytes.clone()))?;
         registry.register(Box::new(m.episodes_stored.clone()))?;
+        registry.register(Box::new(m.episodes_stored_by_actor.clone()))?;
         registry.register(Box::new(m.env_steps_stored.clone()))?;
         registry.register(Box::new(m.relabels.clone()))?;
         registry.register(Box::new(m.look_back_hit_rate.clone()))?;
@@ -133,11 +171,30 @@ impl ReplayMetrics {
         registry.register(Box::new(m.rate_limiter_waits.clone()))?;
         registry.register(Box::new(m.insert_waits.clone()))?;
         registry.register(Box::new(m.rejected.clone()))?;
+        registry.register(Box::new(m.repeats.clone()))?;
         registry.register(Box::new(m.snapshots.clone()))?;
         for kind in TransitionKind::ALL {
             m.relabels.with_label_values(&[kind.name()]);
         }
+        for reason in DecodeError::REASONS.iter().chain(&RunEnv::REFUSALS) {
+            m.rejected.with_label_values(&[reason]);
+        }
         Ok(Arc::new(m))
+    }
+
+    fn stored(&self, episode: &Episode, report: &IngestReport) {
+        self.episodes_stored.inc();
+        self.episodes_stored_by_actor
+            .with_label_values(&[episode.actor_id.to_string()])
+            .inc();
+        self.env_steps_stored.inc_by(report.env_steps);
+        for (kind, n) in [
+            (TransitionKind::Original, report.original),
+            (TransitionKind::LookAhead, report.look_ahead),
+            (TransitionKind::LookBack, report.look_back),
+        ] {
+            self.relabels.with_label_values(&[kind.name()]).inc_by(n);
+        }
     }
 
     fn buffer_changed(&self, buffer: &ReplayBuffer) {
@@ -209,6 +266,9 @@ pub struct RunEnv {
 }
 
 impl RunEnv {
+    /// Every reason [`refusal`](Self::refusal) gives.
+    pub const REFUSALS: [&'static str; 3] = ["run", "env", "sim"];
+
     /// Why `episode` is not the run's to store, as the rejection reason (`run`, `env`, `sim`)
     /// and a line naming both sides; `None` when it is.
     pub fn refusal(&self, episode: &Episode) -> Option<(&'static str, String)> {
@@ -238,46 +298,83 @@ impl RunEnv {
     }
 }
 
+/// Stores the episode a delivery query carries and answers it: an empty reply once stored or
+/// if it was stored before (a repeat after a lost answer: the actor may forget it either way),
+/// an error reply naming why it is refused (the actor drops it and does not send it again).
 fn ingest_one(
-    sample: &Sample,
-    run: &RunEnv,
+    query: &Query,
+    (run, tap): (&RunEnv, Option<&std::sync::mpsc::Sender<Delivery>>),
     buffer: &Mutex<ReplayBuffer>,
     metrics: &ReplayMetrics,
     rejections: &mut Rejections,
 ) {
-    let key = sample.key_expr().as_str();
-    let sender = keys::episodes_sender(key).unwrap_or(key);
-    let bytes = sample.payload().to_bytes();
-    let episode = match decode::<Episode>(&bytes) {
-        Ok(e) => e,
-        Err(e) => return rejections.reject(metrics, sender, e.reason(), &e.to_string()),
+    let verdict = store(query, run, buffer, metrics, tap);
+    let sent = match verdict {
+        Ok(()) => query
+            .reply(query.key_expr().clone(), Vec::<u8>::new())
+            .wait(),
+        Err((reason, detail)) => {
+            let key = query.key_expr().as_str();
+            let sender = keys::episodes_sender(key).unwrap_or(key);
+            rejections.reject(metrics, sender, reason, &detail);
+            query.reply_err(keys::refusal(reason, &detail)).wait()
+        }
     };
-    if let Some((reason, detail)) = run.refusal(&episode) {
-        return rejections.reject(metrics, sender, reason, &detail);
+    if let Err(e) = sent {
+        tracing::debug!("episode delivery reply not sent: {e}");
     }
-    let start = Instant::now();
-    let mut b = buffer.lock().unwrap();
-    match b.ingest(&episode) {
-        Ok(report) => {
-            metrics
-                .ingest_seconds
-                .observe(start.elapsed().as_secs_f64());
-            metrics.episodes_stored.inc();
-            metrics.env_steps_stored.inc_by(report.env_steps);
-            for (kind, n) in [
-                (TransitionKind::Original, report.original),
-                (TransitionKind::LookAhead, report.look_ahead),
-                (TransitionKind::LookBack, report.look_back),
-            ] {
-                metrics.relabels.with_label_values(&[kind.name()]).inc_by(n);
+}
+
+/// An episode stored (or stored before), or why not, as a reason label and the detail; told
+/// to `tap` too where it decoded.
+fn store(
+    query: &Query,
+    run: &RunEnv,
+    buffer: &Mutex<ReplayBuffer>,
+    metrics: &ReplayMetrics,
+    tap: Option<&std::sync::mpsc::Sender<Delivery>>,
+) -> Result<(), (&'static str, String)> {
+    // No payload reads as an empty one: a truncated message.
+    let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+    let episode = decode::<Episode>(&bytes).map_err(|e| (e.reason(), e.to_string()))?;
+    let verdict = if let Some(refusal) = run.refusal(&episode) {
+        Err(refusal)
+    } else {
+        let start = Instant::now();
+        let mut b = buffer.lock().unwrap();
+        if b.is_repeat(&episode) {
+            metrics.repeats.inc();
+            tracing::debug!(
+                actor = episode.actor_id,
+                episode = episode.episode_id,
+                "episode delivered again; stored before"
+            );
+            Ok(Verdict::Repeat)
+        } else {
+            match b.ingest(&episode) {
+                Ok(report) => {
+                    metrics
+                        .ingest_seconds
+                        .observe(start.elapsed().as_secs_f64());
+                    metrics.stored(&episode, &report);
+                    metrics.buffer_changed(&b);
+                    Ok(Verdict::Stored)
+                }
+                Err(e) => Err(("invalid", e.to_string())),
             }
-            metrics.buffer_changed(&b);
         }
-        Err(e) => {
-            drop(b);
-            rejections.reject(metrics, sender, "invalid", &e.to_string());
-        }
+    };
+    if let Some(tap) = tap {
+        let verdict = match &verdict {
+            Ok(v) => *v,
+            Err((reason, _)) => Verdict::Refused(reason),
+        };
+        let _ = tap.send(Delivery {
+            episode: Arc::new(episode),
+            verdict,
+        });
     }
+    verdict.map(|_| ())
 }
 
 fn wait_reply(wait: LimiterWait, transitions: u64) -> SampleWait {
@@ -388,10 +485,10 @@ pub async fn run(
     };
     metrics.buffer_changed(&buffer);
     let buffer = Arc::new(Mutex::new(buffer));
-    let episodes: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>> = session
-        .declare_subscriber(keys::all_episodes(&config.run.run_id))
+    let episodes: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
+        .declare_queryable(keys::all_episodes(&config.run.run_id))
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the episodes subscriber: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("declaring the episodes queryable: {e}"))?;
     let queries: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
         .declare_queryable(keys::sample(&config.run.run_id))
         .complete(true)
@@ -425,6 +522,7 @@ pub async fn run(
             .await
             .map_err(|e| anyhow::anyhow!("declaring the admit queryable: {e}"))?
     };
+    let (_actor_ids, _actor_tokens) = declare_actor_ids(&session, &config.run.run_id).await?;
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&config.run.run_id, Role::Replay, "0"))
@@ -441,7 +539,7 @@ pub async fn run(
     const POLL: Duration = Duration::from_millis(50);
     let ingest = {
         let (buffer, metrics, shutdown) = (buffer.clone(), metrics.clone(), shutdown.clone());
-        let run = config.run.clone();
+        let (run, tap) = (config.run.clone(), config.tap.clone());
         std::thread::Builder::new()
             .name("replay-ingest".into())
             .spawn(move || {
@@ -450,15 +548,17 @@ pub async fn run(
                 };
                 loop {
                     match episodes.recv_timeout(POLL) {
-                        Ok(Some(s)) => ingest_one(&s, &run, &buffer, &metrics, &mut rejections),
+                        Ok(Some(q)) => {
+                            ingest_one(&q, (&run, tap.as_ref()), &buffer, &metrics, &mut rejections)
+                        }
                         Ok(None) if shutdown.is_set() => break,
                         Ok(None) => {}
                         Err(_) => break,
                     }
                 }
                 // Store what already arrived before stopping.
-                while let Ok(Some(s)) = episodes.try_recv() {
-                    ingest_one(&s, &run, &buffer, &metrics, &mut rejections);
+                while let Ok(Some(q)) = episodes.try_recv() {
+                    ingest_one(&q, (&run, tap.as_ref()), &buffer, &metrics, &mut rejections);
                 }
             })?
     };
@@ -531,6 +631,61 @@ pub async fn run(
         "replay server stopped"
     );
     Ok(report)
+}
+
+/// The actor-id queryable (`lalb actor --id auto`) and the liveliness subscriber that tells it
+/// which ids live actors hold. Both run as callbacks: each answer is a map look-up.
+async fn declare_actor_ids(
+    session: &Session,
+    run: &str,
+) -> Result<(zenoh::query::Queryable<()>, zenoh::pubsub::Subscriber<()>)> {
+    let ids = Arc::new(Mutex::new(ActorIds::default()));
+    let tokens = {
+        let ids = ids.clone();
+        let key = keys::all_alive(run, Role::Actor);
+        session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .callback(move |sample| {
+                let Some(id) = keys::alive_id(sample.key_expr().as_str(), Role::Actor)
+                    .and_then(|id| id.parse::<u32>().ok())
+                else {
+                    return;
+                };
+                let mut ids = ids.lock().unwrap();
+                match sample.kind() {
+                    SampleKind::Put => ids.token_put(id),
+                    SampleKind::Delete => ids.token_deleted(id, Instant::now()),
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber on {key}: {e}"))?
+    };
+    let key = keys::actor_ids(run);
+    let queryable = session
+        .declare_queryable(&key)
+        .callback(move |query| {
+            let asker = query
+                .payload()
+                .map(|p| p.try_to_string().map(|s| s.into_owned()));
+            let sent = match asker {
+                Some(Ok(asker)) if !asker.is_empty() && asker.len() <= 64 => {
+                    let id = ids.lock().unwrap().claim(&asker, Instant::now());
+                    tracing::info!(asker, id, "actor id handed out");
+                    query.reply(query.key_expr().clone(), id.to_string()).wait()
+                }
+                _ => query
+                    .reply_err("an actor-id query carries the asker's Zenoh session id as text")
+                    .wait(),
+            };
+            if let Err(e) = sent {
+                tracing::debug!("actor-id reply not sent: {e}");
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the queryable {key}: {e}"))?;
+    Ok((queryable, tokens))
 }
 
 /// Freezes the buffer under the lock and writes it outside it, labelled with the run's

@@ -8,8 +8,9 @@
 //! The file is a `lalb_proto::envelope` (magic `LALBRPLY`, version, CRC-32, written atomically)
 //! around, little-endian: header length (u64), header (bincode), the slot chunks and the row
 //! chunks as raw arrays, and in indexed mode the index's entry order. Version 2's header ends
-//! with the fingerprint of the simulator settings the stored episodes ran under (or none);
-//! version 1 files, without it, are still read.
+//! with the fingerprint of the simulator settings the stored episodes ran under (or none),
+//! version 3's then with the delivery log; version 1 and 2 files are still read (with an empty
+//! log).
 
 use std::collections::VecDeque;
 use std::io::{self, Write};
@@ -24,17 +25,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::buffer::{ReplayBuffer, ReplayCounters, RngState, SetupError};
 use crate::config::ReplayConfig;
+use crate::delivered::{Delivered, DeliveryLog};
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
 
-/// Most bytes a header may take (it takes a few hundred).
-const MAX_HEADER_BYTES: usize = 1 << 16;
+/// Most bytes a header may take (a few hundred, and up to about 100 KB of delivery log).
+const MAX_HEADER_BYTES: usize = 1 << 20;
 /// Longest simulator settings' fingerprint a header may carry (`SimConfig::digest` gives 16).
 const MAX_DIGEST_LEN: usize = 256;
 
 /// Bump on any change to the file layout.
 /// 2: the header ends with the simulator settings' fingerprint ([`Snapshot::with_sim_digest`]).
-pub const SNAPSHOT_VERSION: u32 = 2;
+/// 3: then the delivery log (`delivered`: the newest episode stored per actor process).
+pub const SNAPSHOT_VERSION: u32 = 3;
 const KIND: FileKind = FileKind {
     magic: b"LALBRPLY",
     name: "replay snapshot",
@@ -67,6 +70,7 @@ pub struct Snapshot {
     header: Header,
     /// The fingerprint of the simulator settings the stored episodes ran under, if known.
     sim_digest: Option<String>,
+    delivered: Vec<Delivered>,
     slot_chunks: Vec<Arc<SlotChunk>>,
     row_chunks: VecDeque<Arc<RowChunk>>,
     /// Each slot's place in its look-back index cell (indexed mode only).
@@ -118,6 +122,7 @@ impl ReplayBuffer {
                 index_tau: self.index.as_ref().map(|i| i.tau()),
             },
             sim_digest: None,
+            delivered: self.delivered.entries(),
             slot_chunks: self.slots.chunks.clone(),
             row_chunks: self.rows.chunks.clone(),
             index_order: self.index.as_ref().map(|i| i.order(self.slots.len)),
@@ -167,14 +172,17 @@ impl ReplayBuffer {
         let header_bytes = r.take(header_len).map_err(&malformed)?;
         // The limit bounds what a crafted length prefix (the fingerprint's) can allocate.
         let limited = bincode::config::standard().with_limit::<MAX_HEADER_BYTES>();
-        let decoded = if envelope::version_of(&bytes) == Some(1) {
-            bincode::serde::decode_from_slice(header_bytes, limited)
-                .map(|(h, used)| ((h, None), used))
-        } else {
-            bincode::serde::decode_from_slice(header_bytes, limited)
+        let decoded = match envelope::version_of(&bytes) {
+            Some(1) => bincode::serde::decode_from_slice(header_bytes, limited)
+                .map(|(h, used)| ((h, None, Vec::new()), used)),
+            Some(2) => bincode::serde::decode_from_slice(header_bytes, limited)
+                .map(|((h, d), used)| ((h, d, Vec::new()), used)),
+            _ => bincode::serde::decode_from_slice(header_bytes, limited),
         };
-        let ((header, recorded), used): ((Header, Option<String>), usize) =
+        type Decoded = (Header, Option<String>, Vec<Delivered>);
+        let ((header, recorded, delivered), used): (Decoded, usize) =
             decoded.map_err(|e| malformed(format!("header: {e}")))?;
+        let delivered = DeliveryLog::from_entries(&delivered).map_err(&malformed)?;
         if used != header_len {
             return Err(malformed("header has trailing bytes".into()));
         }
@@ -237,6 +245,7 @@ impl ReplayBuffer {
             header.ingest_rng.rng(),
             header.sample_rng.rng(),
         );
+        buffer.delivered = delivered;
         // Every reference is checked before the index reads positions through them.
         buffer.verify().map_err(&malformed)?;
         buffer.build_index();
@@ -282,10 +291,13 @@ impl Snapshot {
 
     fn write_payload(&self, w: &mut dyn Write, version: u32) -> io::Result<()> {
         let standard = bincode::config::standard();
-        let header = if version == 1 {
-            bincode::serde::encode_to_vec(&self.header, standard)
-        } else {
-            bincode::serde::encode_to_vec((&self.header, &self.sim_digest), standard)
+        let header = match version {
+            1 => bincode::serde::encode_to_vec(&self.header, standard),
+            2 => bincode::serde::encode_to_vec((&self.header, &self.sim_digest), standard),
+            _ => bincode::serde::encode_to_vec(
+                (&self.header, &self.sim_digest, &self.delivered),
+                standard,
+            ),
         }
         .map_err(io::Error::other)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
@@ -512,9 +524,9 @@ mod tests {
     use super::*;
     use crate::synthetic;
 
-    #[test]
-    fn the_simulator_settings_are_checked_where_known_and_version_1_files_still_read() {
-        let dir = std::env::temp_dir().join(format!("lalb-snapshot-sim-{}", std::process::id()));
+    /// A fresh scratch directory and an empty small buffer.
+    fn scratch(name: &str) -> (PathBuf, ReplayConfig, RewardParams, ReplayBuffer) {
+        let dir = std::env::temp_dir().join(format!("lalb-snapshot-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let config = ReplayConfig {
@@ -523,7 +535,38 @@ mod tests {
             ..Default::default()
         };
         let reward = RewardParams::default();
-        let mut b = ReplayBuffer::new(config, reward).unwrap();
+        let b = ReplayBuffer::new(config, reward).unwrap();
+        (dir, config, reward, b)
+    }
+
+    #[test]
+    fn the_delivery_log_survives_a_snapshot_and_older_files_read_with_none() {
+        let (dir, config, reward, mut b) = scratch("log");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut episodes = Vec::new();
+        for (id, incarnation) in [(0, 11), (1, 11), (0, 12)] {
+            let mut e = synthetic::episode(&mut rng, id, 30);
+            e.incarnation = incarnation;
+            b.ingest(&e).unwrap();
+            episodes.push(e);
+        }
+        let mut unseen = synthetic::episode(&mut rng, 1, 30);
+        unseen.incarnation = 12;
+        for (version, remembered) in [(SNAPSHOT_VERSION, true), (2, false)] {
+            let path = dir.join(format!("v{version}.snapshot"));
+            b.snapshot().write_as(&path, version).unwrap();
+            let r = ReplayBuffer::restore(&path, config, reward, None).unwrap();
+            for e in &episodes {
+                assert_eq!(r.is_repeat(e), remembered, "version {version}");
+            }
+            assert!(!r.is_repeat(&unseen));
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_simulator_settings_are_checked_where_known_and_version_1_files_still_read() {
+        let (dir, config, reward, mut b) = scratch("sim");
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         for id in 0..4 {
             b.ingest(&synthetic::episode(&mut rng, id, 60)).unwrap();
@@ -587,6 +630,8 @@ mod tests {
         long.extend([1, 251]);
         long.extend(300u16.to_le_bytes());
         long.extend([b'f'; 300]);
+        // An empty delivery log (version 3).
+        long.push(0);
         for (name, header, says) in [("huge", huge, "header"), ("long", long, "300 bytes")] {
             let path = dir.join(name);
             envelope::write_atomic(&path, KIND, |w| {

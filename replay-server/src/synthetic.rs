@@ -51,6 +51,7 @@ pub fn episode(rng: &mut impl Rng, episode_id: u64, steps: usize) -> Episode {
     Episode {
         run_id: "synthetic".into(),
         actor_id: 0,
+        incarnation: 0,
         episode_id,
         policy_version: 0,
         demonstration: false,

@@ -159,10 +159,10 @@ fn bad_files_are_refused_by_reason_and_left_untouched() {
     ));
 
     let mut future = bytes.clone();
-    future[8] = 3;
+    future[8] = 99;
     assert!(matches!(
         restore("future", &future),
-        SnapshotError::File(EnvelopeError::Version { found: 3, .. })
+        SnapshotError::File(EnvelopeError::Version { found: 99, .. })
     ));
 
     let missing = ReplayBuffer::restore(&d.join("absent"), cfg, RewardParams::default(), None);
