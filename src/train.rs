@@ -448,7 +448,7 @@ async fn embedded(
                     };
                     env_steps += e.steps() as u64;
                     // The env-step budget stops the actors as the episode budget does, counted
-                    // on published episodes, so a stopped run has its budget on record and a
+                    // on stored episodes, so a stopped run has its budget on record and a
                     // resumed one always makes progress; the episodes in progress are dropped.
                     if budget > 0 && env_steps >= budget {
                         let _ = stop_actors.send(true);

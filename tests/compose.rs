@@ -6,6 +6,10 @@
 //! does, the images build on deploy/base-image.sh's local base images if they exist, else on
 //! the public ones (pulled where a registry is reachable); the `lalb` image takes the binary
 //! this test was built with (LALB_BUILD=prebuilt).
+//!
+//! `cargo test --release --test compose -- --nocapture` runs only these (about 6 minutes) and
+//! prints what each fault cost; their names begin with `stack_`, so `-- --skip stack_` leaves
+//! them out.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Write};

@@ -14,7 +14,7 @@
 //! Each actor also answers evaluation requests (`lalb eval --cluster`) on
 //! `lalb/<run>/eval/<actor>`: between training episodes, and while the rate limiter holds the
 //! next one back, it runs the requested targets greedily with its newest policy and replies once
-//! per target. Evaluation episodes are not published and do not count as env steps of training.
+//! per target. Evaluation episodes are not delivered and do not count as env steps of training.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -716,7 +716,7 @@ fn serve_evaluations(
     Ok(run)
 }
 
-/// Runs one actor until `shutdown` turns true or `max_episodes` are published.
+/// Runs one actor until `shutdown` turns true or `max_episodes` are finished.
 pub async fn run(
     session: Session,
     config: ActorServiceConfig,

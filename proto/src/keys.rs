@@ -3,7 +3,7 @@
 //!
 //! | key | who declares it | what travels |
 //! |---|---|---|
-//! | `lalb/<run>/episodes/<actor>` | each actor publishes | one finished [`Episode`](crate::Episode) per message |
+//! | `lalb/<run>/episodes/<actor>` | the replay server's queryable | one finished [`Episode`](crate::Episode) per query → an empty reply once stored, or a [`refusal`] error reply; any other error reply is no answer, and the actor sends it again |
 //! | `lalb/<run>/sample` | the replay server's queryable | a [`SampleRequest`](crate::SampleRequest) → a [`Batch`](crate::Batch), or a [`SampleWait`](crate::SampleWait) error reply |
 //! | `lalb/<run>/admit` | the replay server's queryable | empty → start the next episode; a [`SampleWait`](crate::SampleWait) error reply → wait |
 //! | `lalb/<run>/policy` | the learner publishes | [`PolicyWeights`](crate::PolicyWeights), each with its policy version |
@@ -69,12 +69,12 @@ impl Role {
     }
 }
 
-/// The episodes an actor publishes.
+/// Where an actor delivers its episodes.
 pub fn episodes(run: &str, actor: u32) -> String {
     format!("lalb/{run}/episodes/{actor}")
 }
 
-/// Every actor's episodes: what the replay server subscribes to.
+/// Every actor's episodes: the replay server's queryable.
 pub fn all_episodes(run: &str) -> String {
     format!("lalb/{run}/episodes/*")
 }

@@ -1,6 +1,7 @@
-//! The replay server role over Zenoh: subscribe to every actor's episodes, store them with their
-//! look-ahead and look-back relabels, answer minibatch sample queries (or say, from the rate
-//! limiter, how many env steps the learner must wait for), and snapshot to disk.
+//! The replay server role over Zenoh: take every actor's episodes (a query each, answered once
+//! stored, a repeat stored once), store them with their look-ahead and look-back relabels,
+//! answer minibatch sample queries (or say, from the rate limiter, how many env steps the
+//! learner must wait for), hand out actor ids, and snapshot to disk.
 //!
 //! Three threads share the buffer behind one mutex: ingestion (about 1 ms an episode),
 //! sampling (about 40 µs a minibatch) and snapshots (the lock is held only to freeze the
