@@ -34,7 +34,31 @@ struct LearnerBench {
     infer_batch1_us: f64,
     /// The same through burn (flex, no autodiff), µs.
     infer_batch1_us_burn: f64,
+    /// Writing a checkpoint of the default SAC learner (networks, targets, Adam moments), the
+    /// learner stopped meanwhile, ms; its size; and loading it back, ms. The best of 5.
+    checkpoint_write_ms: f64,
+    checkpoint_mib: f64,
+    checkpoint_load_ms: f64,
     updates: Vec<UpdateFigure>,
+}
+
+/// The best of five writes and loads of `learner`'s checkpoint in a temporary directory:
+/// (write ms, MiB, load ms).
+fn time_checkpoint(learner: &Learner) -> Result<(f64, f64, f64)> {
+    let dir = std::env::temp_dir().join(format!("lalb-bench-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("learner.ckpt");
+    let (mut write, mut load, mut bytes) = (f64::INFINITY, f64::INFINITY, 0);
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        bytes = learner.save_checkpoint(&path)?.bytes;
+        write = write.min(t0.elapsed().as_secs_f64() * 1e3);
+        let t0 = Instant::now();
+        std::hint::black_box(Learner::load_checkpoint(&path)?);
+        load = load.min(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok((write, bytes as f64 / (1 << 20) as f64, load))
 }
 
 fn time_updates(
@@ -112,6 +136,7 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
     }
     let infer_batch1_us_burn = t0.elapsed().as_secs_f64() * 1e6 / burn_rounds as f64;
     std::hint::black_box(sink);
+    let (checkpoint_write_ms, checkpoint_mib, checkpoint_load_ms) = time_checkpoint(&learner)?;
 
     let pick = |algorithm: &str| {
         figures
@@ -130,6 +155,9 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
         td3_updates_per_s: pick("td3"),
         infer_batch1_us,
         infer_batch1_us_burn,
+        checkpoint_write_ms,
+        checkpoint_mib,
+        checkpoint_load_ms,
         updates: figures,
     };
     if json {
@@ -153,6 +181,10 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
     println!(
         "  batch-1 inference: {:.1} µs exported policy, {:.1} µs through burn",
         report.infer_batch1_us, report.infer_batch1_us_burn
+    );
+    println!(
+        "  checkpoint (SAC, best of 5): write {:.1} ms ({:.1} MiB), load {:.1} ms",
+        report.checkpoint_write_ms, report.checkpoint_mib, report.checkpoint_load_ms
     );
     Ok(())
 }

@@ -151,16 +151,28 @@ pub struct ServiceConfig {
     pub sample_timeout_s: f64,
     /// Seconds an actor waits at start for the learner's current weights.
     pub latest_policy_timeout_s: f64,
-    /// Seconds between learner checkpoints (one is always written at shutdown).
+    /// Seconds between learner checkpoints (one is always written at shutdown). 30: a kill
+    /// loses at most 30 s of optimiser steps. Writing one stops the learner for about 11 ms
+    /// (1.7 MiB, the default SAC learner, `lalb bench learner`): 0.04 % of its time.
     pub checkpoint_interval_s: f64,
     /// Seconds between replay snapshots (one is always written at shutdown); 0: only then.
-    /// The checkpoints' 600 by default: a run killed between the two then resumes its learner
-    /// and its buffer from about the same moment (at 1800 a kill could cost up to half an hour
-    /// of stored episodes, or all of them before the first snapshot, as run DL1 lost its).
-    /// Freezing a full buffer takes microseconds under the lock, writing it 25–123 ms outside.
+    /// 30, the checkpoints' interval: a kill loses at most 30 s of stored episodes, and the
+    /// learner and the buffer resume from about the same moment. A full buffer (1M
+    /// transitions) freezes in about 1 ms under the lock and writes in about 72 ms beside it
+    /// (32 MiB, `lalb bench replay`): about 1 MiB/s of disk writes.
     pub snapshot_interval_s: f64,
     /// Seconds between progress lines of `lalb train`.
     pub progress_interval_s: f64,
+    /// Most targets an actor runs for one evaluation request. 10,000: five times the paper's
+    /// largest table; a larger request is refused by name.
+    pub eval_max_targets: u32,
+    /// Most env steps per target an evaluation request may ask. 2,000: four times the
+    /// training episodes' 500.
+    pub eval_max_env_steps: u32,
+    /// Share of an actor's time that evaluation requests take while training goes on, in
+    /// (0, 1]. 0.5 alternates them evenly, so an evaluation neither stops training nor waits
+    /// behind it; 1 runs each request to its end before training resumes.
+    pub eval_share: f64,
 }
 
 impl Default for ServiceConfig {
@@ -172,9 +184,12 @@ impl Default for ServiceConfig {
             sample_queries_in_flight: 2,
             sample_timeout_s: 5.0,
             latest_policy_timeout_s: 2.0,
-            checkpoint_interval_s: 600.0,
-            snapshot_interval_s: 600.0,
+            checkpoint_interval_s: 30.0,
+            snapshot_interval_s: 30.0,
             progress_interval_s: 10.0,
+            eval_max_targets: 10_000,
+            eval_max_env_steps: 2_000,
+            eval_share: 0.5,
         }
     }
 }
@@ -182,8 +197,12 @@ impl Default for ServiceConfig {
 impl ServiceConfig {
     pub fn validate(&self) -> Result<()> {
         lalb_proto::keys::check_chunk("service.run_id", &self.run_id)?;
-        if self.publish_interval_opt_steps == 0 {
-            bail!("service.publish_interval_opt_steps = 0: must be at least 1 optimiser step");
+        if !(1..=1_000_000).contains(&self.publish_interval_opt_steps) {
+            bail!(
+                "service.publish_interval_opt_steps = {}: must be in 1 ..= 1000000 optimiser \
+                 steps, or actors would run one policy (or random actions) for the whole run",
+                self.publish_interval_opt_steps
+            );
         }
         if !(1..=64).contains(&self.sample_queries_in_flight) {
             bail!(
@@ -193,6 +212,28 @@ impl ServiceConfig {
         }
         if self.actors > 256 {
             bail!("service.actors = {}: must be at most 256", self.actors);
+        }
+        let (most_targets, most_steps) = (
+            lalb_proto::eval::MAX_EVAL_TARGETS,
+            lalb_proto::episode::MAX_EPISODE_STEPS,
+        );
+        if !(1..=most_targets).contains(&(self.eval_max_targets as usize)) {
+            bail!(
+                "service.eval_max_targets = {}: must be in 1 ..= {most_targets}, the most a request carries",
+                self.eval_max_targets
+            );
+        }
+        if !(1..=most_steps).contains(&(self.eval_max_env_steps as usize)) {
+            bail!(
+                "service.eval_max_env_steps = {}: must be in 1 ..= {most_steps}, the longest episode",
+                self.eval_max_env_steps
+            );
+        }
+        if !(self.eval_share > 0.0 && self.eval_share <= 1.0) {
+            bail!(
+                "service.eval_share = {}: must be a share in (0, 1] of the actors' time",
+                self.eval_share
+            );
         }
         for (field, value, zero_ok) in [
             ("service.sample_timeout_s", self.sample_timeout_s, false),
@@ -325,6 +366,11 @@ impl RunConfig {
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
+            eval: lalb_actor::eval_serving::EvalLimits {
+                max_targets: self.service.eval_max_targets,
+                max_env_steps: self.service.eval_max_env_steps,
+                share: self.service.eval_share,
+            },
         }
     }
 
@@ -343,8 +389,13 @@ impl RunConfig {
         };
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading config {}", path.display()))?;
-        let cfg: RunConfig =
-            toml::from_str(&text).with_context(|| format!("config {}", path.display()))?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "config {}: {}",
+                path.display(),
+                lalb_proto::text::clip_long_lines(&e.to_string())
+            )
+        })?;
         cfg.validate()
             .with_context(|| format!("config {}", path.display()))?;
         Ok(cfg)
@@ -429,6 +480,13 @@ impl RunConfig {
             );
         }
         let t = &self.train;
+        if t.failed_goal_memory > 1_000_000 {
+            bail!(
+                "train.failed_goal_memory = {}: must be at most 1000000 goals per actor thread \
+                 (the memory is reserved at start)",
+                t.failed_goal_memory
+            );
+        }
         if t.failed_goal_episodes > 0.0 {
             if t.random_goal_episodes == 0.0 {
                 bail!(
@@ -540,6 +598,31 @@ mod tests {
                 .contains("publish_interval_opt_steps")
         );
         assert!(refused("[service]\nsample_queries_in_flight = 0\n").contains("in_flight"));
+        // Counts no run reaches, each refused by name.
+        for (text, says) in [
+            (
+                "[service]\npublish_interval_opt_steps = 18446744073709551615\n",
+                "publish_interval_opt_steps = 18446744073709551615: must be in 1 ..= 1000000",
+            ),
+            (
+                "[train]\nfailed_goal_memory = 18446744073709551615\n",
+                "failed_goal_memory = 18446744073709551615: must be at most 1000000",
+            ),
+            (
+                "[service]\neval_max_targets = 0\n",
+                "eval_max_targets = 0: must be in 1 ..=",
+            ),
+            (
+                "[service]\neval_max_env_steps = 10001\n",
+                "eval_max_env_steps = 10001",
+            ),
+            (
+                "[service]\neval_share = 0\n",
+                "eval_share = 0: must be a share in (0, 1]",
+            ),
+        ] {
+            assert!(refused(text).contains(says), "{text}: {}", refused(text));
+        }
         assert!(refused("[train]\ngait_episodes = 1.5\n").contains("gait_episodes = 1.5"));
         assert!(
             refused("[train]\ndrawn_goal_demonstrations = 2\n")

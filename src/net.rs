@@ -85,15 +85,14 @@ pub fn zenoh_error(e: impl std::fmt::Display) -> String {
     let mut out = pieces.next().unwrap_or_default().to_owned();
     for piece in pieces {
         let (token, rest) = piece.split_at(piece.find(char::is_whitespace).unwrap_or(piece.len()));
-        let location = token
-            .trim_end_matches('.')
-            .rsplit_once(':')
-            .is_some_and(|(file, line)| {
-                file.ends_with(".rs")
-                    && !line.is_empty()
-                    && line.bytes().all(|b| b.is_ascii_digit())
-            });
+        // A nested message closes its brackets after the location: `... tcp.rs:61.]`.
+        let bare = token.trim_end_matches(['.', ']', ')']);
+        let closers: String = token[bare.len()..].chars().filter(|&c| c != '.').collect();
+        let location = bare.rsplit_once(':').is_some_and(|(file, line)| {
+            file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit())
+        });
         if location {
+            out.push_str(&closers);
             // The location's own full stop goes with it, but for one between two messages.
             if !rest.is_empty() && !out.ends_with(['.', '!', '?']) {
                 out.push('.');
@@ -340,6 +339,14 @@ mod tests {
         );
         let nested = "bad mode at zenoh-config/src/lib.rs:1484. while reading at line 3";
         assert_eq!(zenoh_error(nested), "bad mode. while reading at line 3");
+        let bracketed = "Can not create a new TCP listener bound to tcp/10.0.0.1:7447: \
+                         [10.0.0.1:7447: Cannot assign requested address (os error 99) at \
+                         /root/.cargo/registry/src/x/zenoh-link-commons-1.10.2/src/tcp.rs:61.]";
+        assert_eq!(
+            zenoh_error(bracketed),
+            "Can not create a new TCP listener bound to tcp/10.0.0.1:7447: [10.0.0.1:7447: \
+             Cannot assign requested address (os error 99)]"
+        );
         let plain = "no router at tcp/127.0.0.1:7447";
         assert_eq!(zenoh_error(plain), plain);
     }

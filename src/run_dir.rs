@@ -111,9 +111,9 @@ impl RunDir {
         Ok(())
     }
 
-    /// Where a resumed run keeps the CSV rows it set aside (`set_aside_after_checkpoint`).
-    pub fn after_checkpoint_path(dir: &Path) -> PathBuf {
-        dir.join("metrics-after-checkpoint.csv")
+    /// Where a resumed run keeps the CSV rows it set aside (`set_aside_unrestored`).
+    pub fn unrestored_path(dir: &Path) -> PathBuf {
+        dir.join("metrics-not-restored.csv")
     }
 
     /// The optimiser steps of the run's learner checkpoint: what a resumed learner starts
@@ -126,39 +126,45 @@ impl RunDir {
         Ok(lalb_learner::checkpoint::checkpoint_opt_steps(&path)?)
     }
 
-    /// Before a resume: moves the metrics CSV's rows recorded after the learner checkpoint
-    /// (a larger `opt_steps` than the checkpoint's, as a run killed between checkpoints
-    /// leaves) to `metrics-after-checkpoint.csv`, appended under one header, so the resumed
-    /// run counts its budget from what its learner has learned from and runs those episodes
-    /// again. A row cut short by the crash goes with them. The moved rows are written and
-    /// synced first, then the CSV is replaced whole by a rename: a crash in between leaves a
-    /// row in both files, never in neither. Returns how many rows moved and the
-    /// checkpoint's optimiser steps. Refuses a checkpoint without its CSV: the CSV is the
-    /// run's count of episodes and env steps, and without it the budget would start again on
-    /// a learner that has trained already.
-    pub fn set_aside_after_checkpoint(dir: &Path) -> Result<(usize, u64)> {
+    /// Before a resume: keeps the metrics CSV's rows of the episodes the restored replay
+    /// buffer holds (its first `restored_episodes`: the recorder writes a row for each stored
+    /// episode, in the order stored) and moves the rest, whose transitions were lost with the
+    /// process, to `metrics-not-restored.csv`, appended under one header; their env steps run
+    /// again, so the budget counts what the run holds. A row cut short by the crash goes with
+    /// them. The moved rows are written and synced first, then the CSV is replaced whole by
+    /// a rename: a crash in between leaves a row in both files, never in neither. Returns how
+    /// many rows moved. Refuses, writing nothing, a CSV of another build's columns, and a
+    /// buffer of stored episodes without its CSV: the CSV is the run's count of episodes and
+    /// env steps, and without it the budget would start again on a buffer that holds some.
+    pub fn set_aside_unrestored(dir: &Path, restored_episodes: u64) -> Result<usize> {
         let path = Self::csv_path(dir);
-        let opt_steps = Self::checkpointed_opt_steps(dir)?;
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound && opt_steps == 0 => {
-                return Ok((0, 0));
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && restored_episodes == 0 => {
+                return Ok(0);
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!(
-                "--resume {}: {} is missing, but the learner checkpoint has {opt_steps} optimiser steps, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
+                "--resume {}: {} is missing, but the replay snapshot holds {restored_episodes} episodes, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
                 dir.display(),
                 path.display()
             ),
             Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
         };
-        let columns = CSV_HEADER.split(',').count();
         let mut lines = text.lines();
         let header = lines.next().unwrap_or("");
+        if header != CSV_HEADER {
+            bail!(
+                "{}: its header {header:?} is not this build's {CSV_HEADER:?}, so rows cannot be appended; start a new run (nothing was changed)",
+                path.display()
+            );
+        }
+        let columns = CSV_HEADER.split(',').count();
         let (mut kept, mut moved) = (String::new(), String::new());
+        let mut held = 0u64;
         for line in lines {
-            let f: Vec<&str> = line.split(',').collect();
-            let before = f.len() == columns && f[7].parse::<u64>().is_ok_and(|o| o <= opt_steps);
-            let to = if before && moved.is_empty() {
+            let whole = line.split(',').count() == columns;
+            let to = if whole && held < restored_episodes && moved.is_empty() {
+                held += 1;
                 &mut kept
             } else {
                 &mut moved
@@ -167,10 +173,10 @@ impl RunDir {
             to.push('\n');
         }
         if moved.is_empty() {
-            return Ok((0, opt_steps));
+            return Ok(0);
         }
         let n = moved.lines().count();
-        let aside = Self::after_checkpoint_path(dir);
+        let aside = Self::unrestored_path(dir);
         let mut file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -186,7 +192,7 @@ impl RunDir {
         std::fs::write(&tmp, format!("{header}\n{kept}"))
             .with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, &path).with_context(|| format!("replacing {}", path.display()))?;
-        Ok((n, opt_steps))
+        Ok(n)
     }
 
     /// The fingerprint (`EnvLayout::digest`) of the layout the run trains in: a layout file
@@ -346,17 +352,16 @@ mod tests {
     }
 
     #[test]
-    fn rows_after_the_checkpoint_are_set_aside_not_lost() {
+    fn rows_the_restored_buffer_lacks_are_set_aside_not_lost() {
         let dir = std::env::temp_dir().join(format!("lalb-run-dir-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        assert_eq!(
-            RunDir::set_aside_after_checkpoint(&dir).unwrap().0,
-            0,
-            "no CSV"
-        );
-        // No checkpoint yet: a resumed learner starts at 0 optimiser steps, so only the
-        // warm-up's rows (at 0 optimiser steps) stay; the rest and a crash-cut line move.
+        assert_eq!(RunDir::set_aside_unrestored(&dir, 0).unwrap(), 0, "no CSV");
+        let e = RunDir::set_aside_unrestored(&dir, 3)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds 3 episodes"), "{e}");
+        // The snapshot holds the first two episodes: the rest and a crash-cut line move.
         let csv = format!(
             "{CSV_HEADER}\n{}{}{}{}5,0,12",
             row(0, 10, 0),
@@ -365,16 +370,16 @@ mod tests {
             row(3, 40, 90)
         );
         std::fs::write(RunDir::csv_path(&dir), &csv).unwrap();
-        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap().0, 3);
+        assert_eq!(RunDir::set_aside_unrestored(&dir, 2).unwrap(), 3);
         let p = Progress::read(&dir).unwrap();
         assert_eq!((p.episodes, p.env_steps, p.last_opt_steps), (2, 20, 0));
-        let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
+        let aside = std::fs::read_to_string(RunDir::unrestored_path(&dir)).unwrap();
         assert_eq!(
             aside,
             format!("{CSV_HEADER}\n{}{}5,0,12\n", row(2, 30, 40), row(3, 40, 90))
         );
         assert_eq!(
-            RunDir::set_aside_after_checkpoint(&dir).unwrap().0,
+            RunDir::set_aside_unrestored(&dir, 2).unwrap(),
             0,
             "done once"
         );
@@ -382,11 +387,27 @@ mod tests {
         let mut again = std::fs::read_to_string(RunDir::csv_path(&dir)).unwrap();
         again += &row(2, 35, 7);
         std::fs::write(RunDir::csv_path(&dir), again).unwrap();
-        assert_eq!(RunDir::set_aside_after_checkpoint(&dir).unwrap().0, 1);
-        let aside = std::fs::read_to_string(RunDir::after_checkpoint_path(&dir)).unwrap();
+        assert_eq!(RunDir::set_aside_unrestored(&dir, 2).unwrap(), 1);
+        let aside = std::fs::read_to_string(RunDir::unrestored_path(&dir)).unwrap();
         assert_eq!(aside.matches("episode,").count(), 1, "{aside}");
         assert!(aside.ends_with(&row(2, 35, 7)), "{aside}");
         assert_eq!(Progress::read(&dir).unwrap().episodes, 2);
+        // Another build's columns: refused, the files as they were.
+        let before = std::fs::read_to_string(RunDir::csv_path(&dir)).unwrap();
+        std::fs::write(
+            RunDir::csv_path(&dir),
+            before.replacen("episode,", "ep,", 1),
+        )
+        .unwrap();
+        let e = RunDir::set_aside_unrestored(&dir, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nothing was changed"), "{e}");
+        assert!(
+            std::fs::read_to_string(RunDir::csv_path(&dir))
+                .unwrap()
+                .starts_with("ep,")
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use lalb_actor::controller::{Controller, ControllerKind};
 use lalb_actor::rollout::run_episode;
-use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
+use lalb_actor::sim::{EnvLayout, Sim, SimConfig, SimError};
 use lalb_proto::{Goal, Outcome};
 use serde::Serialize;
 
@@ -46,7 +46,15 @@ pub fn load_sim_config(path: Option<&std::path::Path>) -> Result<SimConfig> {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("reading config {}", p.display()))?;
-            Ok(SimConfig::from_toml(&text, &p.display().to_string())?)
+            // A parse error names the file itself; a bad value is named with it here.
+            SimConfig::from_toml(&text, &p.display().to_string()).map_err(|e| match e {
+                SimError::Config {
+                    field,
+                    value,
+                    reason,
+                } => anyhow::anyhow!("config {}: {field} = {value}: {reason}", p.display()),
+                e => e.into(),
+            })
         }
     }
 }

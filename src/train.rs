@@ -121,6 +121,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(dir) = &args.resume {
         check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
     }
+    let warmup = cfg.replay.warmup_episodes;
+    if warmup >= cfg.train.episodes {
+        eprintln!(
+            "lalb train: replay.warmup_episodes = {warmup} is not below the run's {} episodes: the run ends in the warm-up, with random actions and no optimiser step",
+            cfg.train.episodes
+        );
+    }
     let layout = EnvLayout::load(&cfg.train.env).with_context(|| match &args.env {
         Some(env) => format!("--env {env}"),
         None => format!("train.env = {:?}", cfg.train.env),
@@ -292,6 +299,20 @@ async fn embedded(
         eprintln!("metrics at http://{bound}/metrics");
     }
     let session = net::open_local_session(&listen).await?;
+    // The recorder: every episode the replay server stores, into the CSV. Only those: with
+    // --listen an actor of another config may deliver on the run's key, and its refused
+    // episodes must not spend the budget.
+    let (episodes_tx, episodes_rx) = std::sync::mpsc::channel::<Delivery>();
+    let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
+    let replay_config = ReplayServiceConfig {
+        tap: Some(episodes_tx),
+        ..cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume)
+    };
+    let learner_config = cfg.learner_service(dir_of(RunDir::checkpoint_path), resume, None);
+    // Every file a resume reads is read whole and checked before any in the directory is
+    // written: a refused resume leaves the run as it was.
+    let buffer = replay::open(&replay_config)?;
+    let learner = learner::open(&learner_config)?;
     let done = match (&out, resume) {
         (Some(dir), true) => {
             for (what, path, then) in [
@@ -314,11 +335,12 @@ async fn embedded(
                     );
                 }
             }
-            let (moved, opt_steps) = RunDir::set_aside_after_checkpoint(dir)?;
+            let restored = buffer.counters().episodes;
+            let moved = RunDir::set_aside_unrestored(dir, restored)?;
             if moved > 0 {
                 eprintln!(
-                    "lalb train: the learner checkpoint is at {opt_steps} optimiser steps; the {moved} episode(s) recorded after it (a run stopped between checkpoints) are not in what the learner resumes from, so they are moved to {} and run again",
-                    RunDir::after_checkpoint_path(dir).display()
+                    "lalb train: the replay snapshot holds {restored} episodes; the {moved} recorded after it (a run stopped between snapshots) were lost with their transitions, so their rows are moved to {} and they run again",
+                    RunDir::unrestored_path(dir).display()
                 );
             }
             Progress::read(dir)?
@@ -350,24 +372,17 @@ async fn embedded(
     let (learner_tx, learner_rx) = Shutdown::new();
     let (replay_tx, replay_rx) = Shutdown::new();
 
-    // The recorder: every episode the replay server stores, into the CSV. Only those: with
-    // --listen an actor of another config may deliver on the run's key, and its refused
-    // episodes must not spend the budget.
-    let (episodes_tx, episodes_rx) = std::sync::mpsc::channel::<Delivery>();
-    let dir_of = |f: fn(&Path) -> PathBuf| out.as_deref().map(f);
-    let replay_config = ReplayServiceConfig {
-        tap: Some(episodes_tx),
-        ..cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume)
-    };
-    let replay_task = tokio::spawn(replay::run(
+    let replay_task = tokio::spawn(replay::serve(
         session.clone(),
         replay_config,
+        buffer,
         replay_metrics.clone(),
         replay_rx,
     ));
-    let learner_task = tokio::spawn(learner::run(
+    let learner_task = tokio::spawn(learner::serve(
         session.clone(),
-        cfg.learner_service(dir_of(RunDir::checkpoint_path), resume, None),
+        learner_config,
+        learner,
         learner_metrics.clone(),
         learner_rx,
     ));

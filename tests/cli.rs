@@ -252,6 +252,57 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
         assert!(!o.status.success(), "{args:?} succeeded");
         assert!(stderr(&o).contains(expected), "{args:?}: {}", stderr(&o));
     }
+    // A listen address that is not this machine's: Zenoh's reason, not its source paths.
+    let o = lalb(&[
+        "train",
+        "--listen",
+        "tcp/10.255.255.1:7447",
+        "--episodes",
+        "1",
+    ]);
+    let last = stderr(&o).lines().last().unwrap_or_default().to_owned();
+    assert!(
+        last.starts_with("error: opening the in-process Zenoh session")
+            && last.contains("Cannot assign requested address")
+            && !last.contains(".rs:"),
+        "{last}"
+    );
+    // Config files: a parse error quotes no 500 KB line; a bad value names the file.
+    let dir = std::env::temp_dir().join(format!("lalb-cli-configs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let long = dir.join("long.toml");
+    std::fs::write(&long, format!("x = \"{}\"\n", "a".repeat(500_000))).unwrap();
+    for args in [
+        vec![
+            "train",
+            "--config",
+            long.to_str().unwrap(),
+            "--episodes",
+            "1",
+        ],
+        vec!["sim", "--config", long.to_str().unwrap()],
+    ] {
+        let o = lalb(&args);
+        let err = stderr(&o);
+        assert!(
+            !o.status.success() && err.len() < 2_000,
+            "{args:?}: {} bytes",
+            err.len()
+        );
+        assert!(
+            err.contains(long.to_str().unwrap()) && err.contains("more characters"),
+            "{err}"
+        );
+    }
+    let sim = dir.join("sim.toml");
+    std::fs::write(&sim, "max_env_steps = 0\n").unwrap();
+    let o = lalb(&["sim", "--config", sim.to_str().unwrap()]);
+    assert!(
+        stderr(&o).contains(&format!("config {}: max_env_steps = 0", sim.display())),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -392,7 +443,14 @@ fn bench_learner_reports_updates_per_second_and_inference() {
         "flex",
         "--json",
     ]);
-    for field in ["sac_updates_per_s", "td3_updates_per_s", "infer_batch1_us"] {
+    for field in [
+        "sac_updates_per_s",
+        "td3_updates_per_s",
+        "infer_batch1_us",
+        "checkpoint_write_ms",
+        "checkpoint_mib",
+        "checkpoint_load_ms",
+    ] {
         assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
     }
     // Each algorithm at 1 and 2 threads.
@@ -482,7 +540,12 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
         (
             "[replay.rate_limiter]\nmin_env_steps = 18446744073709551615\n",
             "1",
-            "replay.rate_limiter = ",
+            "replay.rate_limiter.min_env_steps = 18446744073709551615: must be at most 10000000000",
+        ),
+        (
+            "[replay]\nwarmup_episodes = 18446744073709551615\n",
+            "1",
+            "replay.warmup_episodes = 18446744073709551615: must be at most 10000000000",
         ),
         (
             "[sim]\nmax_env_steps = 10001\n",

@@ -3,148 +3,11 @@
 //! embedded `lalb train`, stopped the same way and resumed.
 
 mod common;
-use common::free_port;
+use common::{free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until};
 
-use std::io::{Read, Write};
-use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// A small run: 40-step episodes, 16-16 networks, minibatches of 16, one update per env step.
-fn small_config(dir: &Path, run_id: &str) -> PathBuf {
-    let path = dir.join("small.toml");
-    std::fs::write(
-        &path,
-        format!(
-            "[train]\nseed = 5\n\
-             [service]\nrun_id = \"{run_id}\"\npublish_interval_opt_steps = 10\n\
-             latest_policy_timeout_s = 0.5\nprogress_interval_s = 1\n\
-             [sim]\nmax_env_steps = 40\n\
-             [replay]\ncapacity = 20000\nwarmup_episodes = 2\n\
-             [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
-             [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n"
-        ),
-    )
-    .unwrap();
-    path
-}
-
-/// Fetches `http://127.0.0.1:PORT/metrics`; `None` while the process is not serving yet.
-fn scrape(port: u16) -> Option<String> {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .ok()?;
-    let mut body = String::new();
-    s.read_to_string(&mut body).ok()?;
-    body.starts_with("HTTP/1.1 200").then_some(body)
-}
-
-/// The value of an unlabelled sample, or the sum over a labelled family's samples.
-fn metric(text: &str, name: &str) -> f64 {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter(|l| {
-            l.strip_prefix(name)
-                .is_some_and(|rest| rest.starts_with(' ') || rest.starts_with('{'))
-        })
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
-
-struct Proc {
-    name: String,
-    child: Child,
-    log: PathBuf,
-}
-
-fn spawn(name: &str, dir: &Path, args: &[&str]) -> Proc {
-    let log = dir.join(format!("{name}.log"));
-    let child = Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap_or_else(|e| panic!("starting {name}: {e}"));
-    Proc {
-        name: name.into(),
-        child,
-        log,
-    }
-}
-
-impl Proc {
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn sigterm(&self) {
-        let ok = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok, "kill -TERM {}", self.name);
-    }
-
-    /// Waits for the exit, bounded; kills and fails on a hang.
-    fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
-        let start = Instant::now();
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status;
-            }
-            if start.elapsed() > limit {
-                let _ = self.child.kill();
-                panic!(
-                    "{} did not exit within {limit:?}:\n{}",
-                    self.name,
-                    self.log()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Asserts that a command failed and that its error says each of `says`.
-fn refused(o: &std::process::Output, says: &[&str]) {
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && says.iter().all(|s| err.contains(s)),
-        "wanted a failure saying {says:?}:\n{err}"
-    );
-}
-
-/// Polls until `done` holds, at most `limit`; fails with the processes' logs.
-fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !done() {
-        if start.elapsed() > limit {
-            let logs: Vec<String> = procs
-                .iter()
-                .map(|p| format!("--- {}\n{}", p.name, p.log()))
-                .collect();
-            panic!("condition not met within {limit:?}\n{}", logs.join("\n"));
-        }
-        std::thread::sleep(Duration::from_millis(250));
-    }
-}
 
 #[test]
 fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
@@ -352,6 +215,20 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     wait_until(Duration::from_secs(120), &all, || {
         targets_run(2) > before[0] && targets_run(3) > before[1]
     });
+    // Training goes on while the actors evaluate (service.eval_share): their episodes and the
+    // learner's optimiser steps keep rising, and so does the evaluation.
+    let progress = || {
+        [
+            get(2, "lalb_actor_episodes_total") + get(3, "lalb_actor_episodes_total"),
+            get(1, "lalb_learner_updates_total"),
+            targets_run(2) + targets_run(3),
+        ]
+    };
+    let during = progress();
+    wait_until(Duration::from_secs(60), &all, || {
+        let now = progress();
+        (0..3).all(|i| now[i] > during[i])
+    });
     asker.child.kill().unwrap();
     asker.wait(Duration::from_secs(10));
     wait_until(Duration::from_secs(30), &all, || {
@@ -381,6 +258,9 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         assert_eq!(report["complete"], false, "{report}");
         assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
     }
+    // A request over the actors' limits is refused by the setting's name.
+    let o = eval(&t8, &["--max-steps", "5000"]);
+    refused(&o, &["service.eval_max_env_steps = 2000"]);
     // Another environment is refused by the actors, by name; another run has no actors.
     let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
     refused(&o, &["\"planks\""]);
@@ -684,6 +564,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         "metrics.csv",
         "config.toml",
         "checkpoints/learner.ckpt",
+        "checkpoints/learner.incarnation",
+        "replay.snapshot",
         "report.json",
     ];
     let contents = || files.map(|f| std::fs::read(out.join(f)).unwrap());
@@ -743,7 +625,7 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     // Without its metrics CSV the run has lost its count of episodes: refused, not restarted.
     let (csv_path, away) = (out.join("metrics.csv"), out.join("metrics.csv.away"));
     std::fs::rename(&csv_path, &away).unwrap();
-    refused_resume("metrics.csv is missing, but the learner checkpoint has");
+    refused_resume("metrics.csv is missing, but the replay snapshot holds");
     assert!(!csv_path.exists(), "the refused resume wrote a metrics CSV");
     std::fs::rename(&away, &csv_path).unwrap();
     // The run records its layout's fingerprint: as if the layout had been edited since.
@@ -757,9 +639,22 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         contents() == kept,
         "the refused resume changed the run directory"
     );
+    // A replay snapshot cut short (a full disk, a copy stopped half-way) is refused before
+    // anything is written: the checkpoint, the CSV and the learner's incarnation stay as
+    // they were.
+    let snapshot = out.join("replay.snapshot");
+    let whole = std::fs::read(&snapshot).unwrap();
+    std::fs::write(&snapshot, &whole[..whole.len() / 2]).unwrap();
+    let cut = contents();
+    refused_resume("restoring the replay buffer from");
+    assert!(
+        contents() == cut,
+        "the resume refused for its snapshot changed the run directory"
+    );
+    std::fs::write(&snapshot, &whole).unwrap();
 
-    // A run killed between checkpoints has CSV rows its checkpoint has not learned from:
-    // two such rows, copies of the last with more optimiser steps than the checkpoint's.
+    // A run killed between snapshots has CSV rows whose episodes its snapshot lacks: two
+    // such rows, copies of the last with more optimiser steps than the checkpoint's.
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
     let ckpt_opt_steps = report["opt_steps"].as_u64().unwrap();
@@ -784,8 +679,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     assert_ne!(without_env, config_text, "no env key in {config_text}");
     std::fs::write(out.join("config.toml"), without_env).unwrap();
 
-    // Resume with a budget of two more episodes: the two rows ahead of the checkpoint are
-    // set aside, not counted, and their episodes run again.
+    // Resume with a budget of two more episodes: the two rows the snapshot lacks are set
+    // aside, not counted, and their episodes run again.
     let total = (before + 2).to_string();
     let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
         .args([
@@ -800,16 +695,15 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains(&format!(
-            "checkpoint is at {ckpt_opt_steps} optimiser steps"
-        )) && err.contains("the 2 episode(s) recorded after it"),
+        err.contains(&format!("the replay snapshot holds {before} episodes"))
+            && err.contains("the 2 recorded after it"),
         "{err}"
     );
     assert!(err.contains("records no [train] env"), "{err}");
     // An unchanged [learner] matches its checkpoint: no setting is said to be overridden.
     assert!(!err.contains("keeps its checkpoint's settings"), "{err}");
     assert_eq!(
-        std::fs::read_to_string(out.join("metrics-after-checkpoint.csv")).unwrap(),
+        std::fs::read_to_string(out.join("metrics-not-restored.csv")).unwrap(),
         format!("{}\n{ahead}", csv.lines().next().unwrap())
     );
     assert_eq!(rows(), before + 2);

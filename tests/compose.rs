@@ -460,17 +460,10 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
         let m = stack.metrics(&learner)?;
         (metric(&m, "lalb_learner_checkpoints_total", &[]) >= 1.0).then_some(())
     });
-    let held = |a: &String| {
-        stack
-            .metrics(a)
-            .map(|m| metric(&m, "lalb_actor_policy_version", &[]))
-    };
-    let before = metric(
-        &stack.metrics(&learner).unwrap(),
-        "lalb_learner_updates_total",
-        &[],
-    );
-    let versions_before: Vec<f64> = actors.iter().map(|a| held(a).unwrap()).collect();
+    let value =
+        |container: &String, name: &str| stack.metrics(container).map(|m| metric(&m, name, &[]));
+    let before = value(&learner, "lalb_learner_updates_total").unwrap();
+    let first_start = value(&learner, "lalb_learner_incarnation").unwrap();
     crash(&learner);
     let killed = Instant::now();
     let checkpointed = *logged_opt_steps(&stack.logs("learner"), "checkpoint written")
@@ -478,19 +471,7 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
         .expect("a checkpoint logged");
 
     // It restarts by itself (the restart policy) and resumes from the checkpoint.
-    let mut lowest = versions_before.clone();
     let resumed = wait_for("the learner resumed", STARTUP, || {
-        // Meanwhile the policy version an actor holds never goes back.
-        for (i, a) in actors.iter().enumerate() {
-            if let Some(v) = held(a) {
-                assert!(
-                    v >= lowest[i],
-                    "actor {i}: policy version {v} after {}",
-                    lowest[i]
-                );
-                lowest[i] = v;
-            }
-        }
         logged_opt_steps(&stack.logs("learner"), "learner resumed")
             .first()
             .copied()
@@ -504,11 +485,39 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
         let m = stack.metrics(&learner)?;
         (metric(&m, "lalb_learner_updates_total", &[]) > 0.0).then_some(killed.elapsed())
     });
+    // Every actor runs the restarted learner's policies, though their versions count again
+    // from the checkpoint's, below those the actors held.
+    let second_start = wait_for("the restarted learner's incarnation", STARTUP, || {
+        value(&learner, "lalb_learner_incarnation").filter(|&i| i > first_start)
+    });
+    let taken = wait_for(
+        "every actor on the restarted learner's policy",
+        STARTUP,
+        || {
+            actors
+                .iter()
+                .all(|a| value(a, "lalb_actor_policy_incarnation") == Some(second_start))
+                .then(|| killed.elapsed())
+        },
+    );
+    for a in &actors {
+        let m = stack.metrics(a).unwrap();
+        assert_eq!(
+            metric(
+                &m,
+                "lalb_actor_policies_rejected_total",
+                &["reason=\"stale\""]
+            ),
+            0.0,
+            "{a}"
+        );
+    }
     eprintln!(
-        "learner kill: at {before} optimiser steps, resumed from {resumed} ({} lost), running again after {:.1} s, training after {:.1} s",
+        "learner kill: at {before} optimiser steps, resumed from {resumed} ({} lost), running again after {:.1} s, training after {:.1} s, every actor on its policies after {:.1} s",
         before - resumed as f64,
         restarted.as_secs_f64(),
-        training.as_secs_f64()
+        training.as_secs_f64(),
+        taken.as_secs_f64()
     );
 }
 

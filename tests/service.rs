@@ -68,6 +68,7 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         first_episode_id: 0,
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),
+        eval: Default::default(),
     }
 }
 
@@ -544,6 +545,76 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         rejected("sim") >= 2
     })
     .await;
+
+    // Evaluation requests from a session that holds no asker token: over the actor's limits,
+    // refused by the setting's name; within them, accepted, then dropped as its asker is never
+    // seen (a client that died before its token was declared, or never declared one).
+    let request = |targets: u32, max_env_steps: u32| lalb_proto::EvalRequest {
+        run_id: run.clone(),
+        env_id: "train".into(),
+        env_digest: EnvLayout::load("train").unwrap().digest(),
+        settings: None,
+        max_env_steps,
+        seed: 1,
+        timeout_ms: 300_000,
+        asker: "ghost".into(),
+        targets: (0..targets)
+            .map(|index| lalb_proto::EvalTarget {
+                index,
+                goal: [0.5, 0.5],
+            })
+            .collect(),
+    };
+    let ask = |r: lalb_proto::EvalRequest| {
+        let rogue = rogue_session.clone();
+        async move {
+            rogue
+                .get(keys::eval(&r.run_id, 0))
+                .payload(lalb_proto::encode(&r))
+                .timeout(Duration::from_secs(20))
+                .await
+                .unwrap()
+        }
+    };
+    let limits = actor::EvalLimits::default();
+    for (r, says) in [
+        (
+            request(limits.max_targets + 1, 10),
+            "service.eval_max_targets = 10000",
+        ),
+        (
+            request(2, limits.max_env_steps + 1),
+            "service.eval_max_env_steps = 2000",
+        ),
+    ] {
+        let reply = ask(r).await.recv_async().await.unwrap();
+        let err = reply.result().expect_err("refused");
+        let text = String::from_utf8_lossy(&err.payload().to_bytes()).into_owned();
+        assert!(text.contains(says), "{text}");
+    }
+    let abandoned = |reason: &str| {
+        am.eval_requests_abandoned
+            .with_label_values(&[reason])
+            .get()
+    };
+    let replies = ask(request(2_000, 10)).await;
+    until(limit, "the unseen asker's request is dropped", || {
+        abandoned("asker_unseen") == 1
+    })
+    .await;
+    // It was accepted, and not run to its end: a few targets at most, within the grace.
+    let mut answered = 0;
+    while let Ok(Ok(reply)) =
+        tokio::time::timeout(Duration::from_secs(2), replies.recv_async()).await
+    {
+        let ok = reply.result().expect("an answer");
+        if let Ok(lalb_proto::EvalReply::Target(_)) =
+            lalb_proto::decode::<lalb_proto::EvalReply>(&ok.payload().to_bytes())
+        {
+            answered += 1;
+        }
+    }
+    assert!(answered < 2_000, "{answered} targets run for nobody");
 
     // Stop in order: actors (no partial episode is published), learner, replay.
     actor_tx.send(true).unwrap();

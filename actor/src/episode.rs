@@ -68,13 +68,8 @@ impl EpisodeRecorder {
         e.obs.extend_from_slice(&step.obs);
         self.episode_return += f64::from(step.reward);
         if step.terminal || step.truncated {
-            e.outcome = if step.reached {
-                Outcome::Reached
-            } else if step.flags.out_of_bounds {
-                Outcome::OutOfBounds
-            } else {
-                Outcome::Truncated
-            };
+            e.outcome = Outcome::of_terminal(step.reached, step.flags.out_of_bounds)
+                .unwrap_or(Outcome::Truncated);
             return true;
         }
         false
@@ -159,6 +154,7 @@ mod tests {
         };
         Policy::new(PolicyWeights {
             run_id: "test".into(),
+            learner_incarnation: 1,
             policy_version: 1,
             opt_steps: 1,
             algorithm: Algorithm::Td3,

@@ -69,11 +69,8 @@ pub fn run_episode(
         if let Some(p) = path.as_mut() {
             p.push(sim.body_position());
         }
-        if s.reached {
-            break Outcome::Reached;
-        }
-        if s.flags.out_of_bounds {
-            break Outcome::OutOfBounds;
+        if let Some(outcome) = Outcome::of_terminal(s.reached, s.flags.out_of_bounds) {
+            break outcome;
         }
         if s.truncated || s.terminal {
             break Outcome::Truncated;
@@ -190,6 +187,7 @@ mod tests {
     fn constant_policy(mean: f32) -> Policy {
         Policy::new(PolicyWeights {
             run_id: "t".into(),
+            learner_incarnation: 1,
             policy_version: 1,
             opt_steps: 1,
             algorithm: Algorithm::Td3,

@@ -4,6 +4,7 @@
 
 pub mod controller;
 pub mod episode;
+pub mod eval_serving;
 pub mod evaluate;
 pub mod failed_goals;
 pub mod planner;

@@ -75,12 +75,8 @@ pub fn run_episode(
         r.episode_return += s.reward;
         r.path.push(sim.body_position());
         r.record(&s.info, s.flags.collision);
-        if s.terminal {
-            r.outcome = if s.reached {
-                Outcome::Reached
-            } else {
-                Outcome::OutOfBounds
-            };
+        if let Some(outcome) = Outcome::of_terminal(s.reached, s.flags.out_of_bounds) {
+            r.outcome = outcome;
             break;
         }
         if s.truncated {

@@ -12,9 +12,10 @@
 //! new episode: it cannot ask the rate limiter, and its episodes could not be delivered.
 //!
 //! Each actor also answers evaluation requests (`lalb eval --cluster`) on
-//! `lalb/<run>/eval/<actor>`: between training episodes, and while the rate limiter holds the
-//! next one back, it runs the requested targets greedily with its newest policy and replies once
-//! per target. Evaluation episodes are not delivered and do not count as env steps of training.
+//! `lalb/<run>/eval/<actor>` (`crate::eval_serving`): between training episodes, for a share
+//! of its time, and while the rate limiter holds the next one back, it runs the requested
+//! targets greedily with its newest policy and replies once per target. Evaluation episodes are
+//! not delivered and do not count as env steps of training.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -25,23 +26,20 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{
-    Episode, EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Outcome, Policy,
-    PolicyWeights, SampleWait, decode, encode,
-};
+use lalb_proto::{Episode, Outcome, Policy, PolicyId, PolicyWeights, SampleWait, decode, encode};
 use prometheus::{
-    Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+    Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use zenoh::Session;
 use zenoh::Wait;
-use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::controller::Demonstrator;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
-use crate::evaluate::run_greedy;
+pub use crate::eval_serving::EvalLimits;
+use crate::eval_serving::{ABANDON_REASONS, Askers, Evaluations, PendingEval, accept_eval};
 use crate::failed_goals::{FailedGoals, GoalSource};
 use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
 
@@ -91,6 +89,8 @@ pub struct ActorServiceConfig {
     pub max_episodes: Option<u64>,
     /// How long to wait at start for the learner's current weights.
     pub latest_policy_timeout: Duration,
+    /// What an evaluation request may ask, and the share of time evaluation takes.
+    pub eval: EvalLimits,
 }
 
 /// The actor's Prometheus metrics. One set serves every actor thread of a process.
@@ -101,6 +101,7 @@ pub struct ActorMetrics {
     pub episode_length: Histogram,
     pub success_rate: Gauge,
     pub policy_version: IntGauge,
+    pub policy_incarnation: IntGauge,
     pub policy_lag: IntGauge,
     /// By reason: `unfinished` (cut short by shutdown), `outbox_full` (the oldest waiting
     /// episode, when another finished with the outbox full), `refused` (the replay server said
@@ -113,6 +114,7 @@ pub struct ActorMetrics {
     pub eval_targets: IntCounterVec,
     pub eval_requests_refused: IntCounter,
     pub eval_requests_abandoned: IntCounterVec,
+    pub eval_seconds: Counter,
     pub demonstrations: IntCounter,
     pub failed_goal_episodes: IntCounter,
     pub failed_goals_held: IntGauge,
@@ -151,9 +153,14 @@ impl ActorMetrics {
                 "lalb_actor_policy_version",
                 "Policy version of the last episode (0: random warm-up actions)",
             )?,
+            policy_incarnation: IntGauge::new(
+                "lalb_actor_policy_incarnation",
+                "Learner start whose policy the last episode ran (lalb_learner_incarnation)",
+            )?,
             policy_lag: IntGauge::new(
                 "lalb_actor_policy_lag_versions",
-                "Newest policy version received minus the one the last episode ran",
+                "Newest policy version received minus the one the last episode ran (at least \
+                 1 when the newest is a later learner start's)",
             )?,
             episodes_dropped: IntCounterVec::new(
                 Opts::new(
@@ -197,9 +204,15 @@ impl ActorMetrics {
                 Opts::new(
                     "lalb_actor_eval_requests_abandoned_total",
                     "Evaluation requests dropped unfinished because their asker stopped waiting, \
-                     by reason (asker_gone: its liveliness token went; timeout)",
+                     by reason (asker_gone: its liveliness token went; asker_unseen: none \
+                     seen within 5 s; timeout)",
                 ),
                 &["reason"],
+            )?,
+            eval_seconds: Counter::new(
+                "lalb_actor_eval_seconds_total",
+                "Seconds spent running evaluation targets (service.eval_share of the time \
+                 while training goes on)",
             )?,
             demonstrations: IntCounter::new(
                 "lalb_actor_demonstrations_total",
@@ -230,6 +243,7 @@ impl ActorMetrics {
         registry.register(Box::new(m.episode_length.clone()))?;
         registry.register(Box::new(m.success_rate.clone()))?;
         registry.register(Box::new(m.policy_version.clone()))?;
+        registry.register(Box::new(m.policy_incarnation.clone()))?;
         registry.register(Box::new(m.policy_lag.clone()))?;
         registry.register(Box::new(m.episodes_dropped.clone()))?;
         registry.register(Box::new(m.episodes_delivered.clone()))?;
@@ -242,16 +256,21 @@ impl ActorMetrics {
         registry.register(Box::new(m.eval_targets.clone()))?;
         registry.register(Box::new(m.eval_requests_refused.clone()))?;
         registry.register(Box::new(m.eval_requests_abandoned.clone()))?;
+        registry.register(Box::new(m.eval_seconds.clone()))?;
         registry.register(Box::new(m.demonstrations.clone()))?;
         registry.register(Box::new(m.failed_goal_episodes.clone()))?;
         registry.register(Box::new(m.failed_goals_held.clone()))?;
         registry.register(Box::new(m.collision_takeovers.clone()))?;
         registry.register(Box::new(m.random_actions.clone()))?;
-        // "run": another run's weights; the codec's reasons ("invalid" for shapes and values).
-        for reason in lalb_proto::DecodeError::REASONS.iter().chain(&["run"]) {
+        // "run": another run's weights; "stale": older than those held; the codec's reasons
+        // ("invalid" for shapes and values).
+        for reason in lalb_proto::DecodeError::REASONS
+            .iter()
+            .chain(&["run", "stale"])
+        {
             m.policies_rejected.with_label_values(&[reason]);
         }
-        for reason in ["asker_gone", "timeout"] {
+        for reason in ABANDON_REASONS {
             m.eval_requests_abandoned.with_label_values(&[reason]);
         }
         for o in Outcome::ALL {
@@ -421,32 +440,62 @@ pub struct ActorReport {
     pub random_actions: u64,
 }
 
-/// The newest policy weights received, and their version.
+/// The newest policy weights received, by [`PolicyId`]: a later learner start's weights
+/// replace an earlier start's whatever their versions.
 #[derive(Default)]
-struct NewestPolicy {
-    policy: Mutex<Option<(u64, Arc<Policy>)>>,
-    version: AtomicU64,
+pub(crate) struct NewestPolicy {
+    held: Mutex<Option<(PolicyId, Arc<Policy>)>>,
+    /// The last learner start whose stale weights were logged: logged once each.
+    stale_logged: AtomicU64,
+}
+
+/// What became of weights offered to [`NewestPolicy`].
+enum Offer {
+    Taken,
+    /// The weights held already (the start-up query and the publication can bring both).
+    Held,
+    /// Older than those held: a learner start that was replaced, still publishing.
+    Stale(PolicyId),
 }
 
 impl NewestPolicy {
-    /// Keeps `weights` if they are newer than what is held; returns whether they were.
-    fn offer(&self, weights: PolicyWeights) -> Result<bool, lalb_proto::PolicyError> {
-        let version = weights.policy_version;
-        let mut held = self.policy.lock().unwrap();
-        if held.as_ref().is_some_and(|(v, _)| *v >= version) {
-            return Ok(false);
+    /// Keeps `weights` if they are newer than what is held.
+    fn offer(&self, weights: PolicyWeights) -> Result<Offer, lalb_proto::PolicyError> {
+        let id = weights.id();
+        let mut held = self.held.lock().unwrap();
+        match held.as_ref().map(|(h, _)| *h) {
+            Some(h) if h == id => return Ok(Offer::Held),
+            Some(h) if h > id => return Ok(Offer::Stale(h)),
+            _ => {}
         }
-        *held = Some((version, Arc::new(Policy::new(weights)?)));
-        self.version.store(version, Ordering::Release);
-        Ok(true)
+        *held = Some((id, Arc::new(Policy::new(weights)?)));
+        Ok(Offer::Taken)
     }
 
-    fn current(&self) -> Option<(u64, Arc<Policy>)> {
-        self.policy.lock().unwrap().clone()
+    pub(crate) fn current(&self) -> Option<(PolicyId, Arc<Policy>)> {
+        self.held.lock().unwrap().clone()
+    }
+
+    fn id(&self) -> Option<PolicyId> {
+        self.held.lock().unwrap().as_ref().map(|(id, _)| *id)
     }
 }
 
-/// Decodes a policy message for `run`; a failure is counted by reason and logged.
+/// Episodes behind the newest policy: the versions between the one an episode ran and the
+/// newest received; at least 1 where the newest is a later learner start's (its versions
+/// count again from its checkpoint, so the difference says nothing).
+fn policy_lag(ran: Option<PolicyId>, newest: Option<PolicyId>) -> u64 {
+    match (ran, newest) {
+        (Some(r), Some(n)) if r.learner_incarnation == n.learner_incarnation => {
+            n.policy_version.saturating_sub(r.policy_version)
+        }
+        (Some(r), Some(n)) if r < n => n.policy_version.saturating_sub(r.policy_version).max(1),
+        (None, Some(n)) => n.policy_version,
+        _ => 0,
+    }
+}
+
+/// Decodes a policy message for `run`; a refusal is counted by reason and logged.
 fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &ActorMetrics) {
     let reject = |reason: &str, detail: String| {
         metrics.policies_rejected.with_label_values(&[reason]).inc();
@@ -455,10 +504,24 @@ fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &Actor
     match decode::<PolicyWeights>(bytes) {
         Ok(w) if w.run_id != run => reject("run", format!("run id {:?}, not {run:?}", w.run_id)),
         Ok(w) => {
-            let version = w.policy_version;
+            let id = w.id();
             match newest.offer(w) {
-                Ok(true) => tracing::debug!(version, "new policy weights"),
-                Ok(false) => {}
+                Ok(Offer::Taken) => tracing::debug!(%id, "new policy weights"),
+                Ok(Offer::Held) => {}
+                Ok(Offer::Stale(held)) => {
+                    metrics
+                        .policies_rejected
+                        .with_label_values(&["stale"])
+                        .inc();
+                    let start = id.learner_incarnation;
+                    if newest.stale_logged.swap(start, Ordering::Relaxed) != start {
+                        tracing::warn!(
+                            reason = "stale",
+                            "dropped policy {id}: older than the held {held} (a learner that \
+                             was replaced is still publishing; logged once for its start)"
+                        );
+                    }
+                }
                 Err(e) => reject("invalid", e.to_string()),
             }
         }
@@ -468,18 +531,20 @@ fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &Actor
 
 /// Asks the replay server whether to start an episode, waiting while it says the actors are
 /// ahead of the learner, and while no replay server answers (the episode could neither be
-/// admitted by the rate limiter nor delivered). `meanwhile` runs before each ask. Returns false
-/// if shutdown came first.
+/// admitted by the rate limiter nor delivered). `meanwhile` runs before each ask, told
+/// whether the actor is idle (the last ask got a wait or no answer). Returns false if shutdown
+/// came first.
 fn admitted(
     session: &Session,
     run: &str,
     shutdown: &Shutdown,
     metrics: &ActorMetrics,
-    mut meanwhile: impl FnMut(),
+    mut meanwhile: impl FnMut(bool),
 ) -> bool {
-    let (mut told, mut unanswered) = (false, false);
+    let (mut told, mut unanswered, mut idle) = (false, false, false);
     loop {
-        meanwhile();
+        meanwhile(idle);
+        idle = true;
         if shutdown.is_set() {
             return false;
         }
@@ -520,200 +585,6 @@ fn admitted(
             }
         }
     }
-}
-
-/// An evaluation request waiting for the actor thread, with the query its replies answer and
-/// when it arrived.
-type PendingEval = (Query, EvalRequest, Instant);
-
-/// The askers (`EvalRequest::asker`) whose liveliness token has gone: `lalb eval --cluster`
-/// finished, failed, was interrupted or killed, and nobody reads what is left of their
-/// requests. The newest [`GONE_ASKERS_KEPT`] only: a request waits in the queue behind at most
-/// a few others.
-#[derive(Debug, Default)]
-struct GoneAskers(Mutex<VecDeque<String>>);
-
-/// How many gone askers an actor remembers.
-const GONE_ASKERS_KEPT: usize = 1024;
-
-impl GoneAskers {
-    /// A token that comes back (a link flap) is not taken back: the CLI does not ask an actor
-    /// again once its share was cut short.
-    fn insert(&self, asker: &str) {
-        let mut gone = self.0.lock().expect("gone askers");
-        if gone.iter().any(|a| a == asker) {
-            return;
-        }
-        if gone.len() == GONE_ASKERS_KEPT {
-            gone.pop_front();
-        }
-        gone.push_back(asker.to_owned());
-    }
-
-    fn contains(&self, asker: &str) -> bool {
-        self.0
-            .lock()
-            .expect("gone askers")
-            .iter()
-            .any(|a| a == asker)
-    }
-}
-
-/// Checks an evaluation query in the Zenoh callback: a malformed request, or one for another
-/// run, environment or simulator settings, is refused at once with the reason; a good one goes
-/// to the actor thread.
-fn accept_eval(
-    query: Query,
-    run: &str,
-    (env, digest): (&str, &str),
-    settings: &EvalSettings,
-    queue: &mpsc::Sender<PendingEval>,
-    metrics: &ActorMetrics,
-) {
-    let request = match query
-        .payload()
-        .map(|p| decode::<EvalRequest>(&p.to_bytes()))
-    {
-        None => Err("an evaluation query needs an EvalRequest payload".to_owned()),
-        Some(Err(e)) => Err(format!("bad evaluation request: {e}")),
-        Some(Ok(r)) if r.run_id != run => Err(format!(
-            "evaluation request for run {:?}; this actor is in run {run:?}",
-            r.run_id
-        )),
-        Some(Ok(r)) if r.env_id != env => Err(format!(
-            "evaluation request for environment {:?}; this actor runs {env:?}",
-            r.env_id
-        )),
-        Some(Ok(r)) if r.env_digest != digest => Err(format!(
-            "evaluation request for a layout {env:?} with fingerprint {}; this actor's {env:?} \
-             has fingerprint {digest}: the same name, another layout",
-            r.env_digest
-        )),
-        Some(Ok(r)) if r.settings.as_ref().is_some_and(|s| s != settings) => Err(format!(
-            "evaluation request for {}; this actor runs {settings} (its config's [sim.robot], \
-             [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ)",
-            r.settings.as_ref().expect("a request's settings")
-        )),
-        Some(Ok(r)) => Ok(r),
-    };
-    match request {
-        Ok(r) => {
-            if let Err(mpsc::SendError((query, ..))) = queue.send((query, r, Instant::now())) {
-                let _ = query.reply_err("the actor is stopping").wait();
-            }
-        }
-        Err(reason) => {
-            metrics.eval_requests_refused.inc();
-            tracing::warn!("refused an evaluation request: {reason}");
-            let _ = query.reply_err(reason).wait();
-        }
-    }
-}
-
-/// Runs the waiting evaluation requests with the newest policy, one greedy episode per target,
-/// replying after each. Stops between targets at shutdown, or once the asker has stopped
-/// waiting (its token has gone, or the request's timeout has passed): the request is then
-/// answered in part, and the CLI, if still there, reports it so. Returns the targets run.
-fn serve_evaluations(
-    queue: &mpsc::Receiver<PendingEval>,
-    gone: &GoneAskers,
-    newest: &NewestPolicy,
-    config: &ActorServiceConfig,
-    shutdown: &Shutdown,
-    metrics: &ActorMetrics,
-) -> Result<u64> {
-    let mut run = 0;
-    while let Ok((query, request, arrived)) = queue.try_recv() {
-        let give_up = arrived + Duration::from_millis(request.timeout_ms);
-        let abandoned = |reason: &str| {
-            metrics
-                .eval_requests_abandoned
-                .with_label_values(&[reason])
-                .inc();
-            tracing::warn!(
-                asker = request.asker,
-                reason,
-                "evaluation request given up: its asker stopped waiting"
-            );
-        };
-        if gone.contains(&request.asker) {
-            abandoned("asker_gone");
-            continue;
-        }
-        let Some((version, policy)) = newest.current() else {
-            metrics.eval_requests_refused.inc();
-            let _ = query
-                .reply_err(format!(
-                    "actor {} has no policy yet: it is still in the random warm-up",
-                    config.actor_id
-                ))
-                .wait();
-            continue;
-        };
-        let mut policy = Policy::clone(&policy);
-        let sim_config = SimConfig {
-            max_env_steps: request.max_env_steps,
-            ..config.sim.clone()
-        };
-        let mut sim = Sim::new(sim_config, config.layout.clone())
-            .context("building the evaluation simulator")?;
-        let reply = |r: &EvalReply| query.reply(query.key_expr().clone(), encode(r)).wait();
-        let accepted = EvalReply::Accepted {
-            actor_id: config.actor_id,
-            policy_version: version,
-            targets: request.targets.len() as u32,
-            settings: config.sim.eval_settings(),
-        };
-        if reply(&accepted).is_err() {
-            continue;
-        }
-        tracing::info!(
-            targets = request.targets.len(),
-            policy_version = version,
-            "evaluating"
-        );
-        for t in &request.targets {
-            if shutdown.is_set() {
-                return Ok(run);
-            }
-            if gone.contains(&request.asker) {
-                abandoned("asker_gone");
-                break;
-            }
-            if Instant::now() >= give_up {
-                abandoned("timeout");
-                break;
-            }
-            let e = run_greedy(
-                &mut sim,
-                &mut policy,
-                t.goal,
-                request.seed.wrapping_add(u64::from(t.index)),
-                None,
-            )?;
-            run += 1;
-            metrics
-                .eval_targets
-                .with_label_values(&[e.outcome.name()])
-                .inc();
-            let result = EvalReply::Target(EvalTargetResult {
-                index: t.index,
-                goal: t.goal,
-                outcome: e.outcome,
-                steps: e.steps,
-                episode_return: e.episode_return,
-                final_distance_m: e.final_distance_m,
-                final_position: e.final_position,
-                actor_id: config.actor_id,
-                policy_version: version,
-            });
-            if let Err(e) = reply(&result) {
-                tracing::warn!("evaluation reply not sent, request abandoned: {e}");
-                break;
-            }
-        }
-    }
-    Ok(run)
 }
 
 /// Runs one actor until `shutdown` turns true or `max_episodes` are finished.
@@ -758,19 +629,22 @@ pub async fn run(
     }
     let (env_digest, sim_digest) = (config.layout.digest(), config.sim.digest());
     let (eval_queue, eval_requests) = mpsc::channel::<PendingEval>();
-    // Declared before the queryable, so no asker's token can go unseen while its request waits.
-    let gone = Arc::new(GoneAskers::default());
+    // Declared before the queryable, so no asker's token can go unseen while its request waits;
+    // with the tokens already there.
+    let askers = Arc::new(Askers::default());
     let _asker_subscriber = {
-        let gone = gone.clone();
+        let askers = askers.clone();
         let key = keys::all_alive(&run_id, Role::EvalAsker);
         session
             .liveliness()
             .declare_subscriber(&key)
+            .history(true)
             .callback(move |sample| {
-                if sample.kind() == SampleKind::Delete
-                    && let Some(asker) = keys::alive_id(sample.key_expr().as_str(), Role::EvalAsker)
-                {
-                    gone.insert(asker);
+                if let Some(asker) = keys::alive_id(sample.key_expr().as_str(), Role::EvalAsker) {
+                    match sample.kind() {
+                        SampleKind::Put => askers.arrived(asker),
+                        SampleKind::Delete => askers.left(asker),
+                    }
                 }
             })
             .await
@@ -779,7 +653,7 @@ pub async fn run(
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
         let (env, digest) = (config.layout.name.clone(), env_digest.clone());
-        let settings = config.sim.eval_settings();
+        let (settings, limits) = (config.sim.eval_settings(), config.eval);
         session
             .declare_queryable(keys::eval(&run_id, config.actor_id))
             .callback(move |query| {
@@ -787,7 +661,7 @@ pub async fn run(
                     query,
                     &run,
                     (&env, &digest),
-                    &settings,
+                    (&settings, &limits),
                     &eval_queue,
                     &metrics,
                 )
@@ -802,7 +676,7 @@ pub async fn run(
         16,
     )
     .expect("16 hex digits");
-    let joined_with_policy_version = newest.version.load(Ordering::Acquire);
+    let joined_with_policy_version = newest.id().map_or(0, |id| id.policy_version);
     tracing::info!(
         actor = config.actor_id,
         policy_version = joined_with_policy_version,
@@ -829,27 +703,29 @@ pub async fn run(
             let mut demonstrator = config.demonstrator.controller();
             let mut failed_goals =
                 FailedGoals::new(config.failed_goal_memory, config.failed_goal_radius_m);
+            let mut evaluations = Evaluations::new(eval_requests, &config.eval);
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
                     break;
                 }
                 let mut eval_failure = None;
-                let go = admitted(&session_thread, &config.run_id, &shutdown, &metrics, || {
-                    outbox.deliver(&session_thread, &metrics, false);
-                    if eval_failure.is_none() {
-                        match serve_evaluations(
-                            &eval_requests,
-                            &gone,
-                            &newest,
-                            &config,
-                            &shutdown,
-                            &metrics,
-                        ) {
-                            Ok(n) => report.eval_targets += n,
-                            Err(e) => eval_failure = Some(e),
+                let go = admitted(
+                    &session_thread,
+                    &config.run_id,
+                    &shutdown,
+                    &metrics,
+                    |idle| {
+                        outbox.deliver(&session_thread, &metrics, false);
+                        if eval_failure.is_none() {
+                            match evaluations
+                                .serve(idle, &askers, &newest, &config, &shutdown, &metrics)
+                            {
+                                Ok(n) => report.eval_targets += n,
+                                Err(e) => eval_failure = Some(e),
+                            }
                         }
-                    }
-                });
+                    },
+                );
                 if let Some(e) = eval_failure {
                     return Err(e);
                 }
@@ -858,8 +734,9 @@ pub async fn run(
                 }
                 // The newest weights, taken between episodes.
                 // An own copy: the forward pass keeps scratch buffers.
-                let mut policy = newest.current().map(|(v, p)| (v, Policy::clone(&p)));
-                let version = policy.as_ref().map_or(0, |(v, _)| *v);
+                let mut policy = newest.current().map(|(id, p)| (id, Policy::clone(&p)));
+                let ran = policy.as_ref().map(|(id, _)| *id);
+                let version = ran.map_or(0, |id| id.policy_version);
                 // A demonstration: the demonstrator toward a target anywhere in the arena, or
                 // toward the training target for a share of them. (No draw at a share of 1:
                 // older runs keep their random stream.)
@@ -901,6 +778,7 @@ pub async fn run(
                 } else {
                     0
                 };
+                let started = Instant::now();
                 let mut obs = sim.reset(goal, rng.random())?;
                 let from_reset = demo && takeover == 0;
                 let meta = EpisodeMeta {
@@ -976,11 +854,13 @@ pub async fn run(
                 let episode = recorder.finish();
                 outbox.push(episode_id, encode(&episode), &metrics);
                 outbox.deliver(&session_thread, &metrics, true);
-                let lag = newest
-                    .version
-                    .load(Ordering::Acquire)
-                    .saturating_sub(version);
+                let lag = policy_lag(ran, newest.id());
                 metrics.episode_finished(&episode, episode_return, lag);
+                if let Some(id) = ran.filter(|_| !episode.demonstration) {
+                    metrics
+                        .policy_incarnation
+                        .set(id.learner_incarnation as i64);
+                }
                 report.episodes += 1;
                 report.env_steps += episode.steps() as u64;
                 report.reached += u64::from(episode.outcome == Outcome::Reached);
@@ -996,6 +876,7 @@ pub async fn run(
                         .add(failed_goals.len() as i64 - held);
                 }
                 report.last_policy_version = version;
+                evaluations.trained(started.elapsed().as_secs_f64());
                 episode_id += 1;
             }
             // What still waits gets a few more tries; the rest is counted as dropped.
@@ -1028,4 +909,26 @@ pub async fn run(
         "actor stopped"
     );
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn id(learner_incarnation: u64, policy_version: u64) -> Option<PolicyId> {
+        Some(PolicyId {
+            learner_incarnation,
+            policy_version,
+        })
+    }
+
+    #[test]
+    fn the_lag_counts_versions_and_at_least_one_across_learner_starts() {
+        assert_eq!(policy_lag(id(1, 40), id(1, 70)), 30);
+        assert_eq!(policy_lag(None, id(1, 70)), 70);
+        assert_eq!(policy_lag(None, None), 0);
+        // The newest is a resumed learner's, counting from an older checkpoint.
+        assert_eq!(policy_lag(id(1, 31_650), id(2, 29_550)), 1);
+        assert_eq!(policy_lag(id(1, 100), id(2, 300)), 200);
+    }
 }

@@ -174,6 +174,76 @@ fn leaving_the_arena_costs_r1_and_ends_the_episode() {
 }
 
 #[test]
+fn reaching_the_goal_while_leaving_the_arena_is_out_of_bounds_everywhere() {
+    use lalb_actor::episode::{EpisodeMeta, EpisodeRecorder};
+    use lalb_proto::Outcome;
+    // The start 0.1 m from the arena's x edge (closer than a layout file may put it), so a
+    // foot tip is past it at the first env step, and the goal at the start, so the body is
+    // within the success radius then too.
+    let mut layout = open_layout([-5.5, 0.0], 6.0);
+    layout.start.xy = [-5.9, 0.0];
+    let start = layout.start.xy;
+    let mut sim = Sim::new(SimConfig::default(), layout.clone()).unwrap();
+    let obs = sim.reset(start, 3).unwrap();
+    let meta = EpisodeMeta {
+        run_id: "edge".into(),
+        actor_id: 0,
+        incarnation: 1,
+        episode_id: 0,
+        policy_version: 0,
+        demonstration: false,
+        env_id: layout.name.clone(),
+        env_digest: layout.digest(),
+        sim_digest: sim.config().digest(),
+    };
+    let mut recorder = EpisodeRecorder::new(meta, start, &obs);
+    let action = [0.0; LEGS];
+    let s = sim.step(&action).unwrap();
+    // Both happened: R1 and R5 are paid, as the paper sums the terms.
+    assert!(s.flags.out_of_bounds, "no foot tip out at the first step");
+    assert_eq!((s.terms.r1, s.terms.r5), (-500.0, 500.0));
+    // Leaving the arena wins: not reached, a terminal, and the episode is out of bounds.
+    assert!(s.terminal && !s.reached && !s.truncated);
+    assert!(matches!(
+        sim.step(&action),
+        Err(SimError::EpisodeOver("out of bounds"))
+    ));
+    assert!(recorder.record(&action, &s));
+    let episode = recorder.finish();
+    assert_eq!(episode.outcome, Outcome::OutOfBounds);
+    // The replay server's validator takes it (it refused a Reached one before).
+    episode.validate().unwrap();
+    // Evaluation counts the same step alike.
+    let mut policy = lalb_proto::Policy::new(still_weights()).unwrap();
+    let e = lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, start, 3, None).unwrap();
+    assert_eq!((e.outcome, e.steps), (Outcome::OutOfBounds, 1));
+}
+
+/// TD3 weights whose greedy action is all zeros, whatever the observation.
+fn still_weights() -> lalb_proto::PolicyWeights {
+    use lalb_proto::{ACTION_DIM, Algorithm, Dense, NetworkInput, OBS_DIM};
+    let zeros = |inputs: usize, outputs: usize| Dense {
+        inputs: inputs as u32,
+        outputs: outputs as u32,
+        weights: vec![0.0; inputs * outputs],
+        bias: vec![0.0; outputs],
+    };
+    lalb_proto::PolicyWeights {
+        run_id: "edge".into(),
+        learner_incarnation: 1,
+        policy_version: 1,
+        opt_steps: 1,
+        algorithm: Algorithm::Td3,
+        input: NetworkInput::Observation,
+        hidden: vec![zeros(OBS_DIM, 8)],
+        mean: zeros(8, ACTION_DIM),
+        log_std: None,
+        log_std_min: -20.0,
+        log_std_max: 2.0,
+    }
+}
+
+#[test]
 fn touching_a_block_costs_r6() {
     // Block 1 of the open layout stands at (8, -8), its face at x = 7.8; start 0.6 m in front.
     let layout = open_layout([7.2, -8.0], 10.0);

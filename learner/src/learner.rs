@@ -514,6 +514,8 @@ impl Learner {
     fn export(&self, actor: &Actor, run_id: &str, policy_version: u64) -> PolicyWeights {
         PolicyWeights {
             run_id: run_id.into(),
+            // The learner service stamps its own start; a bare learner has one start.
+            learner_incarnation: 0,
             policy_version,
             opt_steps: self.opt_steps,
             algorithm: self.config.algorithm,

@@ -1,20 +1,21 @@
 //! The learner role over Zenoh: keep several sample queries in flight to the replay server,
 //! take one optimiser step per minibatch, publish the policy weights every N optimiser steps
-//! with their policy version (the optimiser step they were exported at), answer a late-joining
-//! actor's query for the newest weights, and checkpoint.
+//! with their policy version (the optimiser step they were exported at) and the learner's
+//! incarnation (which start of the learner it is), answer a late-joining actor's query for the
+//! newest weights, and checkpoint.
 //!
 //! The updates run on their own thread (with the learner's own rayon pool); the async side only
 //! declares the Zenoh entities and waits.
 
 use std::collections::VecDeque;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{Batch, SampleRequest, SampleWait, decode, encode};
+use lalb_proto::{Batch, PolicyWeights, SampleRequest, SampleWait, decode, encode};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -56,6 +57,7 @@ pub struct LearnerMetrics {
     pub entropy: Gauge,
     pub mean_q: Gauge,
     pub policy_version: IntGauge,
+    pub incarnation: IntGauge,
     pub publications: IntCounter,
     pub busy_ratio: Gauge,
     pub update_seconds: Histogram,
@@ -86,6 +88,11 @@ impl LearnerMetrics {
             policy_version: IntGauge::new(
                 "lalb_learner_policy_version",
                 "Version of the last published policy (its optimiser step)",
+            )?,
+            incarnation: IntGauge::new(
+                "lalb_learner_incarnation",
+                "Which start of the learner publishes (larger at every restart; see \
+                 lalb_actor_policy_incarnation)",
             )?,
             publications: IntCounter::new(
                 "lalb_learner_policy_publications_total",
@@ -126,6 +133,7 @@ impl LearnerMetrics {
         registry.register(Box::new(m.entropy.clone()))?;
         registry.register(Box::new(m.mean_q.clone()))?;
         registry.register(Box::new(m.policy_version.clone()))?;
+        registry.register(Box::new(m.incarnation.clone()))?;
         registry.register(Box::new(m.publications.clone()))?;
         registry.register(Box::new(m.busy_ratio.clone()))?;
         registry.register(Box::new(m.update_seconds.clone()))?;
@@ -194,14 +202,53 @@ fn save(learner: &Learner, path: &Option<PathBuf>, metrics: &LearnerMetrics) -> 
     Ok(())
 }
 
-/// Runs the learner until `shutdown` turns true or `max_opt_steps` are taken; writes a final
-/// checkpoint (if a path is set) and returns.
-pub async fn run(
-    session: Session,
-    config: LearnerServiceConfig,
-    metrics: Arc<LearnerMetrics>,
-    shutdown: Shutdown,
-) -> Result<LearnerReport> {
+/// Where a learner records its incarnations: beside its checkpoint.
+pub fn incarnation_path(checkpoint: &Path) -> PathBuf {
+    checkpoint.with_extension("incarnation")
+}
+
+/// Picks this start's incarnation and records it beside the checkpoint: the wall clock in
+/// milliseconds since the Unix epoch, or one above the last recorded start where the clock
+/// reads less (set back, or moved to a host whose clock is behind). Without a checkpoint the
+/// clock alone orders the starts.
+fn next_incarnation(checkpoint: Option<&Path>) -> Result<u64> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_millis() as u64);
+    let Some(checkpoint) = checkpoint else {
+        return Ok(now);
+    };
+    let path = incarnation_path(checkpoint);
+    let last = match std::fs::read_to_string(&path) {
+        Ok(text) => text.trim().parse::<u64>().with_context(|| {
+            format!(
+                "{}: {:?} is not a learner incarnation (a whole number)",
+                path.display(),
+                text.trim()
+            )
+        })?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let incarnation = now.max(last.saturating_add(1));
+    let tmp = path.with_extension("incarnation.tmp");
+    let write = || -> std::io::Result<()> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        let mut f = std::fs::File::create(&tmp)?;
+        std::io::Write::write_all(&mut f, format!("{incarnation}\n").as_bytes())?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, &path)
+    };
+    write().with_context(|| format!("writing {}", path.display()))?;
+    Ok(incarnation)
+}
+
+/// Checks the settings and makes the learner to serve: resumed from its checkpoint where
+/// `resume` is set and the file exists, else new. Writes nothing, so a caller can check every
+/// file of a resume before any is changed.
+pub fn open(config: &LearnerServiceConfig) -> Result<Learner> {
     keys::check_chunk("run id", &config.run_id)?;
     if config.publish_interval_opt_steps == 0 {
         anyhow::bail!("publish_interval_opt_steps = 0: must be at least 1 optimiser step");
@@ -209,7 +256,7 @@ pub async fn run(
     if config.sample_queries_in_flight == 0 {
         anyhow::bail!("sample_queries_in_flight = 0: must be at least 1");
     }
-    let learner = match &config.checkpoint_path {
+    match &config.checkpoint_path {
         Some(path) if config.resume && path.exists() => {
             let l = Learner::load_checkpoint(path)
                 .with_context(|| format!("resuming from the checkpoint {}", path.display()))?;
@@ -218,10 +265,34 @@ pub async fn run(
                 "learner resumed from {}",
                 path.display()
             );
-            l
+            Ok(l)
         }
-        _ => Learner::new(config.learner.clone())?,
-    };
+        _ => Ok(Learner::new(config.learner.clone())?),
+    }
+}
+
+/// Runs the learner until `shutdown` turns true or `max_opt_steps` are taken; writes a final
+/// checkpoint (if a path is set) and returns.
+pub async fn run(
+    session: Session,
+    config: LearnerServiceConfig,
+    metrics: Arc<LearnerMetrics>,
+    shutdown: Shutdown,
+) -> Result<LearnerReport> {
+    let learner = open(&config)?;
+    serve(session, config, learner, metrics, shutdown).await
+}
+
+/// [`run`] with the learner [`open`] made.
+pub async fn serve(
+    session: Session,
+    config: LearnerServiceConfig,
+    learner: Learner,
+    metrics: Arc<LearnerMetrics>,
+    shutdown: Shutdown,
+) -> Result<LearnerReport> {
+    let incarnation = next_incarnation(config.checkpoint_path.as_deref())?;
+    metrics.incarnation.set(incarnation as i64);
     // The counter is the run's optimiser steps: a resumed learner starts at its checkpoint's.
     metrics.updates.inc_by(learner.opt_steps());
     let run_id = config.run_id.clone();
@@ -254,6 +325,7 @@ pub async fn run(
     tracing::info!(
         run = run_id,
         opt_steps = learner.opt_steps(),
+        incarnation,
         "learner started"
     );
 
@@ -263,7 +335,11 @@ pub async fn run(
             let mut learner = learner;
             let publish = |learner: &Learner| -> Result<()> {
                 let version = learner.opt_steps();
-                let bytes = Arc::new(encode(&learner.export_policy(&run_id, version)));
+                let weights = PolicyWeights {
+                    learner_incarnation: incarnation,
+                    ..learner.export_policy(&run_id, version)
+                };
+                let bytes = Arc::new(encode(&weights));
                 *latest.lock().unwrap() = Some(bytes.clone());
                 publisher
                     .put(bytes.as_slice().to_vec())
@@ -319,7 +395,10 @@ pub async fn run(
                             let stats = learner.update(&batch)?;
                             metrics.updated(&stats, start.elapsed().as_secs_f64());
                             updates_this_run += 1;
-                            if learner.opt_steps() % config.publish_interval_opt_steps == 0 {
+                            if learner
+                                .opt_steps()
+                                .is_multiple_of(config.publish_interval_opt_steps)
+                            {
                                 publish(&learner)?;
                             }
                             if config.checkpoint_interval_s > 0.0
@@ -369,7 +448,10 @@ pub async fn run(
                 }
                 pending.push_back(issue()?);
             }
-            if learner.opt_steps() % config.publish_interval_opt_steps != 0 {
+            if !learner
+                .opt_steps()
+                .is_multiple_of(config.publish_interval_opt_steps)
+            {
                 publish(&learner)?;
             }
             save(&learner, &config.checkpoint_path, &metrics)?;

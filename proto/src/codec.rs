@@ -28,7 +28,9 @@ use crate::sample::{SampleError, SampleRequest, SampleWait};
 ///    actors drop what is left of a request whose asker has gone.
 /// 9: episodes say which start of their actor process ran them (`Episode::incarnation`), so
 ///    the replay server stores a delivery repeated after a lost answer once.
-pub const FORMAT_VERSION: u16 = 9;
+/// 10: policy weights say which start of the learner published them
+///    (`PolicyWeights::learner_incarnation`), so a resumed learner's policies are taken.
+pub const FORMAT_VERSION: u16 = 10;
 /// Bytes before the payload: the format version and the message kind.
 pub const HEADER_LEN: usize = 3;
 

@@ -24,6 +24,20 @@ pub enum Outcome {
 impl Outcome {
     pub const ALL: [Outcome; 3] = [Outcome::Reached, Outcome::OutOfBounds, Outcome::Truncated];
 
+    /// How an episode ends at a terminal step, or `None` where the step is not one. Leaving
+    /// the arena wins over reaching the goal in the same env step: the task is to reach the
+    /// goal inside the arena, and R1 ends an episode as a failure, so a step that does both
+    /// is a failure. Its reward still carries R1 and R5, as the paper sums the terms. The
+    /// simulator, the actors' recorder, the replay server's validator and evaluation all
+    /// decide by this.
+    pub fn of_terminal(reached: bool, out_of_bounds: bool) -> Option<Outcome> {
+        match (out_of_bounds, reached) {
+            (true, _) => Some(Outcome::OutOfBounds),
+            (false, true) => Some(Outcome::Reached),
+            (false, false) => None,
+        }
+    }
+
     /// The name in CSVs, reports and the `outcome` label of metrics.
     pub fn name(self) -> &'static str {
         match self {

@@ -18,6 +18,7 @@ pub mod policy;
 pub mod reward;
 pub mod sample;
 pub mod shutdown;
+pub mod text;
 
 pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
@@ -28,7 +29,7 @@ pub use features::{FEATURE_DIM, NetworkInput};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
 };
-pub use policy::{Algorithm, Dense, Policy, PolicyError, PolicyOutput, PolicyWeights};
+pub use policy::{Algorithm, Dense, Policy, PolicyError, PolicyId, PolicyOutput, PolicyWeights};
 pub use reward::{
     GoalFreeTerms, GoalReward, GoalTerms, Relabelled, RewardParams, StepFlags, goal_reward, relabel,
 };

@@ -44,7 +44,11 @@ pub struct Dense {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyWeights {
     pub run_id: String,
-    /// Increases with every publication of a run (0 is never published: it means "random").
+    /// Which start of the learner published it: larger for every later start, so with the
+    /// version it names a policy across learner restarts (see [`PolicyId`]).
+    pub learner_incarnation: u64,
+    /// Increases with every publication of one learner start (0 is never published: it means
+    /// "random"). A resumed learner counts again from its checkpoint's optimiser steps.
     pub policy_version: u64,
     /// Optimiser steps the learner had taken when it exported these weights.
     pub opt_steps: u64,
@@ -161,7 +165,33 @@ impl Dense {
     }
 }
 
+/// A policy's identity in a run: the learner start that published it, then its version. A
+/// later start's policy is newer than any of an earlier start, whatever their versions: a
+/// learner resumed from an older checkpoint publishes versions an actor has seen before.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct PolicyId {
+    pub learner_incarnation: u64,
+    pub policy_version: u64,
+}
+
+impl std::fmt::Display for PolicyId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "version {} of learner start {}",
+            self.policy_version, self.learner_incarnation
+        )
+    }
+}
+
 impl PolicyWeights {
+    pub fn id(&self) -> PolicyId {
+        PolicyId {
+            learner_incarnation: self.learner_incarnation,
+            policy_version: self.policy_version,
+        }
+    }
+
     /// Checks the chain of shapes, the heads the algorithm needs, finiteness and size limits.
     pub fn validate(&self) -> Result<(), PolicyError> {
         if self.run_id.len() > crate::episode::MAX_NAME_LEN {
@@ -370,6 +400,7 @@ pub(crate) mod tests {
     pub(crate) fn sample_weights(algorithm: Algorithm, width: usize) -> PolicyWeights {
         PolicyWeights {
             run_id: "run-1".into(),
+            learner_incarnation: 1,
             policy_version: 3,
             opt_steps: 1000,
             algorithm,
@@ -402,6 +433,19 @@ pub(crate) mod tests {
             x = layer(l, &x, true);
         }
         layer(&w.mean, &x, false)
+    }
+
+    #[test]
+    fn a_later_learner_start_is_newer_whatever_its_version() {
+        let id = |learner_incarnation, policy_version| PolicyId {
+            learner_incarnation,
+            policy_version,
+        };
+        // Resumed from an older checkpoint: 29,550 of start 2 replaces 31,650 of start 1.
+        assert!(id(2, 29_550) > id(1, 31_650));
+        assert!(id(2, 29_560) > id(2, 29_550));
+        assert_eq!(sample_weights(Algorithm::Sac, 8).id(), id(1, 3));
+        assert_eq!(id(7, 12).to_string(), "version 12 of learner start 7");
     }
 
     #[test]

@@ -118,6 +118,10 @@ pub const MAX_GOALS_PER_STEP: usize = 100;
 pub const MAX_PROBES_PER_STEP: usize = 100_000;
 
 /// A config value that cannot be used.
+/// More env steps than any run simulates: 11 days at 10,000 env steps/s, 500 times the
+/// paper's 40,000 episodes of 500 env steps.
+pub const MAX_RUN_ENV_STEPS: u64 = 10_000_000_000;
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("replay.{field} = {value}: {reason}")]
 pub struct ConfigError {
@@ -170,6 +174,23 @@ impl ReplayConfig {
             );
         }
         let rl = &self.rate_limiter;
+        // Counts that no run reaches would keep sampling closed for good (an episode has at
+        // least one env step, so the bound holds for the warm-up's episodes too).
+        for (field, value) in [
+            ("rate_limiter.min_env_steps", rl.min_env_steps),
+            ("warmup_episodes", self.warmup_episodes),
+        ] {
+            if value > MAX_RUN_ENV_STEPS {
+                return bad(
+                    field,
+                    &value,
+                    format!(
+                        "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
+                         simulates (11 days at 10,000 env steps/s), or sampling would never start"
+                    ),
+                );
+            }
+        }
         if !(rl.samples_per_env_step.is_finite() && rl.samples_per_env_step > 0.0) {
             return bad(
                 "rate_limiter.samples_per_env_step",
@@ -229,6 +250,21 @@ mod tests {
         let mut c = ReplayConfig::default();
         c.rate_limiter.sample_lead = f64::NAN;
         assert_eq!(c.validate().unwrap_err().field, "rate_limiter.sample_lead");
+        let mut c = ReplayConfig::default();
+        c.rate_limiter.min_env_steps = u64::MAX;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("rate_limiter.min_env_steps = 18446744073709551615")
+                && e.contains("at most 10000000000"),
+            "{e}"
+        );
+        let e = ReplayConfig {
+            warmup_episodes: u64::MAX,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(e.field, "warmup_episodes");
     }
 
     #[test]

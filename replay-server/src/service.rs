@@ -198,6 +198,22 @@ impl ReplayMetrics {
         }
     }
 
+    /// The totals of a restored buffer carry on (as the learner's optimiser steps do), so a
+    /// dashboard shows no reset at a restart; per-actor counts start at this process.
+    fn restored(&self, buffer: &ReplayBuffer) {
+        let c = buffer.counters();
+        self.episodes_stored.inc_by(c.episodes);
+        self.env_steps_stored.inc_by(c.env_steps);
+        for (kind, n) in [
+            (TransitionKind::Original, c.original),
+            (TransitionKind::LookAhead, c.look_ahead),
+            (TransitionKind::LookBack, c.look_back),
+        ] {
+            self.relabels.with_label_values(&[kind.name()]).inc_by(n);
+        }
+        self.buffer_changed(buffer);
+    }
+
     fn buffer_changed(&self, buffer: &ReplayBuffer) {
         self.transitions.set(buffer.len() as i64);
         self.memory_bytes.set(buffer.memory_bytes() as i64);
@@ -447,16 +463,12 @@ fn answer(query: &Query, buffer: &Mutex<ReplayBuffer>, batch: &mut Batch, metric
     }
 }
 
-/// Runs the replay server until `shutdown` turns true; then stores the episodes already
-/// received, writes a final snapshot (if a path is set) and returns.
-pub async fn run(
-    session: Session,
-    config: ReplayServiceConfig,
-    metrics: Arc<ReplayMetrics>,
-    shutdown: Shutdown,
-) -> Result<ReplayReport> {
+/// Checks the settings and makes the buffer to serve: restored from the snapshot where
+/// `resume` is set and the file exists, else empty. Writes nothing, so a caller can check
+/// every file of a resume before any is changed.
+pub fn open(config: &ReplayServiceConfig) -> Result<ReplayBuffer> {
     keys::check_chunk("run id", &config.run.run_id)?;
-    let buffer = match &config.snapshot_path {
+    Ok(match &config.snapshot_path {
         Some(path) if config.resume && path.exists() => {
             let (b, label) = ReplayBuffer::restore_labelled(
                 path,
@@ -483,8 +495,30 @@ pub async fn run(
             b
         }
         _ => ReplayBuffer::new(config.replay, config.reward)?,
-    };
-    metrics.buffer_changed(&buffer);
+    })
+}
+
+/// Runs the replay server until `shutdown` turns true; then stores the episodes already
+/// received, writes a final snapshot (if a path is set) and returns.
+pub async fn run(
+    session: Session,
+    config: ReplayServiceConfig,
+    metrics: Arc<ReplayMetrics>,
+    shutdown: Shutdown,
+) -> Result<ReplayReport> {
+    let buffer = open(&config)?;
+    serve(session, config, buffer, metrics, shutdown).await
+}
+
+/// [`run`] with the buffer [`open`] made.
+pub async fn serve(
+    session: Session,
+    config: ReplayServiceConfig,
+    buffer: ReplayBuffer,
+    metrics: Arc<ReplayMetrics>,
+    shutdown: Shutdown,
+) -> Result<ReplayReport> {
+    metrics.restored(&buffer);
     let buffer = Arc::new(Mutex::new(buffer));
     let episodes: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
         .declare_queryable(keys::all_episodes(&config.run.run_id))

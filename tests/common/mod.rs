@@ -1,4 +1,12 @@
-//! Helpers shared by the tests that talk over loopback.
+//! Helpers shared by the tests that talk over loopback: free ports, the real binary as a
+//! process with its log, its Prometheus endpoint, bounded waits. Each test file uses a part.
+#![allow(dead_code)]
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// A loopback TCP port free at the time of the call.
 pub fn free_port() -> u16 {
@@ -7,4 +15,139 @@ pub fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
+}
+
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small run: 40-step episodes, 16-16 networks, minibatches of 16, one update per env step.
+pub fn small_config(dir: &Path, run_id: &str) -> PathBuf {
+    let path = dir.join("small.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[train]\nseed = 5\n\
+             [service]\nrun_id = \"{run_id}\"\npublish_interval_opt_steps = 10\n\
+             latest_policy_timeout_s = 0.5\nprogress_interval_s = 1\n\
+             [sim]\nmax_env_steps = 40\n\
+             [replay]\ncapacity = 20000\nwarmup_episodes = 2\n\
+             [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
+             [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// Fetches `http://127.0.0.1:PORT/metrics`; `None` while the process is not serving yet.
+pub fn scrape(port: u16) -> Option<String> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .ok()?;
+    let mut body = String::new();
+    s.read_to_string(&mut body).ok()?;
+    body.starts_with("HTTP/1.1 200").then_some(body)
+}
+
+/// The value of an unlabelled sample, or the sum over a labelled family's samples.
+pub fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter(|l| {
+            l.strip_prefix(name)
+                .is_some_and(|rest| rest.starts_with(' ') || rest.starts_with('{'))
+        })
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+pub struct Proc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+pub fn spawn(name: &str, dir: &Path, args: &[&str]) -> Proc {
+    let log = dir.join(format!("{name}.log"));
+    let child = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+    Proc {
+        name: name.into(),
+        child,
+        log,
+    }
+}
+
+impl Proc {
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    pub fn sigterm(&self) {
+        let ok = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -TERM {}", self.name);
+    }
+
+    /// Waits for the exit, bounded; kills and fails on a hang.
+    pub fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                panic!(
+                    "{} did not exit within {limit:?}:\n{}",
+                    self.name,
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Asserts that a command failed and that its error says each of `says`.
+pub fn refused(o: &std::process::Output, says: &[&str]) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && says.iter().all(|s| err.contains(s)),
+        "wanted a failure saying {says:?}:\n{err}"
+    );
+}
+
+/// Polls until `done` holds, at most `limit`; fails with the processes' logs.
+pub fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        if start.elapsed() > limit {
+            let logs: Vec<String> = procs
+                .iter()
+                .map(|p| format!("--- {}\n{}", p.name, p.log()))
+                .collect();
+            panic!("condition not met within {limit:?}\n{}", logs.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
 }

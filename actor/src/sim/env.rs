@@ -506,7 +506,7 @@ impl EnvLayout {
 fn parse_raw(text: &str, origin: &str) -> Result<RawLayout, LayoutError> {
     toml::from_str(text).map_err(|e| LayoutError::Parse {
         origin: origin.into(),
-        message: e.to_string(),
+        message: lalb_proto::text::clip_long_lines(&e.to_string()),
     })
 }
 

@@ -9,7 +9,7 @@ pub mod robot;
 
 use lalb_proto::layout::{S1, S3, S4, S5, S6, S7, action_to_extension};
 use lalb_proto::{
-    ACTION_DIM, Goal, GoalFreeTerms, LEGS, OBS_DIM, Obs, RewardParams, StepFlags, relabel,
+    ACTION_DIM, Goal, GoalFreeTerms, LEGS, OBS_DIM, Obs, Outcome, RewardParams, StepFlags, relabel,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -217,7 +217,7 @@ impl SimConfig {
     /// defaults) and validates it.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, SimError> {
         let cfg: Self = toml::from_str(text).map_err(|e| {
-            let message = e.to_string();
+            let message = lalb_proto::text::clip_long_lines(&e.to_string());
             // A run config's sections: the simulator's settings are its [sim] part.
             let run_config = ["train", "service", "sim", "replay", "learner"]
                 .iter()
@@ -349,7 +349,8 @@ pub struct StepResult {
     /// R1 + R2 + R3 + R6, what an episode stores.
     pub goal_free_reward: f32,
     pub flags: StepFlags,
-    /// The goal was reached.
+    /// The goal was reached inside the arena (`Outcome::of_terminal`: a step that also
+    /// leaves the arena is out of bounds, though its reward carries R5).
     pub reached: bool,
     /// A true terminal: the goal reached, or a foot tip out of bounds.
     pub terminal: bool,
@@ -703,11 +704,11 @@ impl Sim {
         self.obs = made.next_obs;
         let terminal = made.mask == 0.0;
         let truncated = !terminal && self.env_steps >= self.cfg.max_env_steps;
-        if terminal {
-            self.ended = Some(if made.terms.reached {
-                "goal reached"
-            } else {
-                "out of bounds"
+        let outcome = Outcome::of_terminal(made.terms.reached, flags.out_of_bounds);
+        if let Some(outcome) = outcome {
+            self.ended = Some(match outcome {
+                Outcome::Reached => "goal reached",
+                _ => "out of bounds",
             });
         } else if truncated {
             self.ended = Some("step limit");
@@ -726,7 +727,7 @@ impl Sim {
             },
             goal_free_reward,
             flags,
-            reached: made.terms.reached,
+            reached: outcome == Some(Outcome::Reached),
             terminal,
             truncated,
             info,
