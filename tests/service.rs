@@ -592,6 +592,8 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         let text = String::from_utf8_lossy(&err.payload().to_bytes()).into_owned();
         assert!(text.contains(says), "{text}");
     }
+    let over = am.eval_requests_refused.with_label_values(&["over_limit"]);
+    assert_eq!(over.get(), 2);
     let abandoned = |reason: &str| {
         am.eval_requests_abandoned
             .with_label_values(&[reason])

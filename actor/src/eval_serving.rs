@@ -139,37 +139,59 @@ pub(crate) fn accept_eval(
         .payload()
         .map(|p| decode::<EvalRequest>(&p.to_bytes()))
     {
-        None => Err("an evaluation query needs an EvalRequest payload".to_owned()),
-        Some(Err(e)) => Err(format!("bad evaluation request: {e}")),
-        Some(Ok(r)) if r.run_id != run => Err(format!(
-            "evaluation request for run {:?}; this actor is in run {run:?}",
-            r.run_id
+        None => Err((
+            "malformed",
+            "an evaluation query needs an EvalRequest payload".to_owned(),
         )),
-        Some(Ok(r)) if r.env_id != env => Err(format!(
-            "evaluation request for environment {:?}; this actor runs {env:?}",
-            r.env_id
+        Some(Err(e)) => Err(("malformed", format!("bad evaluation request: {e}"))),
+        Some(Ok(r)) if r.run_id != run => Err((
+            "run",
+            format!(
+                "evaluation request for run {:?}; this actor is in run {run:?}",
+                r.run_id
+            ),
         )),
-        Some(Ok(r)) if r.env_digest != digest => Err(format!(
-            "evaluation request for a layout {env:?} with fingerprint {}; this actor's {env:?} \
-             has fingerprint {digest}: the same name, another layout",
-            r.env_digest
+        Some(Ok(r)) if r.env_id != env => Err((
+            "env",
+            format!(
+                "evaluation request for environment {:?}; this actor runs {env:?}",
+                r.env_id
+            ),
         )),
-        Some(Ok(r)) if r.settings.as_ref().is_some_and(|s| s != settings) => Err(format!(
-            "evaluation request for {}; this actor runs {settings} (its config's [sim.robot], \
-             [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ)",
-            r.settings.as_ref().expect("a request's settings")
+        Some(Ok(r)) if r.env_digest != digest => Err((
+            "env",
+            format!(
+                "evaluation request for a layout {env:?} with fingerprint {}; this actor's \
+                 {env:?} has fingerprint {digest}: the same name, another layout",
+                r.env_digest
+            ),
         )),
-        Some(Ok(r)) if r.targets.len() > limits.max_targets as usize => Err(format!(
-            "evaluation request of {} targets: over this actor's service.eval_max_targets = {}; \
-             split the set, or raise the limit in the actors' config",
-            r.targets.len(),
-            limits.max_targets
+        Some(Ok(r)) if r.settings.as_ref().is_some_and(|s| s != settings) => Err((
+            "sim",
+            format!(
+                "evaluation request for {}; this actor runs {settings} (its config's \
+                 [sim.robot], [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ)",
+                r.settings.as_ref().expect("a request's settings")
+            ),
         )),
-        Some(Ok(r)) if r.max_env_steps > limits.max_env_steps => Err(format!(
-            "evaluation request with a step limit of {} env steps: over this actor's \
-             service.eval_max_env_steps = {}; ask for fewer (--max-steps), or raise the limit \
-             in the actors' config",
-            r.max_env_steps, limits.max_env_steps
+        Some(Ok(r)) if r.targets.len() > limits.max_targets as usize => Err((
+            "over_limit",
+            format!(
+                "evaluation request of {} targets: over this actor's \
+                 service.eval_max_targets = {}; split the set, or raise the limit in the \
+                 actors' config",
+                r.targets.len(),
+                limits.max_targets
+            ),
+        )),
+        Some(Ok(r)) if r.max_env_steps > limits.max_env_steps => Err((
+            "over_limit",
+            format!(
+                "evaluation request with a step limit of {} env steps: over this actor's \
+                 service.eval_max_env_steps = {}; ask for fewer (--max-steps), or raise the \
+                 limit in the actors' config",
+                r.max_env_steps, limits.max_env_steps
+            ),
         )),
         Some(Ok(r)) => Ok(r),
     };
@@ -179,12 +201,21 @@ pub(crate) fn accept_eval(
                 let _ = query.reply_err("the actor is stopping").wait();
             }
         }
-        Err(reason) => {
-            metrics.eval_requests_refused.inc();
-            tracing::warn!("refused an evaluation request: {reason}");
-            let _ = query.reply_err(reason).wait();
-        }
+        Err((reason, message)) => refuse(&query, reason, message, metrics),
     }
+}
+
+/// The reasons of `lalb_actor_eval_requests_refused_total`.
+pub const REFUSE_REASONS: [&str; 6] = ["malformed", "run", "env", "sim", "over_limit", "no_policy"];
+
+/// Answers a request with why it is refused, counted by `reason` and logged.
+fn refuse(query: &Query, reason: &'static str, message: String, metrics: &ActorMetrics) {
+    metrics
+        .eval_requests_refused
+        .with_label_values(&[reason])
+        .inc();
+    tracing::warn!(reason, "refused an evaluation request: {message}");
+    let _ = query.reply_err(message).wait();
 }
 
 /// A request being run: the targets left, and the policy and simulator it runs with.
@@ -322,13 +353,11 @@ impl Evaluations {
         loop {
             let (query, request, arrived) = self.queue.try_recv().ok()?;
             let Some((id, policy)) = newest.current() else {
-                metrics.eval_requests_refused.inc();
-                let _ = query
-                    .reply_err(format!(
-                        "actor {} has no policy yet: it is still in the random warm-up",
-                        config.actor_id
-                    ))
-                    .wait();
+                let message = format!(
+                    "actor {} has no policy yet: it is still in the random warm-up",
+                    config.actor_id
+                );
+                refuse(&query, "no_policy", message, metrics);
                 continue;
             };
             let sim_config = SimConfig {
@@ -340,8 +369,7 @@ impl Evaluations {
             {
                 Ok(sim) => sim,
                 Err(e) => {
-                    metrics.eval_requests_refused.inc();
-                    let _ = query.reply_err(format!("{e:#}")).wait();
+                    refuse(&query, "sim", format!("{e:#}"), metrics);
                     continue;
                 }
             };

@@ -39,7 +39,9 @@ use zenoh::sample::SampleKind;
 use crate::controller::Demonstrator;
 use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
 pub use crate::eval_serving::EvalLimits;
-use crate::eval_serving::{ABANDON_REASONS, Askers, Evaluations, PendingEval, accept_eval};
+use crate::eval_serving::{
+    ABANDON_REASONS, Askers, Evaluations, PendingEval, REFUSE_REASONS, accept_eval,
+};
 use crate::failed_goals::{FailedGoals, GoalSource};
 use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
 
@@ -112,7 +114,7 @@ pub struct ActorMetrics {
     pub insert_waits: IntCounter,
     pub policies_rejected: IntCounterVec,
     pub eval_targets: IntCounterVec,
-    pub eval_requests_refused: IntCounter,
+    pub eval_requests_refused: IntCounterVec,
     pub eval_requests_abandoned: IntCounterVec,
     pub eval_seconds: Counter,
     pub demonstrations: IntCounter,
@@ -196,9 +198,14 @@ impl ActorMetrics {
                 ),
                 &["outcome"],
             )?,
-            eval_requests_refused: IntCounter::new(
-                "lalb_actor_eval_requests_refused_total",
-                "Evaluation requests refused (malformed, another run or environment, no policy yet)",
+            eval_requests_refused: IntCounterVec::new(
+                Opts::new(
+                    "lalb_actor_eval_requests_refused_total",
+                    "Evaluation requests refused, by reason (malformed; run, env or sim: \
+                     another run, layout or simulator settings; over_limit: service.eval_max_*; \
+                     no_policy: still in the warm-up)",
+                ),
+                &["reason"],
             )?,
             eval_requests_abandoned: IntCounterVec::new(
                 Opts::new(
@@ -269,6 +276,9 @@ impl ActorMetrics {
             .chain(&["run", "stale"])
         {
             m.policies_rejected.with_label_values(&[reason]);
+        }
+        for reason in REFUSE_REASONS {
+            m.eval_requests_refused.with_label_values(&[reason]);
         }
         for reason in ABANDON_REASONS {
             m.eval_requests_abandoned.with_label_values(&[reason]);
