@@ -200,6 +200,12 @@ impl Stack {
         ids[0].clone()
     }
 
+    /// The value of one unlabelled metric (or the sum of a family) of a container; `None`
+    /// while it does not answer.
+    fn value(&self, container: &str, name: &str) -> Option<f64> {
+        self.metrics(container).map(|m| metric(&m, name, &[]))
+    }
+
     /// A container's /metrics, read inside it (`None` while it does not answer).
     fn metrics(&self, container: &str) -> Option<String> {
         let o = run(&mut docker(&[
@@ -437,15 +443,21 @@ fn stack_trains_scales_is_scraped_and_evaluates() {
     assert!(missing.is_empty(), "panels without data: {missing:#?}");
 }
 
+/// The number a log line gives a field (`opt_steps=123`).
+fn field(line: &str, key: &str) -> Option<u64> {
+    let at = line.find(&format!("{key}="))? + key.len() + 1;
+    let digits: String = line[at..]
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    digits.parse().ok()
+}
+
 /// The opt steps of the learner's log lines `msg` ("checkpoint written", "learner resumed").
 fn logged_opt_steps(logs: &str, msg: &str) -> Vec<u64> {
     logs.lines()
         .filter(|l| l.contains(msg))
-        .filter_map(|l| {
-            let at = l.find("opt_steps=")? + "opt_steps=".len();
-            let digits: String = l[at..].chars().take_while(char::is_ascii_digit).collect();
-            digits.parse().ok()
-        })
+        .filter_map(|l| field(l, "opt_steps"))
         .collect()
 }
 
@@ -460,10 +472,8 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
         let m = stack.metrics(&learner)?;
         (metric(&m, "lalb_learner_checkpoints_total", &[]) >= 1.0).then_some(())
     });
-    let value =
-        |container: &String, name: &str| stack.metrics(container).map(|m| metric(&m, name, &[]));
-    let before = value(&learner, "lalb_learner_updates_total").unwrap();
-    let first_start = value(&learner, "lalb_learner_incarnation").unwrap();
+    let before = stack.value(&learner, "lalb_learner_updates_total").unwrap();
+    let first_start = stack.value(&learner, "lalb_learner_incarnation").unwrap();
     crash(&learner);
     let killed = Instant::now();
     let checkpointed = *logged_opt_steps(&stack.logs("learner"), "checkpoint written")
@@ -488,7 +498,9 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
     // Every actor runs the restarted learner's policies, though their versions count again
     // from the checkpoint's, below those the actors held.
     let second_start = wait_for("the restarted learner's incarnation", STARTUP, || {
-        value(&learner, "lalb_learner_incarnation").filter(|&i| i > first_start)
+        stack
+            .value(&learner, "lalb_learner_incarnation")
+            .filter(|&i| i > first_start)
     });
     let taken = wait_for(
         "every actor on the restarted learner's policy",
@@ -496,7 +508,7 @@ fn stack_a_crashed_learner_restarts_and_resumes_from_its_checkpoint() {
         || {
             actors
                 .iter()
-                .all(|a| value(a, "lalb_actor_policy_incarnation") == Some(second_start))
+                .all(|a| stack.value(a, "lalb_actor_policy_incarnation") == Some(second_start))
                 .then(|| killed.elapsed())
         },
     );
@@ -606,13 +618,7 @@ fn actor_id(container: &str) -> u32 {
         .lines()
         .find(|l| l.contains("actor id from the replay server"))
         .unwrap_or_else(|| panic!("{container} logged no actor id:\n{logs}"));
-    let at = line.find("id=").expect("id=") + 3;
-    line[at..]
-        .chars()
-        .take_while(char::is_ascii_digit)
-        .collect::<String>()
-        .parse()
-        .unwrap()
+    field(line, "id").expect("an id= field") as u32
 }
 
 /// The `episodes=` field of the replay server's last "replay buffer restored" log line.
@@ -621,13 +627,7 @@ fn restored_episodes(logs: &str) -> Option<u64> {
         .lines()
         .rev()
         .find(|l| l.contains("replay buffer restored"))?;
-    let at = line.find("episodes=")? + "episodes=".len();
-    line[at..]
-        .chars()
-        .take_while(char::is_ascii_digit)
-        .collect::<String>()
-        .parse()
-        .ok()
+    field(line, "episodes")
 }
 
 /// Every episode an actor finished is delivered, dropped (by reason) or waiting in its outbox.
@@ -663,24 +663,16 @@ fn stack_a_crashed_router_comes_back_with_its_snapshot_and_the_others_reconnect(
         .chain([&learner])
         .map(|c| (c.clone(), started(c)))
         .collect();
-    let stored_before = metric(
-        &stack.metrics(&replay).unwrap(),
-        "lalb_replay_episodes_stored_total",
-        &[],
-    );
-    let updates_before = metric(
-        &stack.metrics(&learner).unwrap(),
-        "lalb_learner_updates_total",
-        &[],
-    );
+    let stored_before = stack
+        .value(&replay, "lalb_replay_episodes_stored_total")
+        .unwrap();
+    let updates_before = stack.value(&learner, "lalb_learner_updates_total").unwrap();
     let delivered_before: Vec<f64> = actors
         .iter()
         .map(|a| {
-            metric(
-                &stack.metrics(a).unwrap(),
-                "lalb_actor_episodes_delivered_total",
-                &[],
-            )
+            stack
+                .value(a, "lalb_actor_episodes_delivered_total")
+                .unwrap()
         })
         .collect();
     crash(&replay);
@@ -712,11 +704,9 @@ fn stack_a_crashed_router_comes_back_with_its_snapshot_and_the_others_reconnect(
         dropped += metric(&m, "lalb_actor_episodes_dropped_total", &[]);
     }
     assert_eq!(dropped, 0.0, "episodes dropped");
-    let repeats = metric(
-        &stack.metrics(&replay).unwrap(),
-        "lalb_replay_episodes_repeated_total",
-        &[],
-    );
+    let repeats = stack
+        .value(&replay, "lalb_replay_episodes_repeated_total")
+        .unwrap();
     assert!(
         restored as f64 <= stored_before,
         "{restored} restored, {stored_before} stored"
@@ -776,11 +766,9 @@ fn stack_an_actor_cut_off_for_30_s_rejoins_and_loses_nothing() {
     ]));
     let reconnected = Instant::now();
     let newest = || {
-        metric(
-            &stack.metrics(&learner).unwrap(),
-            "lalb_learner_policy_version",
-            &[],
-        )
+        stack
+            .value(&learner, "lalb_learner_policy_version")
+            .unwrap()
     };
     wait_for(
         "the actor delivering again, on newer weights",
