@@ -334,6 +334,7 @@ impl RunConfig {
             checkpoint_interval_s: self.service.checkpoint_interval_s,
             resume,
             max_opt_steps,
+            policy_signer: None,
         }
     }
 
@@ -371,6 +372,7 @@ impl RunConfig {
                 max_env_steps: self.service.eval_max_env_steps,
                 share: self.service.eval_share,
             },
+            policy_verifier: None,
         }
     }
 

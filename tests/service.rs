@@ -69,6 +69,7 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),
         eval: Default::default(),
+        policy_verifier: None,
     }
 }
 
@@ -246,6 +247,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             checkpoint_interval_s: 600.0,
             resume: false,
             max_opt_steps: None,
+            policy_signer: None,
         },
         lm.clone(),
         learner_rx,

@@ -26,7 +26,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{Episode, Outcome, Policy, PolicyId, PolicyWeights, SampleWait, decode, encode};
+use lalb_proto::{
+    Episode, Outcome, Policy, PolicyId, PolicyVerifier, PolicyWeights, SampleWait, SignatureError,
+    decode, encode,
+};
 use prometheus::{
     Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -93,6 +96,9 @@ pub struct ActorServiceConfig {
     pub latest_policy_timeout: Duration,
     /// What an evaluation request may ask, and the share of time evaluation takes.
     pub eval: EvalLimits,
+    /// Checks each policy message's signature (a session with a credential); `None`: policy
+    /// messages are taken unsigned.
+    pub policy_verifier: Option<Arc<dyn PolicyVerifier>>,
 }
 
 /// The actor's Prometheus metrics. One set serves every actor thread of a process.
@@ -270,10 +276,11 @@ impl ActorMetrics {
         registry.register(Box::new(m.collision_takeovers.clone()))?;
         registry.register(Box::new(m.random_actions.clone()))?;
         // "run": another run's weights; "stale": older than those held; the codec's reasons
-        // ("invalid" for shapes and values).
+        // ("invalid" for shapes and values); the signature's ("unsigned", "signer", "signature").
         for reason in lalb_proto::DecodeError::REASONS
             .iter()
             .chain(&["run", "stale"])
+            .chain(&SignatureError::REASONS)
         {
             m.policies_rejected.with_label_values(&[reason]);
         }
@@ -505,37 +512,60 @@ fn policy_lag(ran: Option<PolicyId>, newest: Option<PolicyId>) -> u64 {
     }
 }
 
-/// Decodes a policy message for `run`; a refusal is counted by reason and logged.
-fn accept_policy(bytes: &[u8], run: &str, newest: &NewestPolicy, metrics: &ActorMetrics) {
-    let reject = |reason: &str, detail: String| {
-        metrics.policies_rejected.with_label_values(&[reason]).inc();
-        tracing::warn!(reason, "dropped a policy message: {detail}");
-    };
-    match decode::<PolicyWeights>(bytes) {
-        Ok(w) if w.run_id != run => reject("run", format!("run id {:?}, not {run:?}", w.run_id)),
-        Ok(w) => {
-            let id = w.id();
-            match newest.offer(w) {
-                Ok(Offer::Taken) => tracing::debug!(%id, "new policy weights"),
-                Ok(Offer::Held) => {}
-                Ok(Offer::Stale(held)) => {
-                    metrics
-                        .policies_rejected
-                        .with_label_values(&["stale"])
-                        .inc();
-                    let start = id.learner_incarnation;
-                    if newest.stale_logged.swap(start, Ordering::Relaxed) != start {
-                        tracing::warn!(
-                            reason = "stale",
-                            "dropped policy {id}: older than the held {held} (a learner that \
-                             was replaced is still publishing; logged once for its start)"
-                        );
-                    }
-                }
-                Err(e) => reject("invalid", e.to_string()),
-            }
+/// Where policy messages arrive, and what an actor checks them against.
+struct PolicyInbox {
+    run: String,
+    newest: Arc<NewestPolicy>,
+    metrics: Arc<ActorMetrics>,
+    verifier: Option<Arc<dyn PolicyVerifier>>,
+}
+
+impl PolicyInbox {
+    /// Checks a policy message's signature (where the actor has a verifier), then decodes it
+    /// for the run and keeps it if it is the newest; a refusal is counted by reason and logged.
+    fn accept(&self, bytes: &[u8], attachment: Option<&[u8]>) {
+        let reject = |reason: &str, detail: String| {
+            self.metrics
+                .policies_rejected
+                .with_label_values(&[reason])
+                .inc();
+            tracing::warn!(reason, "dropped a policy message: {detail}");
+        };
+        if let Some(verifier) = &self.verifier
+            && let Err(e) = verifier.verify(bytes, attachment)
+        {
+            return reject(e.reason, e.detail);
         }
-        Err(e) => reject(e.reason(), e.to_string()),
+        let run = &self.run;
+        match decode::<PolicyWeights>(bytes) {
+            Ok(w) if &w.run_id != run => {
+                reject("run", format!("run id {:?}, not {run:?}", w.run_id))
+            }
+            Ok(w) => {
+                let id = w.id();
+                match self.newest.offer(w) {
+                    Ok(Offer::Taken) => tracing::debug!(%id, "new policy weights"),
+                    Ok(Offer::Held) => {}
+                    Ok(Offer::Stale(held)) => {
+                        self.metrics
+                            .policies_rejected
+                            .with_label_values(&["stale"])
+                            .inc();
+                        let start = id.learner_incarnation;
+                        if self.newest.stale_logged.swap(start, Ordering::Relaxed) != start {
+                            tracing::warn!(
+                                reason = "stale",
+                                "dropped policy {id}: older than the held {held} (a learner \
+                                 that was replaced is still publishing; logged once for its \
+                                 start)"
+                            );
+                        }
+                    }
+                    Err(e) => reject("invalid", e.to_string()),
+                }
+            }
+            Err(e) => reject(e.reason(), e.to_string()),
+        }
     }
 }
 
@@ -607,12 +637,19 @@ pub async fn run(
     keys::check_chunk("run id", &config.run_id)?;
     let run_id = config.run_id.clone();
     let newest = Arc::new(NewestPolicy::default());
+    let inbox = Arc::new(PolicyInbox {
+        run: run_id.clone(),
+        newest: newest.clone(),
+        metrics: metrics.clone(),
+        verifier: config.policy_verifier.clone(),
+    });
     let _policy_subscriber = {
-        let (newest, metrics, run) = (newest.clone(), metrics.clone(), run_id.clone());
+        let inbox = inbox.clone();
         session
             .declare_subscriber(keys::policy(&run_id))
             .callback(move |sample| {
-                accept_policy(&sample.payload().to_bytes(), &run, &newest, &metrics)
+                let attachment = sample.attachment().map(|a| a.to_bytes());
+                inbox.accept(&sample.payload().to_bytes(), attachment.as_deref())
             })
             .await
             .map_err(|e| anyhow::anyhow!("declaring the policy subscriber: {e}"))?
@@ -634,7 +671,8 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("querying the latest policy: {e}"))?;
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result() {
-            accept_policy(&sample.payload().to_bytes(), &run_id, &newest, &metrics);
+            let attachment = sample.attachment().map(|a| a.to_bytes());
+            inbox.accept(&sample.payload().to_bytes(), attachment.as_deref());
         }
     }
     let (env_digest, sim_digest) = (config.layout.digest(), config.sim.digest());

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
-use lalb_proto::{Batch, PolicyWeights, SampleRequest, SampleWait, decode, encode};
+use lalb_proto::{Batch, PolicySigner, PolicyWeights, SampleRequest, SampleWait, decode, encode};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -26,6 +26,19 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::Reply;
 
 use crate::{Learner, LearnerConfig, UpdateStats};
+
+/// An encoded policy message and its signature (`None`: unsigned).
+struct SignedPolicy {
+    message: Vec<u8>,
+    signature: Option<Vec<u8>>,
+}
+
+impl SignedPolicy {
+    fn new(message: Vec<u8>, signer: Option<&dyn PolicySigner>) -> Self {
+        let signature = signer.map(|s| s.sign(&message));
+        Self { message, signature }
+    }
+}
 
 /// What the learner needs besides its Zenoh session.
 #[derive(Clone, Debug)]
@@ -46,6 +59,8 @@ pub struct LearnerServiceConfig {
     pub resume: bool,
     /// Stop after this many optimiser steps in all (a resumed run counts its earlier ones).
     pub max_opt_steps: Option<u64>,
+    /// Signs every policy message (a session with a credential); `None`: sent unsigned.
+    pub policy_signer: Option<Arc<dyn PolicySigner>>,
 }
 
 /// The learner's Prometheus metrics.
@@ -296,16 +311,18 @@ pub async fn serve(
     // The counter is the run's optimiser steps: a resumed learner starts at its checkpoint's.
     metrics.updates.inc_by(learner.opt_steps());
     let run_id = config.run_id.clone();
-    let latest: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::default();
+    // The newest policy message and its signature, for actors that join between publications.
+    let latest: Arc<Mutex<Option<Arc<SignedPolicy>>>> = Arc::default();
     let _latest_queryable = {
         let latest = latest.clone();
         session
             .declare_queryable(keys::latest_policy(&run_id))
             .callback(move |query| {
                 let held = latest.lock().unwrap().clone();
-                if let Some(bytes) = held {
+                if let Some(policy) = held {
                     let _ = query
-                        .reply(query.key_expr().clone(), bytes.as_slice().to_vec())
+                        .reply(query.key_expr().clone(), policy.message.clone())
+                        .attachment(policy.signature.clone())
                         .wait();
                 }
             })
@@ -339,10 +356,14 @@ pub async fn serve(
                     learner_incarnation: incarnation,
                     ..learner.export_policy(&run_id, version)
                 };
-                let bytes = Arc::new(encode(&weights));
-                *latest.lock().unwrap() = Some(bytes.clone());
+                let policy = Arc::new(SignedPolicy::new(
+                    encode(&weights),
+                    config.policy_signer.as_deref(),
+                ));
+                *latest.lock().unwrap() = Some(policy.clone());
                 publisher
-                    .put(bytes.as_slice().to_vec())
+                    .put(policy.message.clone())
+                    .attachment(policy.signature.clone())
                     .wait()
                     .map_err(|e| anyhow!("publishing policy version {version}: {e}"))?;
                 metrics.publications.inc();

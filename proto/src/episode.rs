@@ -2,8 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::layout::{ACTION_DIM, GOAL_DIM, OBS_DIM, Obs};
-use crate::reward::StepFlags;
+use crate::layout::{ACTION_DIM, GOAL_DIM, OBS_DIM, Obs, THREAT_OBSTACLES};
+use crate::reward::{GoalFreeTerms, RewardParams, StepFlags};
 
 /// Longest episode a message may carry, in env steps (the paper's episodes have 500).
 pub const MAX_EPISODE_STEPS: usize = 10_000;
@@ -114,6 +114,16 @@ pub enum EpisodeError {
     ActionRange { index: usize, value: f32 },
     #[error("episode {field} is {len} bytes long, more than {MAX_NAME_LEN}")]
     NameTooLong { field: &'static str, len: usize },
+    #[error(
+        "episode goal_free_rewards[{index}] is {value}, which no step with its flags earns \
+         (R1 + R2 + R6 = {fixed}, R3 at most {r3_max} either way)"
+    )]
+    Reward {
+        index: usize,
+        value: f32,
+        fixed: f32,
+        r3_max: f32,
+    },
     #[error("episode step {step} has {legs} legs on the ground; the robot has 12")]
     LegCount { step: usize, legs: u8 },
     #[error("episode step {step} is out of bounds but is not the last step {last}")]
@@ -181,6 +191,31 @@ impl Episode {
     }
 
     /// Checks lengths, finiteness, ranges and that the flags agree with the outcome.
+    /// Refuses a goal-free reward that the reward `params` cannot give a step with its flags:
+    /// R1, R2 and R6 follow from the flags, and R3 is a difference of potentials, at most
+    /// [`THREAT_OBSTACLES`] times ρ·|M| either way. Call after [`Episode::validate`].
+    pub fn check_rewards(&self, params: &RewardParams) -> Result<(), EpisodeError> {
+        let r3_max = THREAT_OBSTACLES as f32
+            * params.obstacle_influence_m
+            * params.obstacle_gain_per_m.abs();
+        // Room for the rounding of a sum of four f32 terms.
+        let slack = 1e-3 + 1e-5 * r3_max;
+        for (index, (&value, &flags)) in self.goal_free_rewards.iter().zip(&self.flags).enumerate()
+        {
+            // With no obstacles R3 is 0: the terms the flags fix.
+            let fixed = GoalFreeTerms::compute(params, flags, [0.0; 3], [0.0; 3], &[]).sum();
+            if (value - fixed).abs() > r3_max + slack {
+                return Err(EpisodeError::Reward {
+                    index,
+                    value,
+                    fixed,
+                    r3_max,
+                });
+            }
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<(), EpisodeError> {
         let t = self.steps();
         if t == 0 {
@@ -303,6 +338,36 @@ pub(crate) mod tests {
     #[test]
     fn a_sample_episode_is_valid() {
         sample_episode(5).validate().unwrap();
+    }
+
+    #[test]
+    fn a_reward_no_step_earns_is_refused() {
+        let params = RewardParams::default();
+        sample_episode(5).check_rewards(&params).unwrap();
+        // 7 obstacles, ρ = 1 m, M = -100: R3 is within ±700, the rest follows from the flags.
+        let mut e = sample_episode(5);
+        e.goal_free_rewards[2] = 1000.0;
+        assert!(matches!(
+            e.check_rewards(&params),
+            Err(EpisodeError::Reward {
+                index: 2,
+                value: 1000.0,
+                fixed: 0.0,
+                r3_max: 700.0
+            })
+        ));
+        let mut e = sample_episode(5);
+        e.goal_free_rewards[1] = 699.0;
+        e.check_rewards(&params).unwrap();
+        // A collision's R6 is fixed: R3 cannot make up for more than 700 below it.
+        let collision = GoalFreeTerms::compute(&params, e.flags[0], [0.0; 3], [0.0; 3], &[]).sum();
+        e.goal_free_rewards[0] = collision - 701.0;
+        assert!(matches!(
+            e.check_rewards(&params),
+            Err(EpisodeError::Reward { index: 0, .. })
+        ));
+        let message = e.check_rewards(&params).unwrap_err().to_string();
+        assert!(message.contains("goal_free_rewards[0]"), "{message}");
     }
 
     #[test]

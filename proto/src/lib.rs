@@ -18,6 +18,7 @@ pub mod policy;
 pub mod reward;
 pub mod sample;
 pub mod shutdown;
+pub mod signature;
 pub mod text;
 
 pub use batch::{Batch, BatchError};
@@ -35,3 +36,4 @@ pub use reward::{
 };
 pub use sample::{SampleError, SampleRequest, SampleWait};
 pub use shutdown::{Shutdown, ShutdownSender};
+pub use signature::{PolicySigner, PolicyVerifier, SignatureError};

@@ -302,7 +302,10 @@ impl ReplayBuffer {
     /// this episode, never on the episode's own. An invalid episode is refused and counted;
     /// the buffer is then unchanged.
     pub fn ingest(&mut self, episode: &Episode) -> Result<IngestReport, IngestError> {
-        if let Err(reason) = episode.validate() {
+        if let Err(reason) = episode
+            .validate()
+            .and_then(|()| episode.check_rewards(&self.reward))
+        {
             self.counters.episodes_rejected += 1;
             return Err(IngestError {
                 actor_id: episode.actor_id,

@@ -177,7 +177,11 @@ impl ReplayMetrics {
         for kind in TransitionKind::ALL {
             m.relabels.with_label_values(&[kind.name()]);
         }
-        for reason in DecodeError::REASONS.iter().chain(&RunEnv::REFUSALS) {
+        for reason in DecodeError::REASONS
+            .iter()
+            .chain(&RunEnv::REFUSALS)
+            .chain(&["sender"])
+        {
             m.rejected.with_label_values(&[reason]);
         }
         Ok(Arc::new(m))
@@ -354,7 +358,10 @@ fn store(
     // No payload reads as an empty one: a truncated message.
     let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
     let episode = decode::<Episode>(&bytes).map_err(|e| (e.reason(), e.to_string()))?;
-    let verdict = if let Some(refusal) = run.refusal(&episode) {
+    let key = query.key_expr().as_str();
+    let verdict = if let Some(refusal) = sender_refusal(key, &episode) {
+        Err(refusal)
+    } else if let Some(refusal) = run.refusal(&episode) {
         Err(refusal)
     } else {
         let start = Instant::now();
@@ -392,6 +399,19 @@ fn store(
         });
     }
     verdict.map(|_| ())
+}
+
+/// An episode delivered on another actor's key than the one it names: the router lets each
+/// per-actor credential deliver on its own key only, so the key is the sender.
+fn sender_refusal(key: &str, episode: &Episode) -> Option<(&'static str, String)> {
+    let sender = keys::episodes_sender(key)?;
+    (sender != episode.actor_id.to_string()).then(|| {
+        let detail = format!(
+            "episode of actor {} delivered on {key}, actor {sender}'s key",
+            episode.actor_id
+        );
+        ("sender", detail)
+    })
 }
 
 fn wait_reply(wait: LimiterWait, transitions: u64) -> SampleWait {
