@@ -21,6 +21,7 @@ use zenoh::query::ConsolidationMode;
 use crate::config::RunConfig;
 use crate::eval::{EvalReport, TargetResult, progress, summarise};
 use crate::net::{self, ZenohArgs};
+use crate::security::NetRole;
 
 #[derive(Args, Clone, Debug)]
 pub struct ClusterArgs {
@@ -97,7 +98,7 @@ pub fn run(
         .enable_all()
         .build()?;
     runtime.block_on(async {
-        let session = net::open_session(&args.zenoh).await?;
+        let (session, _) = net::open_session(&args.zenoh, NetRole::Eval, run_id).await?;
         // While this token lives the actors run its shares; once it goes (this command ends,
         // however it ends, the process killed too) they drop what is left of them.
         let asker = session.zid().to_string();

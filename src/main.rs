@@ -4,6 +4,7 @@ mod bench;
 mod bench_learner;
 mod bench_replay;
 mod buffer_cmd;
+mod certs;
 mod compare;
 mod config;
 mod eval;
@@ -12,9 +13,11 @@ mod experiment;
 mod font;
 mod net;
 mod plot;
+mod policy_signature;
 mod render;
 mod roles;
 mod run_dir;
+mod security;
 mod sim_cmd;
 mod targets;
 mod train;
@@ -66,6 +69,8 @@ enum Command {
     Buffer(buffer_cmd::BufferArgs),
     /// Run the learner: SAC or TD3 updates on sampled minibatches, publish the policy.
     Learner(roles::LearnerArgs),
+    /// Make the run's certificate authority and one credential per role, for --credentials.
+    Certs(certs::CertsArgs),
 }
 
 fn main() -> ExitCode {
@@ -83,6 +88,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => roles::run_replay(args),
         Command::Buffer(args) => buffer_cmd::run(args),
         Command::Learner(args) => roles::run_learner(args),
+        Command::Certs(args) => certs::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

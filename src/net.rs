@@ -3,7 +3,7 @@
 //! a shutdown signal.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -12,6 +12,8 @@ use lalb_proto::{Shutdown, ShutdownSender};
 use prometheus::{Encoder, Registry, TextEncoder};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
+
+use crate::security::{self, Credential, Exposure, NetRole};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
@@ -42,6 +44,14 @@ pub struct ZenohArgs {
     /// [default: 10].
     #[arg(long, allow_hyphen_values = true)]
     pub connect_timeout_s: Option<f64>,
+    /// This role's credential directory, made by `lalb certs` (e.g. certs/actor): mutual TLS
+    /// with the run's CA; endpoints are then tls/HOST:PORT.
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
+    /// Listen or connect without credentials: no authentication, no encryption, no access
+    /// control, so anyone who reaches an endpoint is a full member of the run.
+    #[arg(long, conflicts_with = "credentials")]
+    pub insecure: bool,
 }
 
 impl ZenohArgs {
@@ -53,6 +63,8 @@ impl ZenohArgs {
             ("--listen", !self.listen.is_empty()),
             ("--zenoh-config", self.zenoh_config.is_some()),
             ("--connect-timeout-s", self.connect_timeout_s.is_some()),
+            ("--credentials", self.credentials.is_some()),
+            ("--insecure", self.insecure),
         ]
         .into_iter()
         .filter_map(|(flag, given)| given.then_some(flag))
@@ -112,9 +124,16 @@ fn insert(config: &mut zenoh::Config, key: &str, json: &str) -> Result<()> {
         .map_err(|e| anyhow!("zenoh config {key} = {json}: {}", zenoh_error(e)))
 }
 
-/// Opens the session. Multicast scouting is off unless a config file turns it on: endpoints
-/// are explicit, which is what works across Docker networks and keeps tests on loopback.
-pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
+/// Opens `role`'s session for run `run`. Multicast scouting is off unless a config file turns
+/// it on: endpoints are explicit, which is what works across Docker networks and keeps tests on
+/// loopback. With `--credentials` the session is mutual TLS, a client of the router (or, for
+/// the replay server, the router itself, enforcing the run's access control); an endpoint
+/// without them takes `--insecure`.
+pub async fn open_session(
+    args: &ZenohArgs,
+    role: NetRole,
+    run: &str,
+) -> Result<(zenoh::Session, Exposure)> {
     let mut config = match &args.zenoh_config {
         Some(path) => zenoh::Config::from_file(path)
             .map_err(|e| anyhow!("zenoh config file {}: {}", path.display(), zenoh_error(e)))?,
@@ -124,17 +143,37 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
             c
         }
     };
+    let credential = args
+        .credentials
+        .as_deref()
+        .map(|dir| Credential::load(dir, role))
+        .transpose()?;
+    // With a credential the mode is the role's: the router enforces the access control, and
+    // only links to it are filtered, so nobody may be a peer.
+    let secure_mode = match role {
+        NetRole::Replay => Mode::Router,
+        _ => Mode::Client,
+    };
+    if credential.is_some()
+        && let Some(mode) = args.mode
+        && mode != secure_mode
+    {
+        bail!(
+            "--mode {}: with --credentials the {} is a {}; leave --mode out",
+            mode_name(mode),
+            role.as_str(),
+            mode_name(secure_mode)
+        );
+    }
     // A config file's mode stands unless --mode is given.
-    let mode = args
-        .mode
-        .or(args.zenoh_config.is_none().then_some(Mode::Peer));
+    let mode = match &credential {
+        Some(_) => Some(secure_mode),
+        None => args
+            .mode
+            .or(args.zenoh_config.is_none().then_some(Mode::Peer)),
+    };
     if let Some(mode) = mode {
-        let mode = match mode {
-            Mode::Peer => "peer",
-            Mode::Client => "client",
-            Mode::Router => "router",
-        };
-        insert(&mut config, "mode", &format!("\"{mode}\""))?;
+        insert(&mut config, "mode", &format!("\"{}\"", mode_name(mode)))?;
     }
     let connect_timeout_s = args.connect_timeout_s.unwrap_or(10.0);
     if !(connect_timeout_s.is_finite() && connect_timeout_s > 0.0) {
@@ -149,13 +188,16 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
         insert(&mut config, "connect/timeout_ms", &ms.to_string())?;
         insert(&mut config, "connect/exit_on_failure", "true")?;
     }
-    if !args.listen.is_empty() {
+    // Zenoh listens on all interfaces by default (peers on any port, routers on 7447): here
+    // only where --listen says, unless a config file says otherwise.
+    if !args.listen.is_empty() || args.zenoh_config.is_none() {
         insert(
             &mut config,
             "listen/endpoints",
             &serde_json::to_string(&args.listen)?,
         )?;
     }
+    let exposure = expose(&mut config, credential, args.insecure, role, run)?;
     // Zenoh's default mode is peer; the file may leave it unset.
     let mode = config
         .get_json("mode")
@@ -168,6 +210,9 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
     if let Some(path) = &args.zenoh_config {
         tried.push(format!("--zenoh-config {}", path.display()));
     }
+    if let Some(c) = exposure.credential() {
+        tried.push(format!("as {} ({})", c.info.name, c.dir.display()));
+    }
     if !args.connect.is_empty() {
         tried.push(format!(
             "connecting to {} within {connect_timeout_s} s",
@@ -177,30 +222,141 @@ pub async fn open_session(args: &ZenohArgs) -> Result<zenoh::Session> {
     if !args.listen.is_empty() {
         tried.push(format!("listening on {}", args.listen.join(", ")));
     }
-    zenoh::open(config).await.map_err(|e| {
+    let session = zenoh::open(config).await.map_err(|e| {
         anyhow!(
             "opening the Zenoh session ({}): {}",
             tried.join("; "),
             zenoh_error(e)
         )
-    })
+    })?;
+    Ok((session, exposure))
+}
+
+fn mode_name(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Peer => "peer",
+        Mode::Client => "client",
+        Mode::Router => "router",
+    }
+}
+
+/// Every endpoint `config` listens on or connects to, in whichever mode.
+fn endpoints(config: &zenoh::Config) -> Vec<String> {
+    fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(a) => a.iter().for_each(|v| strings(v, out)),
+            serde_json::Value::Object(o) => o.values().for_each(|v| strings(v, out)),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    for key in ["listen/endpoints", "connect/endpoints"] {
+        if let Some(v) = config
+            .get_json(key)
+            .ok()
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+        {
+            strings(&v, &mut out);
+        }
+    }
+    out
+}
+
+/// Puts the credential's TLS (and, for the router, the run's access control) into `config`;
+/// without a credential, refuses endpoints unless `insecure`.
+fn expose(
+    config: &mut zenoh::Config,
+    credential: Option<Credential>,
+    insecure: bool,
+    role: NetRole,
+    run: &str,
+) -> Result<Exposure> {
+    let mut endpoints = endpoints(config);
+    // Multicast scouting (only a --zenoh-config file turns it on) finds peers with no endpoint.
+    let scouting = config
+        .get_json("scouting/multicast/enabled")
+        .is_ok_and(|v| v == "true");
+    let Some(credential) = credential else {
+        if scouting {
+            endpoints.push("multicast scouting".to_owned());
+        }
+        if endpoints.is_empty() {
+            return Ok(Exposure::Local);
+        }
+        if !insecure {
+            bail!(
+                "{}: this {} would be on the network without credentials, open to anyone who reaches it; give --credentials DIR (made by `lalb certs --out DIR`), or --insecure to run unauthenticated",
+                endpoints.join(", "),
+                role.as_str()
+            );
+        }
+        tracing::warn!(
+            "--insecure: {} without authentication or access control; anyone who reaches it may feed the run episodes, weights and targets",
+            endpoints.join(", ")
+        );
+        security::METRICS.insecure.set(1);
+        return Ok(Exposure::Insecure);
+    };
+    if scouting {
+        bail!(
+            "the Zenoh config turns multicast scouting on: with --credentials the router is reached at its endpoint only; set scouting/multicast/enabled to false"
+        );
+    }
+    // Options after `#` would override the TLS settings of the credential for that link.
+    if let Some(e) = endpoints.iter().find(|e| e.contains('#')) {
+        bail!(
+            "{e}: with --credentials an endpoint takes no #options (they would override its TLS settings); give tls/HOST:PORT"
+        );
+    }
+    if let Some(plain) = endpoints.iter().find(|e| !e.starts_with("tls/")) {
+        bail!(
+            "{plain}: with --credentials every endpoint is TLS: tls/{}",
+            plain.split_once('/').map_or(plain.as_str(), |(_, a)| a)
+        );
+    }
+    for (key, value) in security::tls_settings(&credential) {
+        insert(config, key, &value)?;
+    }
+    if role == NetRole::Replay {
+        let actors = credential.info.actor_credentials.unwrap_or(0);
+        let acl = security::access_control(run, actors);
+        insert(config, "access_control", &acl.to_string())?;
+    }
+    Ok(Exposure::Secure(credential))
 }
 
 /// `lalb train`'s one session, where the roles talk through Zenoh's local routing. With no
 /// `listen` endpoint it reaches nothing outside this process; with some, other sessions (`lalb
-/// eval --cluster`, more actors) can connect to it there.
-pub async fn open_local_session(listen: &[String]) -> Result<zenoh::Session> {
+/// eval --cluster`, more actors) can connect to it there: to the run's router with the replay
+/// credential, or to a peer with `insecure`.
+pub async fn open_local_session(
+    listen: &[String],
+    credentials: Option<&Path>,
+    insecure: bool,
+    run: &str,
+) -> Result<(zenoh::Session, Exposure)> {
     check_endpoints("--listen", listen)?;
     let mut c = zenoh::Config::default();
     insert(&mut c, "scouting/multicast/enabled", "false")?;
     insert(&mut c, "listen/endpoints", &serde_json::to_string(listen)?)?;
-    insert(&mut c, "mode", "\"peer\"")?;
-    zenoh::open(c).await.map_err(|e| {
+    let credential = credentials
+        .map(|dir| Credential::load(dir, NetRole::Replay))
+        .transpose()?;
+    let mode = if credential.is_some() {
+        "router"
+    } else {
+        "peer"
+    };
+    insert(&mut c, "mode", &format!("\"{mode}\""))?;
+    let exposure = expose(&mut c, credential, insecure, NetRole::Replay, run)?;
+    let session = zenoh::open(c).await.map_err(|e| {
         anyhow!(
             "opening the in-process Zenoh session (listen {listen:?}): {}",
             zenoh_error(e)
         )
-    })
+    })?;
+    Ok((session, exposure))
 }
 
 /// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` turns true.
@@ -316,12 +472,18 @@ async fn wait_for_signal() -> &'static str {
 /// Logs to stderr through `tracing`; `RUST_LOG` filters (default: info for lalb, warn else).
 pub fn init_logging() {
     use tracing_subscriber::EnvFilter;
+    use tracing_subscriber::prelude::*;
     let filter = EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| EnvFilter::new("warn,zenoh::api::handlers=off,zenoh::net::routing::dispatcher::queries=error,lalb=info,lalb_actor=info,lalb_replay=info,lalb_learner=info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let log = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_filter(filter);
+    // The access control's refusals, counted and logged once per sender whatever RUST_LOG says.
+    let denials = security::DenialLayer::new().with_filter(security::DenialLayer::filter());
+    let _ = tracing_subscriber::registry()
+        .with(log)
+        .with(denials)
         .try_init();
 }
 

@@ -3,6 +3,7 @@
 //! an unfinished episode, the learner checkpoints, the replay server snapshots.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -10,12 +11,15 @@ use clap::Args;
 use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
 use lalb_learner::service::{self as learner, LearnerMetrics};
+use lalb_proto::{PolicySigner, PolicyVerifier};
 use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
 
 use crate::config::RunConfig;
 use crate::net::{self, ZenohArgs};
+use crate::policy_signature::{CaVerifier, CredentialSigner};
 use crate::run_dir::RunDir;
+use crate::security::{self, Exposure, NetRole};
 
 /// What every role takes.
 #[derive(Args, Clone, Debug)]
@@ -145,9 +149,9 @@ pub struct LearnerArgs {
 
 /// Opens the session and the metrics endpoint, runs `role` with the loaded `cfg` until it
 /// returns.
-fn serve<F, Fut, T>(common: &CommonArgs, cfg: RunConfig, role: F) -> Result<()>
+fn serve<F, Fut, T>(common: &CommonArgs, net_role: NetRole, cfg: RunConfig, role: F) -> Result<()>
 where
-    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown) -> Fut,
+    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown, Exposure) -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
     T: std::fmt::Debug,
 {
@@ -159,12 +163,14 @@ where
     runtime.block_on(async {
         let (_tx, shutdown) = net::shutdown_on_signals();
         // The session first: once /metrics answers, the process is on the network.
-        let session = net::open_session(&common.zenoh).await?;
+        let (session, exposure) =
+            net::open_session(&common.zenoh, net_role, &cfg.service.run_id).await?;
         let registry = Registry::new();
+        security::register(&registry)?;
         if let Some(addr) = &common.metrics {
             net::serve_metrics(addr, registry.clone(), shutdown.clone()).await?;
         }
-        let report = role(session.clone(), cfg, registry, shutdown).await?;
+        let report = role(session.clone(), cfg, registry, shutdown, exposure).await?;
         tracing::info!("stopped: {report:?}");
         session
             .close()
@@ -183,14 +189,36 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
         cfg.train.env = env.clone();
     }
     let layout = EnvLayout::load(&cfg.train.env)?;
+    // A per-actor credential is the id: the router lets it deliver as that id only.
+    let bound = match &args.common.zenoh.credentials {
+        Some(dir) => {
+            security::Credential::load(dir, NetRole::Actor)?
+                .info
+                .actor_id
+        }
+        None => None,
+    };
+    if let (ActorId::Fixed(id), Some(bound)) = (args.id, bound)
+        && id != bound
+    {
+        bail!(
+            "--id {id}: the credential actor-{bound} may act as actor {bound} only; give --id {bound} or --id auto"
+        );
+    }
     serve(
         &args.common,
+        NetRole::Actor,
         cfg,
-        |session, cfg, registry, shutdown| async move {
+        |session, cfg, registry, shutdown, exposure| async move {
             let metrics = ActorMetrics::register(&registry)?;
-            let id = match args.id {
-                ActorId::Fixed(id) => id,
-                ActorId::Auto => {
+            let policy_verifier = match exposure.credential() {
+                Some(c) => Some(Arc::new(CaVerifier::load(c)?) as Arc<dyn PolicyVerifier>),
+                None => None,
+            };
+            let id = match (args.id, bound) {
+                (_, Some(bound)) => bound,
+                (ActorId::Fixed(id), None) => id,
+                (ActorId::Auto, None) => {
                     let patience = args.common.zenoh.connect_timeout_s.unwrap_or(10.0);
                     let run = &cfg.service.run_id;
                     let id =
@@ -203,7 +231,10 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
             // Each start of an actor process draws a fresh stream: it cannot know where an
             // earlier process of the same id stopped.
             let seed = cfg.train.seed ^ (u64::from(id) << 32) ^ u64::from(std::process::id());
-            let config = cfg.actor_service(id, &layout, seed, 0, args.episodes);
+            let config = actor::ActorServiceConfig {
+                policy_verifier,
+                ..cfg.actor_service(id, &layout, seed, 0, args.episodes)
+            };
             actor::run(session, config, metrics, shutdown).await
         },
     )
@@ -242,8 +273,9 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
     let layout = EnvLayout::load(&cfg.train.env)?;
     serve(
         &args.common,
+        NetRole::Replay,
         cfg,
-        |session, cfg, registry, shutdown| async move {
+        |session, cfg, registry, shutdown, _| async move {
             let metrics = ReplayMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
                 std::fs::create_dir_all(dir)
@@ -254,6 +286,14 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
             replay::run(session, config, metrics, shutdown).await
         },
     )
+}
+
+/// What signs the learner's policy messages: its credential, where it has one.
+pub fn signer(exposure: &Exposure) -> Result<Option<Arc<dyn PolicySigner>>> {
+    Ok(match exposure.credential() {
+        Some(c) => Some(Arc::new(CredentialSigner::load(c)?)),
+        None => None,
+    })
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -279,8 +319,9 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     }
     serve(
         &args.common,
+        NetRole::Learner,
         cfg,
-        |session, cfg, registry, shutdown| async move {
+        |session, cfg, registry, shutdown, exposure| async move {
             let metrics = LearnerMetrics::register(&registry)?;
             if let Some(dir) = &args.run_dir {
                 let checkpoints = dir.join("checkpoints");
@@ -288,7 +329,10 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
                     .with_context(|| format!("--run-dir {}: creating it", checkpoints.display()))?;
             }
             let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
-            let config = cfg.learner_service(checkpoint, args.resume, args.max_opt_steps);
+            let config = learner::LearnerServiceConfig {
+                policy_signer: signer(&exposure)?,
+                ..cfg.learner_service(checkpoint, args.resume, args.max_opt_steps)
+            };
             learner::run(session, config, metrics, shutdown).await
         },
     )

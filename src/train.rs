@@ -26,7 +26,7 @@ use crate::run_dir::{EpisodeRow, Progress, RunDir};
 pub struct TrainArgs {
     /// Run the paper's Algorithm 1 synchronously on one thread (deterministic for a seed):
     /// no actor threads, metrics endpoint or Zenoh, so those flags are refused with it.
-    #[arg(long, conflicts_with_all = ["resume", "actors", "metrics", "listen"])]
+    #[arg(long, conflicts_with_all = ["resume", "actors", "metrics", "listen", "credentials", "insecure"])]
     sync: bool,
     /// Run config (TOML with optional [train], [service], [sim], [replay] and [learner]
     /// sections; the documented defaults are configs/*.toml).
@@ -64,6 +64,20 @@ pub struct TrainArgs {
     /// roles talk through local routing only).
     #[arg(long)]
     listen: Vec<String>,
+    /// With --listen: the replay credential made by `lalb certs` (e.g. certs/replay); the run
+    /// is then the router of mutual-TLS clients under the run's access control.
+    #[arg(long, requires = "listen")]
+    credentials: Option<PathBuf>,
+    /// With --listen: accept anyone who reaches the endpoint, without credentials.
+    #[arg(long, requires = "listen", conflicts_with = "credentials")]
+    insecure: bool,
+}
+
+/// Where `lalb train` is on the network: `--listen` and its credential.
+pub struct Listen {
+    endpoints: Vec<String>,
+    credentials: Option<PathBuf>,
+    insecure: bool,
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
@@ -149,7 +163,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         out,
         resume,
         args.metrics,
-        args.listen,
+        Listen {
+            endpoints: args.listen,
+            credentials: args.credentials,
+            insecure: args.insecure,
+        },
     ))
 }
 
@@ -285,7 +303,7 @@ async fn embedded(
     out: Option<PathBuf>,
     resume: bool,
     metrics_addr: Option<String>,
-    listen: Vec<String>,
+    listen: Listen,
 ) -> Result<()> {
     // The metrics address and the Zenoh endpoints first: a bad one is refused before the run
     // directory is touched.
@@ -293,12 +311,19 @@ async fn embedded(
     let actor_metrics = ActorMetrics::register(&registry)?;
     let learner_metrics = LearnerMetrics::register(&registry)?;
     let replay_metrics = ReplayMetrics::register(&registry)?;
+    crate::security::register(&registry)?;
     let (signal_tx, signal_rx) = net::shutdown_on_signals();
     if let Some(addr) = &metrics_addr {
         let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;
         eprintln!("metrics at http://{bound}/metrics");
     }
-    let session = net::open_local_session(&listen).await?;
+    let (session, exposure) = net::open_local_session(
+        &listen.endpoints,
+        listen.credentials.as_deref(),
+        listen.insecure,
+        &cfg.service.run_id,
+    )
+    .await?;
     // The recorder: every episode the replay server stores, into the CSV. Only those: with
     // --listen an actor of another config may deliver on the run's key, and its refused
     // episodes must not spend the budget.
@@ -308,7 +333,11 @@ async fn embedded(
         tap: Some(episodes_tx),
         ..cfg.replay_service(&layout, dir_of(RunDir::snapshot_path), resume)
     };
-    let learner_config = cfg.learner_service(dir_of(RunDir::checkpoint_path), resume, None);
+    // Actors that connect from elsewhere take only policies the run's credential signed.
+    let learner_config = learner::LearnerServiceConfig {
+        policy_signer: crate::roles::signer(&exposure)?,
+        ..cfg.learner_service(dir_of(RunDir::checkpoint_path), resume, None)
+    };
     // Every file a resume reads is read whole and checked before any in the directory is
     // written: a refused resume leaves the run as it was.
     let buffer = replay::open(&replay_config)?;

@@ -257,6 +257,7 @@ fn bad_input_gets_a_clear_error_naming_the_value() {
         "train",
         "--listen",
         "tcp/10.255.255.1:7447",
+        "--insecure",
         "--episodes",
         "1",
     ]);

@@ -3,7 +3,9 @@
 //! embedded `lalb train`, stopped the same way and resumed.
 
 mod common;
-use common::{free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until};
+use common::{
+    certs, free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
+};
 
 use std::path::Path;
 use std::process::Command;
@@ -21,7 +23,11 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     std::fs::write(&config, text.replacen("[train]\n", &with_env, 1)).unwrap();
     let config = config.to_str().unwrap();
     let zport = free_port();
-    let router = format!("tcp/127.0.0.1:{zport}");
+    // As deployed: every role holds its credential of the run's CA, the router enforces the
+    // run's access control.
+    let certs = certs(&dir, 3);
+    let cred = |name: &str| certs.join(name).to_str().unwrap().to_owned();
+    let router = format!("tls/127.0.0.1:{zport}");
     let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
     let run_dir = dir.join("run");
     let run_dir_s = run_dir.to_str().unwrap();
@@ -38,6 +44,8 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             "router",
             "--listen",
             &router,
+            "--credentials",
+            &cred("replay"),
             "--metrics",
             &m0,
             "--run-dir",
@@ -47,7 +55,8 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     wait_until(Duration::from_secs(60), &[&replay], || {
         scrape(ports[0]).is_some()
     });
-    let client = |role: &str, metrics: &str, extra: &[&str]| {
+    let client = |role: &str, credential: &str, metrics: &str, extra: &[&str]| {
+        let credential = cred(credential);
         let mut args = vec![
             role,
             "--config",
@@ -56,25 +65,27 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             "client",
             "--connect",
             &router,
+            "--credentials",
+            &credential,
             "--metrics",
             metrics,
         ];
         args.extend_from_slice(extra);
         args.iter().map(|s| s.to_string()).collect::<Vec<_>>()
     };
-    let largs = client("learner", &m1, &["--run-dir", run_dir_s]);
+    let largs = client("learner", "learner", &m1, &["--run-dir", run_dir_s]);
     let learner = spawn(
         "learner",
         &dir,
         &largs.iter().map(String::as_str).collect::<Vec<_>>(),
     );
-    let a0args = client("actor", &m2, &["--id", "0"]);
+    let a0args = client("actor", "actor-0", &m2, &["--id", "0"]);
     let actor0 = spawn(
         "actor0",
         &dir,
         &a0args.iter().map(String::as_str).collect::<Vec<_>>(),
     );
-    let a1args = client("actor", &m3, &["--id", "1"]);
+    let a1args = client("actor", "actor-1", &m3, &["--id", "1"]);
     let actor1 = spawn(
         "actor1",
         &dir,
@@ -106,6 +117,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     // A target set injected into the running cluster: both actors run a share with their
     // current policy and every target is answered.
     let run_id = format!("cluster-{}", std::process::id());
+    let eval_credential = &cred("eval");
     let eval_args = |run: &str, targets: &Path, extra: &[&str]| {
         let mut args = vec![
             "eval",
@@ -114,6 +126,8 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             "client",
             "--connect",
             &router,
+            "--credentials",
+            eval_credential,
             "--run-id",
             run,
             "--targets",
@@ -302,7 +316,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         format!("{moon_text}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
     )
     .unwrap();
-    let mut a2args = client("actor", &m4, &["--id", "2"]);
+    let mut a2args = client("actor", "actor-2", &m4, &["--id", "2"]);
     a2args[2] = moon.to_str().unwrap().to_owned();
     let actor2 = spawn(
         "actor2",
@@ -329,6 +343,8 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
                 "client",
                 "--connect",
                 &router,
+                "--credentials",
+                eval_credential,
             ])
             .args(["--targets", t8.to_str().unwrap(), "--max-steps", "10"])
             .args(["--config", config, "--json"])
@@ -398,6 +414,7 @@ fn an_unreachable_endpoint_is_a_clear_error_within_its_timeout() {
             &endpoint,
             "--connect-timeout-s",
             "2",
+            "--insecure",
         ])
         .output()
         .unwrap();
@@ -426,6 +443,7 @@ fn a_zenoh_config_file_sets_the_mode_unless_mode_is_given_and_a_bad_one_is_named
     assert!(generated.status.success(), "{generated:?}");
     let port = free_port(); // nothing listens there
     let client = dir.join("client.json5");
+    // The file connects: without credentials that takes --insecure.
     std::fs::write(
         &client,
         format!(
@@ -439,7 +457,7 @@ fn a_zenoh_config_file_sets_the_mode_unless_mode_is_given_and_a_bad_one_is_named
     let eval = |extra: &[&str]| {
         let mut args = vec!["eval", "--cluster", "--env", "train", "--targets"];
         args.push(targets.to_str().unwrap());
-        args.extend(["--discover-timeout-s", "1"]);
+        args.extend(["--discover-timeout-s", "1", "--insecure"]);
         args.extend(extra);
         let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
             .args(&args)
@@ -473,7 +491,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     let dir = temp_dir("train");
     let config = small_config(&dir, "embedded");
     let out = dir.join("run");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let certs = certs(&dir, 0);
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
     let mut train = spawn(
         "train",
         &dir,
@@ -487,6 +506,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
             out.to_str().unwrap(),
             "--listen",
             &endpoint,
+            "--credentials",
+            certs.join("replay").to_str().unwrap(),
         ],
     );
     let rows = || {
@@ -506,7 +527,8 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     .unwrap();
     let outsider = Command::new(env!("CARGO_BIN_EXE_lalb"))
         .args(["actor", "--config", moon.to_str().unwrap(), "--id", "7"])
-        .args(["--episodes", "3", "--connect", &endpoint])
+        .args(["--episodes", "3", "--connect", &endpoint, "--credentials"])
+        .arg(certs.join("actor"))
         .output()
         .unwrap();
     assert!(outsider.status.success(), "{outsider:?}");

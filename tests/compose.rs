@@ -418,6 +418,29 @@ fn stack_trains_scales_is_scraped_and_evaluates() {
         .unwrap_or_else(|| panic!("no row of 100 targets:\n{eval}"));
     eprintln!("eval: {row}");
 
+    // Secure by default: every role holds a credential, the router refused none of the run's
+    // own messages, and a container of the compose network without one gets no session.
+    for c in actors.iter().chain([&replay, &learner]) {
+        assert_eq!(stack.value(c, "lalb_insecure"), Some(0.0), "{c}");
+    }
+    let m = stack.metrics(&replay).unwrap();
+    assert_eq!(metric(&m, "lalb_access_denied_total", &[]), 0.0, "{m}");
+    let outsider = run(&mut stack.command(&[
+        "run",
+        "--rm",
+        "--no-deps",
+        "actor",
+        "actor",
+        "--mode=client",
+        "--connect=tcp/replay:7447",
+        "--insecure",
+        "--connect-timeout-s=5",
+        "--episodes=1",
+    ]));
+    let said = String::from_utf8_lossy(&outsider.stderr);
+    assert!(!outsider.status.success(), "an outsider joined: {said}");
+    assert!(said.contains("tcp/replay:7447"), "{said}");
+
     // Every panel of the dashboard: its query parses and Prometheus has data for it. Rates
     // need two scrapes within their window; the evaluation above fed its panel.
     let queries = dashboard_queries();

@@ -100,21 +100,75 @@ fn every_role_of_the_compose_file_is_a_valid_lalb_command_line() {
         assert_eq!(words[0], "lalb", "{part}");
         assert_parses("eval", &words[1..]);
     }
-    // Every client connects to the router's endpoint; the actors, one service scaled to any
-    // number of containers, take their ids from the replay server.
+    // Every client connects to the router's TLS endpoint; the actors, one service scaled to
+    // any number of containers, take their ids from the replay server.
     let router = &services["replay"];
     assert_eq!(flag(router, "mode"), Some("router"));
-    let port = flag(router, "listen").unwrap().rsplit(':').next().unwrap();
+    let listen = flag(router, "listen").unwrap();
+    assert!(listen.starts_with("tls/"), "{listen}");
+    let port = listen.rsplit(':').next().unwrap();
     for (name, command) in services.iter().filter(|(n, _)| *n != "replay") {
         assert_eq!(flag(command, "mode"), Some("client"), "{name}");
         assert_eq!(
             flag(command, "connect"),
-            Some(format!("tcp/replay:{port}").as_str()),
+            Some(format!("tls/replay:{port}").as_str()),
             "{name}"
         );
         if command[0] == "actor" {
             assert_eq!(flag(command, "id"), Some("auto"), "{name}");
         }
+    }
+    assert!(
+        line.contains(&format!("--connect tls/replay:{port}")),
+        "{line}"
+    );
+}
+
+#[test]
+fn every_role_mounts_its_own_credential_and_only_the_certs_service_the_ca() {
+    let compose = yaml("deploy/docker-compose.yml");
+    let service = |name: &str| &compose["services"][name];
+    let mounts = |name: &str| -> Vec<String> {
+        service(name)["volumes"]
+            .as_sequence()
+            .into_iter()
+            .flatten()
+            .map(|v| v.as_str().unwrap().to_owned())
+            .collect()
+    };
+    // The certs service makes every credential into its role's volume.
+    let certs: Vec<String> = service("certs")["entrypoint"]
+        .as_sequence()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_owned())
+        .collect();
+    assert_eq!(certs[0], "lalb");
+    assert_parses("certs", &certs[1..]);
+    assert!(
+        certs.contains(&"--router-host=replay".to_owned()),
+        "{certs:?}"
+    );
+    assert!(mounts("certs").contains(&"certs-ca:/certs".to_owned()));
+    for (name, role) in [
+        ("replay", "replay"),
+        ("learner", "learner"),
+        ("actor", "actor"),
+        ("eval", "eval"),
+    ] {
+        let volume = format!("certs-{role}");
+        assert!(
+            mounts("certs").contains(&format!("{volume}:/certs/{role}")),
+            "certs does not make {volume}"
+        );
+        // Each role sees its own credential, read-only, and no other; none sees the CA's key.
+        let own: Vec<String> = mounts(name)
+            .into_iter()
+            .filter(|m| m.starts_with("certs-"))
+            .collect();
+        assert_eq!(own, [format!("{volume}:/credentials:ro")], "{name}");
+        let command = format!("{:?}", service(name)["command"]);
+        assert!(command.contains("--credentials"), "{name}: {command}");
     }
 }
 

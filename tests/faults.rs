@@ -3,7 +3,7 @@
 //! train` killed before its first checkpoint and snapshot.
 
 mod common;
-use common::{Proc, free_port, metric, scrape, small_config, spawn, temp_dir, wait_until};
+use common::{Proc, certs, free_port, metric, scrape, small_config, spawn, temp_dir, wait_until};
 
 use std::path::Path;
 use std::process::Command;
@@ -33,8 +33,10 @@ fn learner(
     metrics: &str,
     run_dir: &Path,
 ) -> Proc {
+    let credentials = dir.join("certs/learner");
     let mut args = vec!["learner", "--config", config, "--mode", "client"];
     args.extend(["--connect", router, "--metrics", metrics]);
+    args.extend(["--credentials", credentials.to_str().unwrap()]);
     args.extend(["--run-dir", run_dir.to_str().unwrap()]);
     if run_dir.join("checkpoints/learner.ckpt").exists() {
         args.push("--resume");
@@ -54,7 +56,9 @@ fn a_resumed_learner_s_policies_replace_those_of_its_earlier_start() {
     )
     .unwrap();
     let config = config.to_str().unwrap();
-    let router = format!("tcp/127.0.0.1:{}", free_port());
+    let certs = certs(&dir, 0);
+    let cred = |name: &str| certs.join(name).to_str().unwrap().to_owned();
+    let router = format!("tls/127.0.0.1:{}", free_port());
     let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
     let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
     let run_dir = dir.join("run");
@@ -69,6 +73,8 @@ fn a_resumed_learner_s_policies_replace_those_of_its_earlier_start() {
             "router",
             "--listen",
             &router,
+            "--credentials",
+            &cred("replay"),
             "--metrics",
             &m(0),
         ],
@@ -87,6 +93,8 @@ fn a_resumed_learner_s_policies_replace_those_of_its_earlier_start() {
             "client",
             "--connect",
             &router,
+            "--credentials",
+            &cred("actor"),
             "--metrics",
             &m(2),
             "--id",

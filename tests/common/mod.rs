@@ -24,6 +24,19 @@ pub fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// The run's CA and credentials, made by the real `lalb certs` in `dir/certs`: replay,
+/// learner, eval, the shared actor, and actor-0 .. actor-(actors-1).
+pub fn certs(dir: &Path, actors: u32) -> PathBuf {
+    let out = dir.join("certs");
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(["certs", "--out", out.to_str().unwrap(), "--actors"])
+        .arg(actors.to_string())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "lalb certs: {o:?}");
+    out
+}
+
 /// A small run: 40-step episodes, 16-16 networks, minibatches of 16, one update per env step.
 pub fn small_config(dir: &Path, run_id: &str) -> PathBuf {
     let path = dir.join("small.toml");

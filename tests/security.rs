@@ -1,0 +1,599 @@
+//! Who may join a run, and what each credential may do there: the real binaries as a secure
+//! cluster on loopback, attacked with a Zenoh client written by someone else (the Python
+//! package eclipse-zenoh, of the zenoh crate's version, installed into a virtual environment
+//! under the target directory by `python()` below), while the run trains.
+
+mod common;
+use common::{
+    certs, free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
+};
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// The zenoh crate's version in Cargo.lock: the Python client must speak the same protocol.
+fn zenoh_version() -> String {
+    let lock = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.lock")).unwrap();
+    let at = lock
+        .find("name = \"zenoh\"\n")
+        .expect("zenoh in Cargo.lock");
+    let version = lock[at..].lines().nth(1).unwrap();
+    version
+        .trim_start_matches("version = \"")
+        .trim_end_matches('"')
+        .to_owned()
+}
+
+/// A Python with eclipse-zenoh of the zenoh crate's version, made once per target directory.
+fn python() -> PathBuf {
+    static MADE: Mutex<()> = Mutex::new(());
+    let _one_at_a_time = MADE.lock().unwrap_or_else(|e| e.into_inner());
+    let version = zenoh_version();
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("zenoh-python-{version}"));
+    let python = venv.join("bin/python");
+    let ready = |python: &Path| {
+        Command::new(python)
+            .args(["-c", "import zenoh"])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ready(&python) {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .expect("python3 runs");
+        assert!(made.success(), "python3 -m venv {}", venv.display());
+        let o = Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", &format!("eclipse-zenoh=={version}")])
+            .output()
+            .expect("pip runs");
+        assert!(
+            o.status.success(),
+            "pip install eclipse-zenoh=={version}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(ready(&python), "eclipse-zenoh does not import");
+    }
+    python
+}
+
+/// Runs one attack of tests/security/attacker.py and returns what it saw.
+fn attack(
+    python: &Path,
+    what: &str,
+    endpoint: &str,
+    run: &str,
+    credential: Option<&Path>,
+) -> serde_json::Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/security/attacker.py");
+    let mut cmd = Command::new(python);
+    cmd.args([script, what, endpoint, run]);
+    if let Some(c) = credential {
+        cmd.arg(c);
+    }
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.success(),
+        "attacker.py {what}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    serde_json::from_str(out.lines().last().unwrap_or_default())
+        .unwrap_or_else(|e| panic!("attacker.py {what} printed {out:?}: {e}"))
+}
+
+/// The value of one labelled sample.
+fn labelled(text: &str, name: &str, labels: &[(&str, &str)]) -> f64 {
+    text.lines()
+        .filter(|l| l.starts_with(&format!("{name}{{")))
+        .filter(|l| {
+            labels
+                .iter()
+                .all(|(k, v)| l.contains(&format!("{k}=\"{v}\"")))
+        })
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+fn lalb(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
+    let dir = temp_dir("security-certs");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |p: &str| {
+            std::fs::metadata(certs.join(p))
+                .unwrap()
+                .permissions()
+                .mode()
+                & 0o777
+        };
+        assert_eq!(mode("ca.key"), 0o600);
+        assert_eq!(mode("actor-1/key.pem"), 0o600);
+        assert_eq!(mode("learner"), 0o700);
+    }
+    for name in ["replay", "learner", "actor", "actor-0", "actor-1", "eval"] {
+        for file in ["ca.crt", "cert.pem", "key.pem", "credential.toml"] {
+            assert!(certs.join(name).join(file).is_file(), "{name}/{file}");
+        }
+    }
+    let replay = std::fs::read_to_string(certs.join("replay/credential.toml")).unwrap();
+    assert!(replay.contains("actor_credentials = 2"), "{replay}");
+    // Again: everything kept; more actors: only theirs made, and the router admits them.
+    let cert = std::fs::read(certs.join("learner/cert.pem")).unwrap();
+    let o = lalb(&["certs", "--out", &path(""), "--actors", "3"]);
+    assert!(o.status.success(), "{o:?}");
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("1 credential(s) made"), "{said}");
+    assert_eq!(std::fs::read(certs.join("learner/cert.pem")).unwrap(), cert);
+    let replay = std::fs::read_to_string(certs.join("replay/credential.toml")).unwrap();
+    assert!(replay.contains("actor_credentials = 3"), "{replay}");
+    // --renew: new certificates and keys, the same CA.
+    let ca = std::fs::read(certs.join("ca.crt")).unwrap();
+    let o = lalb(&["certs", "--out", &path(""), "--renew"]);
+    assert!(o.status.success(), "{o:?}");
+    assert_ne!(std::fs::read(certs.join("learner/cert.pem")).unwrap(), cert);
+    assert_eq!(std::fs::read(certs.join("ca.crt")).unwrap(), ca);
+    assert_eq!(std::fs::read(certs.join("learner/ca.crt")).unwrap(), ca);
+
+    // Bad input is named.
+    refused(
+        &lalb(&["certs", "--out", &path(""), "--actors", "20000"]),
+        &["--actors 20000"],
+    );
+    refused(
+        &lalb(&["certs", "--out", &path(""), "--days", "0"]),
+        &["--days 0"],
+    );
+    refused(
+        &lalb(&["certs", "--out", &path(""), "--router-host", "a b"]),
+        &["--router-host \"a b\""],
+    );
+    let tls = format!("tls/127.0.0.1:{}", free_port());
+    let tcp = format!("tcp/127.0.0.1:{}", free_port());
+    // No credentials, no network, unless --insecure.
+    refused(
+        &lalb(&[
+            "actor",
+            "--mode",
+            "client",
+            "--connect",
+            &tcp,
+            "--episodes",
+            "1",
+        ]),
+        &[
+            &tcp,
+            "without credentials",
+            "--credentials DIR",
+            "--insecure",
+        ],
+    );
+    refused(
+        &lalb(&["replay", "--mode", "router", "--listen", &tcp]),
+        &[&tcp, "without credentials"],
+    );
+    refused(
+        &lalb(&["train", "--listen", &tcp, "--episodes", "1"]),
+        &[&tcp, "without credentials"],
+    );
+    // Each role its own credential, TLS endpoints only, the role's own mode.
+    refused(
+        &lalb(&[
+            "learner",
+            "--connect",
+            &tls,
+            "--credentials",
+            &path("actor"),
+        ]),
+        &[
+            "actor credential \"actor\"",
+            "lalb learner needs a learner credential",
+        ],
+    );
+    refused(
+        &lalb(&["actor", "--connect", &tls, "--credentials", &path("")]),
+        &["give its actor one", &path("actor")],
+    );
+    refused(
+        &lalb(&["replay", "--listen", &tcp, "--credentials", &path("replay")]),
+        &[&tcp, "every endpoint is TLS", "tls/127.0.0.1"],
+    );
+    // An endpoint's options would override the credential's TLS settings.
+    let weakened = format!("{tls}#enable_mtls=false");
+    refused(
+        &lalb(&[
+            "replay",
+            "--listen",
+            &weakened,
+            "--credentials",
+            &path("replay"),
+        ]),
+        &[&weakened, "no #options"],
+    );
+    refused(
+        &lalb(&[
+            "actor",
+            "--mode",
+            "peer",
+            "--connect",
+            &tls,
+            "--credentials",
+            &path("actor"),
+        ]),
+        &["--mode peer", "the actor is a client"],
+    );
+    refused(
+        &lalb(&[
+            "actor",
+            "--connect",
+            &tls,
+            "--credentials",
+            &path("actor-1"),
+            "--id",
+            "0",
+        ]),
+        &["--id 0", "actor-1 may act as actor 1 only"],
+    );
+    refused(
+        &lalb(&[
+            "actor",
+            "--connect",
+            &tls,
+            "--credentials",
+            &path("actor"),
+            "--insecure",
+        ]),
+        &["--insecure", "--credentials"],
+    );
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        // Whoever may change the CA's certificate chooses whom the role trusts.
+        let ca = certs.join("learner/ca.crt");
+        std::fs::set_permissions(&ca, std::fs::Permissions::from_mode(0o666)).unwrap();
+        refused(
+            &lalb(&[
+                "learner",
+                "--connect",
+                &tls,
+                "--credentials",
+                &path("learner"),
+            ]),
+            &[
+                "ca.crt",
+                "others than its owner may change it",
+                "chmod go-w",
+            ],
+        );
+        std::fs::set_permissions(&ca, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let key = certs.join("eval/key.pem");
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+        refused(
+            &lalb(&["actor", "--connect", &tls, "--credentials", &path("eval")]),
+            &["eval credential"],
+        );
+        let targets = dir.join("t2.csv");
+        let t = targets.to_str().unwrap();
+        let o = lalb(&[
+            "targets", "generate", "--env", "train", "--count", "2", "-o", t,
+        ]);
+        assert!(o.status.success(), "{o:?}");
+        let o = lalb(
+            &[
+                "eval",
+                "--cluster",
+                "--connect",
+                &tls,
+                "--credentials",
+                &path("eval"),
+            ]
+            .iter()
+            .copied()
+            .chain(["--env", "train", "--targets", t])
+            .collect::<Vec<_>>(),
+        );
+        refused(&o, &["key.pem", "may be read by others", "chmod 600"]);
+    }
+
+    // --insecure runs, says so in the log, and shows it in /metrics.
+    let metrics = free_port();
+    let at = format!("127.0.0.1:{metrics}");
+    let insecure = spawn(
+        "insecure-replay",
+        &dir,
+        &[
+            "replay",
+            "--mode",
+            "router",
+            "--listen",
+            &tcp,
+            "--insecure",
+            "--metrics",
+            &at,
+        ],
+    );
+    wait_until(Duration::from_secs(30), &[&insecure], || {
+        scrape(metrics).is_some_and(|t| metric(&t, "lalb_insecure") == 1.0)
+    });
+    assert!(
+        insecure.log().contains("without authentication"),
+        "{}",
+        insecure.log()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
+    let python = python();
+    let dir = temp_dir("security-cluster");
+    let run = format!("secure-{}", std::process::id());
+    let config = small_config(&dir, &run);
+    let config = config.to_str().unwrap();
+    let credentials = certs(&dir, 2);
+    let cred = |name: &str| credentials.join(name);
+    let router = format!("tls/127.0.0.1:{}", free_port());
+    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+    let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
+    let role = |name: &str, role: &str, credential: &str, metrics: &str, extra: &[&str]| {
+        let credential = cred(credential);
+        let mut args = vec![role, "--config", config, "--credentials"];
+        args.push(credential.to_str().unwrap());
+        args.extend(["--metrics", metrics]);
+        args.extend(extra);
+        spawn(name, &dir, &args)
+    };
+    let replay = role("replay", "replay", "replay", &m(0), &["--listen", &router]);
+    wait_until(Duration::from_secs(60), &[&replay], || {
+        scrape(ports[0]).is_some()
+    });
+    let learner = role(
+        "learner",
+        "learner",
+        "learner",
+        &m(1),
+        &["--connect", &router],
+    );
+    // Two actors, each with its own credential: the credential is the id (`--id auto`).
+    let actor0 = role("actor0", "actor", "actor-0", &m(2), &["--connect", &router]);
+    let actor1 = role(
+        "actor1",
+        "actor",
+        "actor-1",
+        &m(3),
+        &["--connect", &router, "--id", "auto"],
+    );
+    let all = [&replay, &learner, &actor0, &actor1];
+    let get = |i: usize, name: &str| scrape(ports[i]).map_or(0.0, |t| metric(&t, name));
+    wait_until(Duration::from_secs(240), &all, || {
+        get(1, "lalb_learner_updates_total") >= 30.0
+            && get(2, "lalb_actor_policy_version") > 0.0
+            && get(3, "lalb_actor_policy_version") > 0.0
+    });
+    // The access control lets the run's own roles do all they do.
+    let legit = scrape(ports[0]).unwrap();
+    assert_eq!(
+        labelled(&legit, "lalb_access_denied_total", &[]),
+        0.0,
+        "{legit}"
+    );
+    for i in [2, 3] {
+        assert_eq!(get(i, "lalb_actor_policies_rejected_total"), 0.0);
+    }
+    let before = |i: usize, name: &str| get(i, name);
+    let (updates0, stored0, version0) = (
+        before(1, "lalb_learner_updates_total"),
+        before(0, "lalb_replay_episodes_stored_total"),
+        before(2, "lalb_actor_policy_version"),
+    );
+    let denied = |message: &str, key: &str| {
+        scrape(ports[0]).map_or(0.0, |t| {
+            labelled(
+                &t,
+                "lalb_access_denied_total",
+                &[("message", message), ("key", key)],
+            )
+        })
+    };
+
+    // Nobody without a credential of the run's CA gets a session: no certificate, plain
+    // TCP to the TLS port, a certificate of another CA.
+    let other = certs(&temp_dir("security-other-ca"), 0);
+    for (how, endpoint, credential) in [
+        ("no certificate", router.clone(), None),
+        ("plain TCP", router.replace("tls/", "tcp/"), None),
+        ("another CA", router.clone(), Some(other.join("actor"))),
+    ] {
+        let seen = attack(&python, "connect", &endpoint, &run, credential.as_deref());
+        assert_eq!(seen["connected"], false, "{how}: {seen}");
+    }
+
+    // An actor's credential cannot publish a policy nor answer for the latest one.
+    let seen = attack(&python, "policy", &router, &run, Some(&cred("actor-0")));
+    assert_eq!(seen["connected"], true, "{seen}");
+    wait_until(Duration::from_secs(10), &all, || {
+        denied("put", "policy") >= 20.0
+    });
+    assert!(denied("declare_queryable", "policy/latest") >= 1.0);
+    // No forged weights reached an actor (each would have been counted as malformed).
+    for i in [2, 3] {
+        assert_eq!(get(i, "lalb_actor_policies_rejected_total"), 0.0);
+    }
+
+    // The learner's credential cannot deliver episodes, as any actor.
+    let seen = attack(&python, "episodes", &router, &run, Some(&cred("learner")));
+    assert_eq!(
+        (&seen["as_0"]["ok"], &seen["as_1"]["ok"]),
+        (&0.into(), &0.into()),
+        "{seen}"
+    );
+    assert!(denied("query", "episodes") >= 50.0);
+    // An actor's cannot deliver as another actor id; what it delivers as its own is checked
+    // by the replay server (made-up bytes: refused, counted, nothing stored).
+    let seen = attack(&python, "episodes", &router, &run, Some(&cred("actor-0")));
+    assert_eq!(seen["as_1"]["ok"], 0, "{seen}");
+    assert_eq!(
+        (&seen["as_0"]["ok"], &seen["as_0"]["err"]),
+        (&0.into(), &25.into()),
+        "{seen}"
+    );
+    // Beside per-actor credentials the shared one, which could act as any actor, is not
+    // admitted.
+    let seen = attack(&python, "episodes", &router, &run, Some(&cred("actor")));
+    assert_eq!(
+        (&seen["as_0"]["ok"], &seen["as_1"]["ok"]),
+        (&0.into(), &0.into()),
+        "{seen}"
+    );
+    assert_eq!(denied("session", "other"), 1.0);
+
+    // Only the learner may sample minibatches.
+    let samples = get(0, "lalb_replay_samples_total");
+    let seen = attack(&python, "sample", &router, &run, Some(&cred("actor-1")));
+    assert_eq!(
+        (&seen["sample"]["ok"], &seen["sample"]["bytes"]),
+        (&0.into(), &0.into()),
+        "{seen}"
+    );
+    assert!(denied("query", "sample") >= 20.0);
+    assert!(get(0, "lalb_replay_samples_total") >= samples);
+
+    // Only the evaluation credential may ask actors for evaluations.
+    let seen = attack(&python, "eval", &router, &run, Some(&cred("learner")));
+    assert_eq!(seen["eval"]["ok"], 0, "{seen}");
+    assert!(denied("query", "eval") >= 5.0);
+
+    // Nobody sees the run's traffic under lalb/**.
+    let seen = attack(&python, "snoop", &router, &run, Some(&cred("eval")));
+    assert_eq!(seen["samples"], 0, "{seen}");
+    assert_eq!(seen["tokens"], serde_json::json!([]), "{seen}");
+    assert!(denied("declare_subscriber", "other") >= 1.0);
+
+    // A fake actor (a liveliness token and an evaluation queryable of actor 99) gets no share
+    // of an evaluation: every target is answered by the run's two actors.
+    let targets = dir.join("t6.csv");
+    let o = lalb(
+        &[
+            "targets", "generate", "--env", "train", "--count", "6", "--seed", "2", "-o",
+        ]
+        .iter()
+        .copied()
+        .chain([targets.to_str().unwrap()])
+        .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{o:?}");
+    let fake = {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/security/attacker.py");
+        Command::new(&python)
+            .args([script, "fake-actor", &router, &run])
+            .arg(cred("actor-0"))
+            .arg("12")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    wait_until(Duration::from_secs(10), &all, || {
+        denied("liveliness_token", "alive") >= 1.0
+    });
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(["eval", "--cluster", "--connect", &router, "--credentials"])
+        .arg(cred("eval"))
+        .args(["--config", config, "--targets", targets.to_str().unwrap()])
+        .args(["--max-steps", "10", "--json"])
+        .output()
+        .unwrap();
+    let mut fake = fake;
+    let _ = fake.wait();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
+    assert_eq!(
+        (&report["complete"], &report["answered"]),
+        (&true.into(), &6.into()),
+        "{report}"
+    );
+    assert!(denied("declare_queryable", "eval") >= 1.0);
+
+    // Our own binary with a credential edited to claim another role: the router goes by the
+    // certificate, and the learner's may not deliver episodes or take the actors' admission.
+    let forged = dir.join("forged-actor");
+    std::fs::create_dir_all(&forged).unwrap();
+    for f in ["ca.crt", "cert.pem", "key.pem"] {
+        std::fs::copy(cred("learner").join(f), forged.join(f)).unwrap();
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(
+            forged.join("key.pem"),
+            std::fs::Permissions::from_mode(0o600),
+        )
+        .unwrap();
+    }
+    let info = std::fs::read_to_string(cred("learner").join("credential.toml")).unwrap();
+    std::fs::write(
+        forged.join("credential.toml"),
+        info.replace("role = \"learner\"", "role = \"actor\""),
+    )
+    .unwrap();
+    let admits = denied("query", "admit");
+    let impostor = spawn(
+        "impostor",
+        &dir,
+        &[
+            "actor",
+            "--config",
+            config,
+            "--connect",
+            &router,
+            "--id",
+            "5",
+            "--credentials",
+        ]
+        .iter()
+        .copied()
+        .chain([forged.to_str().unwrap()])
+        .collect::<Vec<_>>(),
+    );
+    wait_until(Duration::from_secs(30), &[&impostor], || {
+        denied("query", "admit") > admits
+    });
+    drop(impostor);
+
+    // Training went on throughout; of what attackers sent, only actor-0's deliveries on its
+    // own key reached the replay server's code.
+    wait_until(Duration::from_secs(120), &all, || {
+        get(1, "lalb_learner_updates_total") > updates0 + 30.0
+            && get(0, "lalb_replay_episodes_stored_total") > stored0
+            && get(2, "lalb_actor_policy_version") > version0
+    });
+    assert_eq!(get(0, "lalb_replay_rejected_messages_total"), 25.0);
+    let by_actor = scrape(ports[0]).unwrap();
+    assert_eq!(
+        labelled(
+            &by_actor,
+            "lalb_replay_episodes_stored_by_actor_total",
+            &[("actor", "5")]
+        ),
+        0.0
+    );
+    let log = replay.log();
+    assert!(log.contains("access control refused"), "{log}");
+    // One warning per sender, message and key, however many were refused.
+    let warnings = log.matches("refused put on lalb/").count();
+    assert_eq!(warnings, 1, "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
