@@ -19,6 +19,8 @@ COPY proto/Cargo.toml proto/
 COPY actor/Cargo.toml actor/
 COPY learner/Cargo.toml learner/
 COPY replay-server/Cargo.toml replay-server/
+# Patched dependencies (the root Cargo.toml's [patch.crates-io]) are dependencies: in this layer.
+COPY vendor/ vendor/
 # The dependency layer: every target the manifests name, as an empty file, then the build.
 RUN if [ "$LALB_BUILD" = source ]; then \
       for f in src/main.rs proto/src/lib.rs actor/src/lib.rs learner/src/lib.rs \
@@ -46,7 +48,8 @@ FROM ${BASE_IMAGE}
 RUN command -v curl >/dev/null || { apt-get update \
       && apt-get install -y --no-install-recommends curl ca-certificates \
       && rm -rf /var/lib/apt/lists/*; } \
-    && mkdir -p /runs && chown 10001:10001 /runs
+    && mkdir -p /runs /credentials /certs/replay /certs/learner /certs/actor /certs/eval \
+    && chown -R 10001:10001 /runs /credentials /certs
 # Not root: the roles need nothing of it. /runs (the run volume) is this user's.
 USER 10001:10001
 ENV HOME=/runs

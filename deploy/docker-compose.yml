@@ -6,6 +6,11 @@
 #   docker compose run --rm eval                      # 100 targets through the running actors
 #   docker compose --profile grafana up -d            # Grafana too, for who can pull its image
 #
+# Secure by default: the one-off `certs` service makes the run's CA and one credential per
+# role (`lalb certs`) in volumes the first time, and each role mounts its own credential only.
+# Every Zenoh link is mutual TLS; the replay server, as the router, lets each credential do
+# what its role does and nothing else (deploy/README.md: the threat model).
+#
 # Prometheus: http://127.0.0.1:9090; Grafana: http://127.0.0.1:3000 (dashboard "lalb"; anyone
 # on this host may view it, signing in as admin is needed to change it). Both listen on the
 # host's loopback only. The run directory (replay snapshot, learner checkpoint, CSV) is the
@@ -36,22 +41,46 @@ x-client: &client
   depends_on:
     replay:
       condition: service_healthy
+    certs:
+      condition: service_completed_successfully
   healthcheck:
     test: ["CMD", "curl", "-sf", "http://127.0.0.1:9464/metrics"]
     interval: 5s
     retries: 12
 
 services:
+  # One-off: the CA and the credentials, made once and kept (a second run changes nothing).
+  # `docker compose run --rm certs --renew` issues them all again from the same CA; restart
+  # the roles after it.
+  certs:
+    <<: *lalb
+    restart: "no"
+    entrypoint: ["lalb", "certs", "--out=/certs", "--router-host=replay"]
+    command: []
+    volumes:
+      - certs-ca:/certs
+      - certs-replay:/certs/replay
+      - certs-learner:/certs/learner
+      - certs-actor:/certs/actor
+      - certs-eval:/certs/eval
+
   replay:
     <<: *lalb
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     command:
       - replay
       - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=router
-      - --listen=tcp/0.0.0.0:7447
+      - --listen=tls/0.0.0.0:7447
+      - --credentials=/credentials
       - --metrics=0.0.0.0:9464
       - --run-dir=/runs/lalb
       - --resume
+    volumes:
+      - runs:/runs
+      - certs-replay:/credentials:ro
     healthcheck:
       test: ["CMD", "curl", "-sf", "http://127.0.0.1:9464/metrics"]
       interval: 5s
@@ -63,11 +92,15 @@ services:
       - learner
       - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=client
-      - --connect=tcp/replay:7447
+      - --connect=tls/replay:7447
+      - --credentials=/credentials
       - --connect-timeout-s=60
       - --metrics=0.0.0.0:9464
       - --run-dir=/runs/lalb
       - --resume
+    volumes:
+      - runs:/runs
+      - certs-learner:/credentials:ro
 
   # One service, any number of containers: each asks the replay server for its id.
   actor:
@@ -77,10 +110,14 @@ services:
       - actor
       - --config=/configs/${LALB_CONFIG:-demonstrations-long.toml}
       - --mode=client
-      - --connect=tcp/replay:7447
+      - --connect=tls/replay:7447
+      - --credentials=/credentials
       - --connect-timeout-s=60
       - --metrics=0.0.0.0:9464
       - --id=auto
+    # The shared actor credential: every container of the service is an actor of the run.
+    volumes:
+      - certs-actor:/credentials:ro
 
   # One-off: `docker compose run --rm eval` sends 100 random targets to the running actors
   # and prints the Table 4 row (the set is generated with seed 1, like docs/results' t100).
@@ -91,13 +128,14 @@ services:
     depends_on:
       replay:
         condition: service_healthy
-    volumes: []
+    volumes:
+      - certs-eval:/credentials:ro
     entrypoint: ["sh", "-c"]
     command:
       - >-
         lalb targets generate --env train --count 100 --seed 1 -o /tmp/targets.csv &&
-        lalb eval --cluster --mode client --connect tcp/replay:7447 --targets /tmp/targets.csv
-        --config /configs/${LALB_CONFIG:-demonstrations-long.toml}
+        lalb eval --cluster --mode client --connect tls/replay:7447 --credentials /credentials
+        --targets /tmp/targets.csv --config /configs/${LALB_CONFIG:-demonstrations-long.toml}
 
   prometheus:
     image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
@@ -132,3 +170,9 @@ services:
 volumes:
   runs:
   prometheus:
+  # The CA's key stays in certs-ca, which only the certs service mounts.
+  certs-ca:
+  certs-replay:
+  certs-learner:
+  certs-actor:
+  certs-eval:

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Runs a replay server (as the Zenoh router), a learner and N actors as separate processes on
-# loopback for SECONDS, then stops them with SIGTERM and prints the learner's and the actors'
-# throughput from their /metrics endpoints (the fields of deploy/compose-throughput.sh, which
-# measures the same as containers).
+# loopback for SECONDS, each with its own credential (`lalb certs`, in RUN_DIR/certs), then
+# stops them with SIGTERM and prints the learner's and the actors' throughput from their
+# /metrics endpoints (the fields of deploy/compose-throughput.sh, which measures the same as
+# containers).
 #   deploy/local-cluster.sh [SECONDS=60] [ACTORS=2] [CONFIG=configs/throughput.toml] [RUN_DIR]
 set -euo pipefail
 seconds=${1:-60}
@@ -19,11 +20,13 @@ for held in replay.snapshot checkpoints/learner.ckpt; do
   fi
 done
 lalb=${LALB:-${CARGO_TARGET_DIR:-target}/release/lalb}
-router=tcp/127.0.0.1:${ZENOH_PORT:-17447}
+router=tls/127.0.0.1:${ZENOH_PORT:-17447}
+certs=$run_dir/certs
+"$lalb" certs --out "$certs" --actors "$actors" >/dev/null
 pids=()
 trap 'kill -TERM "${pids[@]}" 2>/dev/null || true' EXIT
 
-"$lalb" replay --config "$config" --mode router --listen "$router" \
+"$lalb" replay --config "$config" --listen "$router" --credentials "$certs/replay" \
   --metrics 127.0.0.1:9462 --run-dir "$run_dir" 2>"$run_dir/replay.log" &
 pids+=($!)
 until curl -sf 127.0.0.1:9462/metrics >/dev/null; do
@@ -31,11 +34,11 @@ until curl -sf 127.0.0.1:9462/metrics >/dev/null; do
   kill -0 "${pids[0]}" 2>/dev/null || { cat "$run_dir/replay.log" >&2; exit 1; }
   sleep 0.2
 done
-"$lalb" learner --config "$config" --mode client --connect "$router" \
+"$lalb" learner --config "$config" --connect "$router" --credentials "$certs/learner" \
   --metrics 127.0.0.1:9463 --run-dir "$run_dir" 2>"$run_dir/learner.log" &
 pids+=($!)
 for i in $(seq 0 $((actors - 1))); do
-  "$lalb" actor --config "$config" --mode client --connect "$router" --id "$i" \
+  "$lalb" actor --config "$config" --connect "$router" --credentials "$certs/actor-$i" \
     --metrics 127.0.0.1:$((9470 + i)) 2>"$run_dir/actor$i.log" &
   pids+=($!)
 done
