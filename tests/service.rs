@@ -323,15 +323,23 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
     // An episode of another layout, or of an edited copy of the run's under its name, is
     // refused and counted, not stored.
-    let mut planks = demo.clone();
+    // Delivered on actor 99's key, so they name actor 99; one that names another actor than
+    // its key is refused as such.
+    let mut planks = lalb_proto::Episode {
+        actor_id: 99,
+        ..demo.clone()
+    };
     planks.env_id = "planks".into();
-    let mut edited = demo.clone();
+    let mut edited = lalb_proto::Episode {
+        actor_id: 99,
+        ..demo.clone()
+    };
     edited.env_digest = "0123456789abcdef".into();
-    for episode in [planks, edited] {
+    for episode in [planks, edited, demo.clone()] {
         refused_delivery(&rogue_session, &rogue, lalb_proto::encode(&episode)).await;
     }
     until(limit, "the other layouts' episodes are counted", || {
-        rejected("env") >= 2
+        rejected("env") >= 2 && rejected("sender") >= 1
     })
     .await;
     assert!(lm.sample_latency_seconds.get_sample_count() > 0);
@@ -538,7 +546,10 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_eq!(moon.episodes, 1);
     let moon_episode = next_episode(&mut moon_episodes, "the weaker-gravity actor").await;
     assert_ne!(moon_episode.sim_digest, sim_digest);
-    let mut wider = demo.clone();
+    let mut wider = lalb_proto::Episode {
+        actor_id: 99,
+        ..demo.clone()
+    };
     let mut wider_sim = SimConfig::default();
     wider_sim.reward.success_radius_m = 0.5;
     wider.sim_digest = wider_sim.digest();
@@ -638,7 +649,10 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         a.episodes + 14,
         "{r:?} vs {a:?} and fourteen side-actor episodes"
     );
-    assert_eq!((rejected("env"), rejected("sim")), (4, 2));
+    assert_eq!(
+        (rejected("env"), rejected("sim"), rejected("sender")),
+        (4, 2, 1)
+    );
     assert!(checkpoint.is_file() && snapshot.is_file());
     // The snapshot is labelled with the run's simulator settings: it restores under them, and
     // the replay server resumed under the weaker gravity's refuses it, leaving it as it was.
