@@ -41,8 +41,9 @@ pub struct ActorArgs {
     common: CommonArgs,
     /// This actor's id, unique in the run, or `auto`: the replay server hands out the lowest
     /// free one (for copies of one command line, as `docker compose up --scale actor=N`).
-    #[arg(long, default_value = "0", value_parser = parse_actor_id)]
-    id: ActorId,
+    /// [default: 0, or the id a per-actor credential (`actor-N`) is bound to]
+    #[arg(long, value_parser = parse_actor_id)]
+    id: Option<ActorId>,
     /// Stop after this many episodes (default: until SIGTERM).
     #[arg(long)]
     episodes: Option<u64>,
@@ -198,7 +199,7 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
         }
         None => None,
     };
-    if let (ActorId::Fixed(id), Some(bound)) = (args.id, bound)
+    if let (Some(ActorId::Fixed(id)), Some(bound)) = (args.id, bound)
         && id != bound
     {
         bail!(
@@ -215,7 +216,7 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
                 Some(c) => Some(Arc::new(CaVerifier::load(c)?) as Arc<dyn PolicyVerifier>),
                 None => None,
             };
-            let id = match (args.id, bound) {
+            let id = match (args.id.unwrap_or(ActorId::Fixed(0)), bound) {
                 (_, Some(bound)) => bound,
                 (ActorId::Fixed(id), None) => id,
                 (ActorId::Auto, None) => {

@@ -367,15 +367,16 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         &m(1),
         &["--connect", &router],
     );
-    // Two actors, each with its own credential: the credential is the id (`--id auto`).
-    let actor0 = role("actor0", "actor", "actor-0", &m(2), &["--connect", &router]);
-    let actor1 = role(
-        "actor1",
+    // Two actors, each with its own credential: the credential is the id, with no --id as
+    // with `--id auto`.
+    let actor0 = role(
+        "actor0",
         "actor",
-        "actor-1",
-        &m(3),
+        "actor-0",
+        &m(2),
         &["--connect", &router, "--id", "auto"],
     );
+    let actor1 = role("actor1", "actor", "actor-1", &m(3), &["--connect", &router]);
     let all = [&replay, &learner, &actor0, &actor1];
     let get = |i: usize, name: &str| scrape(ports[i]).map_or(0.0, |t| metric(&t, name));
     wait_until(Duration::from_secs(240), &all, || {
