@@ -4,7 +4,8 @@
 //! DIR/ca.crt, DIR/ca.key        the run's CA (the key signs credentials; keep it off the hosts)
 //! DIR/replay/                   the router's: its certificate names the --router-host names
 //! DIR/learner/, DIR/eval/       one each
-//! DIR/actor/                    shared by every actor started with --id auto (compose's replicas)
+//! DIR/actor/                    shared by every actor started with --id auto (compose's replicas);
+//!                               the router admits it only where no actor-N exists
 //! DIR/actor-N/                  actor id N only, for actors started one by one
 //! ```
 //!
@@ -74,6 +75,10 @@ pub fn run(args: CertsArgs) -> Result<()> {
     }
     make_private_dir(out)?;
     let (ca, made_ca) = certificate_authority(out)?;
+    // The CA's certificate goes beside every credential issued.
+    let ca_path = out.join(CA_CERT);
+    let ca_pem =
+        std::fs::read(&ca_path).with_context(|| format!("reading {}", ca_path.display()))?;
     println!(
         "{} {}",
         if made_ca { "made" } else { "kept" },
@@ -136,7 +141,7 @@ pub fn run(args: CertsArgs) -> Result<()> {
         } else {
             Vec::new()
         };
-        issue(&ca, out, &dir, &mut info, sans, args.days)?;
+        issue(&ca, &ca_pem, &dir, &mut info, sans, args.days)?;
         made += 1;
         println!("made {} (until {})", dir.display(), info.expires);
     }
@@ -225,7 +230,7 @@ fn certificate_authority(out: &Path) -> Result<(Issuer<'static, KeyPair>, bool)>
 /// certificate beside them, and `credential.toml`.
 fn issue(
     ca: &Issuer<'static, KeyPair>,
-    out: &Path,
+    ca_pem: &[u8],
     dir: &Path,
     info: &mut CredentialInfo,
     sans: Vec<String>,
@@ -254,11 +259,9 @@ fn issue(
     info.expires_unix = expires_unix;
     info.expires = date(expires_unix);
     make_private_dir(dir)?;
-    let ca_pem = std::fs::read(out.join(CA_CERT))
-        .with_context(|| format!("reading {}", out.join(CA_CERT).display()))?;
     write_file(&dir.join(KEY), key.serialize_pem().as_bytes(), 0o600)?;
     write_file(&dir.join(CERT), cert.pem().as_bytes(), 0o644)?;
-    write_file(&dir.join(CA_CERT), &ca_pem, 0o644)?;
+    write_file(&dir.join(CA_CERT), ca_pem, 0o644)?;
     write_file(
         &dir.join(CREDENTIAL_FILE),
         credential_toml(info)?.as_bytes(),
@@ -320,26 +323,26 @@ fn make_private_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Writes `bytes` to `path` with `mode`, through a file beside it renamed over it, so an
-/// interrupted run leaves the old file or the new one, never half of one.
+/// Writes `bytes` to `path` with `mode`, through a file beside it renamed over it
+/// (`envelope::commit`), so an interrupted run leaves the old file or the new one, never half
+/// of one.
 fn write_file(path: &Path, bytes: &[u8], mode: u32) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut options = std::fs::OpenOptions::new();
-    options.write(true).create(true).truncate(true);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::OpenOptionsExt;
-        options.mode(mode);
-    }
-    #[cfg(not(unix))]
-    let _ = mode;
-    let mut file = options
-        .open(&tmp)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    file.write_all(bytes)
-        .and_then(|()| file.sync_all())
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    lalb_proto::envelope::commit(path, |tmp| {
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true).create_new(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            options.mode(mode);
+        }
+        #[cfg(not(unix))]
+        let _ = mode;
+        let mut file = options.open(tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        Ok(bytes.len() as u64)
+    })?;
+    Ok(())
 }
 
 /// `lalb certs --out OUT --actors N` with the defaults, for other modules' tests.

@@ -11,7 +11,7 @@
 //! |---|---|---|
 //! | replay | `replay` | be the router (it holds the listening certificate) |
 //! | learner | `learner` | publish `policy`, answer `policy/latest`, query `sample` |
-//! | actor | `actor` | deliver episodes as any actor id, ask `admit` and `actor-id`, take the policy, answer evaluations |
+//! | actor | `actor` | deliver episodes as any actor id, ask `admit` and `actor-id`, take the policy, answer evaluations; admitted only where no `actor-N` exists |
 //! | actor-N | `actor-N` | the same, as actor id N only |
 //! | eval | `eval` | ask the actors for evaluations, see which actors are alive |
 //!
@@ -336,14 +336,7 @@ pub fn access_control(run: &str, actor_credentials: u32) -> serde_json::Value {
             &["liveliness_token"],
             &[k(&format!("alive/actor/{id}"))],
         );
-        let askers = k("alive/eval-asker/*");
-        acl.allow(
-            subject,
-            IN,
-            &["declare_liveliness_subscriber", "liveliness_query"],
-            std::slice::from_ref(&askers),
-        );
-        acl.allow(subject, OUT, &["liveliness_token", "reply"], &[askers]);
+        acl.watch_tokens(subject, k("alive/eval-asker/*"));
     };
     // The shared credential may act as any actor id, so it is admitted only where there are
     // no per-actor credentials, each of which may act as its own id alone.
@@ -361,14 +354,7 @@ pub fn access_control(run: &str, actor_credentials: u32) -> serde_json::Value {
     acl.allow(eval, IN, &["query"], &[k("eval/*")]);
     acl.allow(eval, OUT, &["reply"], &[k("eval/*")]);
     acl.allow(eval, IN, &["liveliness_token"], &[k("alive/eval-asker/*")]);
-    let actors = k("alive/actor/*");
-    acl.allow(
-        eval,
-        IN,
-        &["declare_liveliness_subscriber", "liveliness_query"],
-        std::slice::from_ref(&actors),
-    );
-    acl.allow(eval, OUT, &["liveliness_token", "reply"], &[actors]);
+    acl.watch_tokens(eval, k("alive/actor/*"));
     acl.json()
 }
 
@@ -399,6 +385,18 @@ impl Acl {
             "key_exprs": keys,
         }));
         self.granted[subject].push(id);
+    }
+
+    /// Lets `subject` see the liveliness tokens under `key`: subscribe to them and query them,
+    /// and be sent them and the answers.
+    fn watch_tokens(&mut self, subject: usize, key: String) {
+        self.allow(
+            subject,
+            IN,
+            &["declare_liveliness_subscriber", "liveliness_query"],
+            std::slice::from_ref(&key),
+        );
+        self.allow(subject, OUT, &["liveliness_token", "reply"], &[key]);
     }
 
     fn json(self) -> serde_json::Value {

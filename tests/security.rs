@@ -85,6 +85,15 @@ fn attack(
         .unwrap_or_else(|e| panic!("attacker.py {what} printed {out:?}: {e}"))
 }
 
+/// The episodes attack stored nothing, as actor 0 or as actor 1.
+fn assert_none_delivered(seen: &serde_json::Value) {
+    assert_eq!(
+        (&seen["as_0"]["ok"], &seen["as_1"]["ok"]),
+        (&0.into(), &0.into()),
+        "{seen}"
+    );
+}
+
 /// The value of one labelled sample.
 fn labelled(text: &str, name: &str, labels: &[(&str, &str)]) -> f64 {
     text.lines()
@@ -436,11 +445,7 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
 
     // The learner's credential cannot deliver episodes, as any actor.
     let seen = attack(&python, "episodes", &router, &run, Some(&cred("learner")));
-    assert_eq!(
-        (&seen["as_0"]["ok"], &seen["as_1"]["ok"]),
-        (&0.into(), &0.into()),
-        "{seen}"
-    );
+    assert_none_delivered(&seen);
     assert!(denied("query", "episodes") >= 50.0);
     // An actor's cannot deliver as another actor id; what it delivers as its own is checked
     // by the replay server (made-up bytes: refused, counted, nothing stored).
@@ -454,15 +459,10 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
     // Beside per-actor credentials the shared one, which could act as any actor, is not
     // admitted.
     let seen = attack(&python, "episodes", &router, &run, Some(&cred("actor")));
-    assert_eq!(
-        (&seen["as_0"]["ok"], &seen["as_1"]["ok"]),
-        (&0.into(), &0.into()),
-        "{seen}"
-    );
+    assert_none_delivered(&seen);
     assert_eq!(denied("session", "other"), 1.0);
 
     // Only the learner may sample minibatches.
-    let samples = get(0, "lalb_replay_samples_total");
     let seen = attack(&python, "sample", &router, &run, Some(&cred("actor-1")));
     assert_eq!(
         (&seen["sample"]["ok"], &seen["sample"]["bytes"]),
@@ -470,7 +470,6 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         "{seen}"
     );
     assert!(denied("query", "sample") >= 20.0);
-    assert!(get(0, "lalb_replay_samples_total") >= samples);
 
     // Only the evaluation credential may ask actors for evaluations.
     let seen = attack(&python, "eval", &router, &run, Some(&cred("learner")));

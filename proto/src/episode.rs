@@ -190,7 +190,6 @@ impl Episode {
             .sum()
     }
 
-    /// Checks lengths, finiteness, ranges and that the flags agree with the outcome.
     /// Refuses a goal-free reward that the reward `params` cannot give a step with its flags:
     /// R1, R2 and R6 follow from the flags, and R3 is a difference of potentials, at most
     /// [`THREAT_OBSTACLES`] times ρ·|M| either way. Call after [`Episode::validate`].
@@ -216,6 +215,7 @@ impl Episode {
         Ok(())
     }
 
+    /// Checks lengths, finiteness, ranges and that the flags agree with the outcome.
     pub fn validate(&self) -> Result<(), EpisodeError> {
         let t = self.steps();
         if t == 0 {
