@@ -1,11 +1,10 @@
 //! The replay buffer: episode ingestion with look-ahead and look-back relabelling (Algorithm 1,
 //! lines 18–41), uniform minibatch sampling, counters and invariant checks.
 
-use lalb_proto::layout::body_position;
+use lalb_proto::layout::{body_position, set_goal};
 use lalb_proto::reward::RewardParamsError;
 use lalb_proto::{
     ACTION_DIM, Batch, Episode, EpisodeError, Goal, Obs, RewardParams, StepFlags, goal_reward,
-    relabel,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -160,6 +159,15 @@ impl RngState {
     }
 }
 
+/// Appends `obs` made for `goal` (s2 rewritten, as `relabel` does) to `out`.
+#[inline]
+fn push_with_goal(out: &mut Vec<f32>, obs: &Obs, goal: Goal) {
+    let start = out.len();
+    out.extend_from_slice(obs);
+    let made: &mut Obs = (&mut out[start..]).try_into().expect("OBS_DIM floats");
+    set_goal(made, goal);
+}
+
 /// Stream ids: ingestion and sampling draw from separate streams, so a minibatch drawn between
 /// two episodes does not change how the second is relabelled.
 const INGEST_STREAM: u64 = 1;
@@ -180,6 +188,12 @@ pub struct ReplayBuffer {
     plan: Vec<Planned>,
     chosen: Vec<u32>,
     group: Vec<Slot>,
+    /// Scratch of the sampled look-back: the slots probed and their rows.
+    probes: Vec<u32>,
+    probe_rows: Vec<u64>,
+    /// Scratch of sampling: the slots of a minibatch and their transitions.
+    picks: Vec<u32>,
+    picked: Vec<Slot>,
 }
 
 impl ReplayBuffer {
@@ -233,6 +247,10 @@ impl ReplayBuffer {
             plan: Vec::new(),
             chosen: Vec::new(),
             group: Vec::new(),
+            probes: Vec::new(),
+            probe_rows: Vec::new(),
+            picks: Vec::new(),
+            picked: Vec::new(),
         }
     }
 
@@ -474,19 +492,41 @@ impl ReplayBuffer {
             LookBackMode::Sampled => {
                 // Algorithm 1, line 26: only once the buffer holds more than k_h transitions.
                 let len = self.slots.len;
-                if len <= self.config.look_back_probes {
+                let probes = self.config.look_back_probes;
+                if len <= probes {
                     return;
                 }
                 let tau2 = self.config.similarity_m * self.config.similarity_m;
-                for _ in 0..self.config.look_back_probes {
+                // Every probe is drawn first and prefetched, then its row reference read and
+                // the row's position prefetched, then compared: at capacity each probe is two
+                // dependent cache misses, and these passes make the probes' misses overlap.
+                let drawn_from = self.ingest_rng.get_word_pos();
+                self.probes.clear();
+                for _ in 0..probes {
                     let slot = self.ingest_rng.random_range(0..len);
+                    self.slots.prefetch(slot);
+                    self.probes.push(slot as u32);
+                }
+                let (slots, rows) = (&self.slots, &self.rows);
+                self.probe_rows.clear();
+                self.probe_rows.extend(self.probes.iter().map(|&slot| {
+                    let row = rows.resolve(slots.row(slot as usize));
+                    rows.prefetch_position(row);
+                    row
+                }));
+                for (i, (&slot, &row)) in self.probes.iter().zip(&self.probe_rows).enumerate() {
+                    let q = rows.position(row);
                     report.look_back_examined += 1;
-                    let q = self.slot_position(slot);
                     let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
-                    if dx * dx + dy * dy + dz * dz <= tau2 && !self.chosen.contains(&(slot as u32))
-                    {
-                        self.chosen.push(slot as u32);
+                    if dx * dx + dy * dy + dz * dz <= tau2 && !self.chosen.contains(&slot) {
+                        self.chosen.push(slot);
                         if self.chosen.len() == k {
+                            // The search stops here: the generator is left where the probes
+                            // drawn so far leave it, not after all k_h.
+                            self.ingest_rng.set_word_pos(drawn_from);
+                            for _ in 0..=i {
+                                let _ = self.ingest_rng.random_range(0..len);
+                            }
                             break;
                         }
                     }
@@ -522,24 +562,42 @@ impl ReplayBuffer {
             return Err(SampleError::Empty);
         }
         batch.clear();
+        // Three passes, so that the reads of different transitions overlap: at capacity the
+        // store is larger than the CPU's cache and each transition is a dozen cache misses.
+        // The slots drawn are prefetched, then read and their rows prefetched, then copied.
+        self.picks.clear();
         for _ in 0..n {
             let slot = self.sample_rng.random_range(0..len);
-            let s = self.slots.get(slot);
-            let row = self.rows.resolve(s.row);
+            self.slots.prefetch(slot);
+            self.picks.push(slot as u32);
+        }
+        self.picked.clear();
+        for &slot in &self.picks {
+            let s = self.slots.get(slot as usize);
+            self.rows.prefetch_transition(self.rows.resolve(s.row));
+            self.picked.push(s);
+        }
+        let rows = &self.rows;
+        for s in &self.picked {
+            let row = rows.resolve(s.row);
             let next = row + 1;
-            let r = relabel(
-                &self.reward,
-                self.rows.obs(row),
-                self.rows.obs(next),
-                self.rows.goal_free_reward(row),
-                self.rows.flags(row),
-                s.goal,
+            debug_assert_eq!(
+                goal_reward(
+                    &self.reward,
+                    rows.obs(row),
+                    rows.obs(next),
+                    rows.goal_free_reward(row),
+                    rows.flags(row),
+                    s.goal,
+                )
+                .reward
+                .to_bits(),
+                s.reward.to_bits()
             );
-            debug_assert_eq!(r.reward.to_bits(), s.reward.to_bits());
-            batch.obs.extend_from_slice(&r.obs);
-            batch.actions.extend_from_slice(self.rows.action(row));
+            push_with_goal(&mut batch.obs, rows.obs(row), s.goal);
+            batch.actions.extend_from_slice(rows.action(row));
             batch.rewards.push(s.reward);
-            batch.next_obs.extend_from_slice(&r.next_obs);
+            push_with_goal(&mut batch.next_obs, rows.obs(next), s.goal);
             batch.masks.push(meta_mask(s.meta));
             batch.demos.push(meta_demo(s.meta));
         }
@@ -609,8 +667,10 @@ impl ReplayBuffer {
                     s.meta
                 ));
             }
-            if !s.goal.iter().all(|g| g.is_finite()) {
-                return Err(format!("slot {slot}: non-finite goal {:?}", s.goal));
+            // Fields copied out: the stored slot is packed.
+            let (goal, reward) = (s.goal, s.reward);
+            if !goal.iter().all(|g| g.is_finite()) {
+                return Err(format!("slot {slot}: non-finite goal {goal:?}"));
             }
             let r = goal_reward(
                 &self.reward,
@@ -618,12 +678,12 @@ impl ReplayBuffer {
                 self.rows.obs(row + 1),
                 self.rows.goal_free_reward(row),
                 self.rows.flags(row),
-                s.goal,
+                goal,
             );
-            if r.reward.to_bits() != s.reward.to_bits() || r.mask != meta_mask(s.meta) {
+            if r.reward.to_bits() != reward.to_bits() || r.mask != meta_mask(s.meta) {
                 return Err(format!(
                     "slot {slot}: reward {} and mask {} are not {} and {} recomputed for its goal",
-                    s.reward,
+                    reward,
                     meta_mask(s.meta),
                     r.reward,
                     r.mask

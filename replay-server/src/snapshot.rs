@@ -27,7 +27,7 @@ use crate::buffer::{ReplayBuffer, ReplayCounters, RngState, SetupError};
 use crate::config::ReplayConfig;
 use crate::delivered::{Delivered, DeliveryLog};
 use crate::limiter::RateLimiter;
-use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, SlotChunk, Slots, meta_kind};
+use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, Slot, SlotChunk, Slots, meta_kind};
 
 /// Most bytes a header may take (a few hundred, and up to about 100 KB of delivery log).
 const MAX_HEADER_BYTES: usize = 1 << 20;
@@ -302,12 +302,17 @@ impl Snapshot {
         .map_err(io::Error::other)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(&header)?;
+        // The file keeps each chunk's fields one after another (rows, goals, rewards, metas),
+        // whatever the layout in memory.
         for c in &self.slot_chunks {
-            write_u32s(w, &c.row)?;
-            let goals: Vec<f32> = c.goal.iter().flatten().copied().collect();
+            let rows: Vec<u32> = c.slots.iter().map(|s| s.row).collect();
+            write_u32s(w, &rows)?;
+            let goals: Vec<f32> = c.slots.iter().flat_map(|s| s.goal).collect();
             write_f32s(w, &goals)?;
-            write_f32s(w, &c.reward)?;
-            w.write_all(&c.meta)?;
+            let rewards: Vec<f32> = c.slots.iter().map(|s| s.reward).collect();
+            write_f32s(w, &rewards)?;
+            let metas: Vec<u8> = c.slots.iter().map(|s| s.meta).collect();
+            w.write_all(&metas)?;
         }
         for c in &self.row_chunks {
             w.write_all(&(c.len() as u64).to_le_bytes())?;
@@ -374,12 +379,9 @@ fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
         let n = SLOT_CHUNK.min(len - c * SLOT_CHUNK);
         let cap = SLOT_CHUNK.min(capacity - c * SLOT_CHUNK);
         let mut chunk = SlotChunk::new(cap);
-        chunk.row.extend(r.u32s(n)?);
+        let rows: Vec<u32> = r.u32s(n)?.collect();
         let goals: Vec<f32> = r.f32s(n * GOAL_DIM)?.collect();
-        chunk
-            .goal
-            .extend(goals.chunks_exact(GOAL_DIM).map(|g| [g[0], g[1]]));
-        chunk.reward.extend(r.f32s(n)?);
+        let rewards: Vec<f32> = r.f32s(n)?.collect();
         let meta = r.take(n)?;
         if let Some(bad) = meta.iter().position(|&m| meta_kind(m).is_none()) {
             return Err(format!(
@@ -387,7 +389,18 @@ fn read_slots(r: &mut Reader, h: &Header) -> Result<Slots, String> {
                 c * SLOT_CHUNK + bad
             ));
         }
-        chunk.meta.extend_from_slice(meta);
+        chunk.slots.extend(
+            rows.iter()
+                .zip(goals.chunks_exact(GOAL_DIM))
+                .zip(&rewards)
+                .zip(meta)
+                .map(|(((&row, g), &reward), &meta)| Slot {
+                    row,
+                    goal: [g[0], g[1]],
+                    reward,
+                    meta,
+                }),
+        );
         chunks.push(Arc::new(chunk));
     }
     Ok(Slots {

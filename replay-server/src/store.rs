@@ -16,7 +16,7 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use lalb_proto::layout::body_position;
+use lalb_proto::layout::{S5, body_position};
 use lalb_proto::{ACTION_DIM, GOAL_DIM, Goal, OBS_DIM, Obs, StepFlags};
 use serde::{Deserialize, Serialize};
 
@@ -93,6 +93,36 @@ pub(crate) fn meta_kind(meta: u8) -> Option<TransitionKind> {
         return None;
     }
     TransitionKind::from_bits((meta >> 1) & 3)
+}
+
+/// Asks the CPU to bring the cache line holding `address` in, without waiting for it. Reads of
+/// a store larger than the cache are cache misses; prefetching many first makes them overlap.
+#[inline(always)]
+fn prefetch_address(address: *const u8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint: it never faults, reads nothing into the program and
+    // changes no state it sees, whatever the address.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(address.cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = address;
+}
+
+/// Prefetches the cache line `value` starts in.
+#[inline(always)]
+fn prefetch<T>(value: &T) {
+    prefetch_address(std::ptr::from_ref(value).cast());
+}
+
+/// Prefetches every cache line of `values`: one prefetch per 64 bytes reaches each line the
+/// slice covers, whatever its start, and the last value the final one.
+#[inline(always)]
+fn prefetch_all(values: &[f32]) {
+    for v in values.iter().step_by(16).chain(values.last()) {
+        prefetch(v);
+    }
 }
 
 #[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -186,6 +216,21 @@ impl Rows {
         body_position(self.obs(seq))
     }
 
+    /// Prefetches what a minibatch copies for row `seq`: its observation and action and the
+    /// next row's observation.
+    #[inline]
+    pub fn prefetch_transition(&self, seq: u64) {
+        prefetch_all(self.obs(seq));
+        prefetch_all(self.action(seq));
+        prefetch_all(self.obs(seq + 1));
+    }
+
+    /// Prefetches the body position of row `seq`.
+    #[inline]
+    pub fn prefetch_position(&self, seq: u64) {
+        prefetch(&self.obs(seq)[S5.start]);
+    }
+
     /// Appends one row; returns its sequence number.
     pub fn push(
         &mut self,
@@ -237,22 +282,18 @@ impl Rows {
     }
 }
 
-#[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
+/// One chunk of the ring: its transitions side by side, so that sampling one reads one or two
+/// cache lines.
+#[derive(Debug, Default, PartialEq)]
 pub(crate) struct SlotChunk {
-    pub row: Vec<u32>,
-    pub goal: Vec<Goal>,
-    pub reward: Vec<f32>,
-    pub meta: Vec<u8>,
+    pub slots: Vec<Slot>,
 }
 
 /// A copy made for copy-on-write keeps the chunk's room (see `RowChunk`).
 impl Clone for SlotChunk {
     fn clone(&self) -> Self {
-        let mut c = Self::new(self.row.capacity().max(self.row.len()));
-        c.row.extend_from_slice(&self.row);
-        c.goal.extend_from_slice(&self.goal);
-        c.reward.extend_from_slice(&self.reward);
-        c.meta.extend_from_slice(&self.meta);
+        let mut c = Self::new(self.slots.capacity().max(self.slots.len()));
+        c.slots.extend_from_slice(&self.slots);
         c
     }
 }
@@ -260,33 +301,30 @@ impl Clone for SlotChunk {
 impl SlotChunk {
     pub(crate) fn new(len: usize) -> Self {
         Self {
-            row: Vec::with_capacity(len),
-            goal: Vec::with_capacity(len),
-            reward: Vec::with_capacity(len),
-            meta: Vec::with_capacity(len),
+            slots: Vec::with_capacity(len),
         }
     }
 
     pub fn len(&self) -> usize {
-        self.row.len()
+        self.slots.len()
     }
 
     fn bytes(&self) -> usize {
-        self.row.capacity() * 4
-            + self.goal.capacity() * 4 * GOAL_DIM
-            + self.reward.capacity() * 4
-            + self.meta.capacity()
+        self.slots.capacity() * std::mem::size_of::<Slot>()
     }
 }
 
-/// One transition as stored.
+/// One transition as stored: packed, `SLOT_BYTES` bytes, no padding.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, packed)]
 pub(crate) struct Slot {
     pub row: u32,
     pub goal: Goal,
     pub reward: f32,
     pub meta: u8,
 }
+
+const _: () = assert!(std::mem::size_of::<Slot>() == SLOT_BYTES);
 
 /// The fixed-capacity ring of transitions.
 #[derive(Clone, Debug)]
@@ -311,24 +349,26 @@ impl Slots {
 
     #[inline]
     pub fn get(&self, slot: usize) -> Slot {
-        let c = &self.chunks[slot / SLOT_CHUNK];
-        let i = slot % SLOT_CHUNK;
-        Slot {
-            row: c.row[i],
-            goal: c.goal[i],
-            reward: c.reward[i],
-            meta: c.meta[i],
-        }
+        self.chunks[slot / SLOT_CHUNK].slots[slot % SLOT_CHUNK]
+    }
+
+    /// Prefetches one transition: the line it starts in and the one it ends in, where it
+    /// straddles two.
+    #[inline]
+    pub fn prefetch(&self, slot: usize) {
+        let start = std::ptr::from_ref(&self.chunks[slot / SLOT_CHUNK].slots[slot % SLOT_CHUNK]);
+        prefetch_address(start.cast());
+        prefetch_address(start.cast::<u8>().wrapping_add(SLOT_BYTES - 1));
     }
 
     #[inline]
     pub fn row(&self, slot: usize) -> u32 {
-        self.chunks[slot / SLOT_CHUNK].row[slot % SLOT_CHUNK]
+        self.get(slot).row
     }
 
     #[inline]
     pub fn goal(&self, slot: usize) -> Goal {
-        self.chunks[slot / SLOT_CHUNK].goal[slot % SLOT_CHUNK]
+        self.get(slot).goal
     }
 
     /// Stores transitions from `next` on, overwriting the oldest when full. One copy-on-write
@@ -345,19 +385,10 @@ impl Slots {
             let n = items.len().min(chunk_len - i);
             let (now, later) = items.split_at(n);
             let chunk = Arc::make_mut(&mut self.chunks[c]);
-            for (j, s) in now.iter().enumerate() {
-                if i + j == chunk.len() {
-                    chunk.row.push(s.row);
-                    chunk.goal.push(s.goal);
-                    chunk.reward.push(s.reward);
-                    chunk.meta.push(s.meta);
-                } else {
-                    chunk.row[i + j] = s.row;
-                    chunk.goal[i + j] = s.goal;
-                    chunk.reward[i + j] = s.reward;
-                    chunk.meta[i + j] = s.meta;
-                }
-            }
+            // Overwrite what is stored from `i`, append the rest.
+            let overwrite = n.min(chunk.len().saturating_sub(i));
+            chunk.slots[i..i + overwrite].copy_from_slice(&now[..overwrite]);
+            chunk.slots.extend_from_slice(&now[overwrite..]);
             self.len = (self.len + n).min(self.capacity);
             self.next = (slot + n) % self.capacity;
             items = later;
