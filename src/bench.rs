@@ -35,6 +35,12 @@ pub struct BenchArgs {
     /// Backends for `learner` (flex, ndarray); default every one compiled in.
     #[arg(long, value_delimiter = ',')]
     backend: Vec<String>,
+    /// Thread counts for `learner` [default: 1,2].
+    #[arg(long, value_delimiter = ',')]
+    threads: Vec<usize>,
+    /// Algorithms for `learner` (sac, td3) [default: sac,td3].
+    #[arg(long, value_delimiter = ',')]
+    algorithm: Vec<String>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -99,6 +105,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     // A flag of another bench would be ignored: refused instead, by name.
     let given = [
         ("--env", args.env.is_some(), [true, false, false]),
+        ("--threads", !args.threads.is_empty(), [false, false, true]),
+        (
+            "--algorithm",
+            !args.algorithm.is_empty(),
+            [false, false, true],
+        ),
         ("--steps", args.steps.is_some(), [true, false, false]),
         ("--config", args.config.is_some(), [true, false, false]),
         ("--capacity", args.capacity.is_some(), [false, true, false]),
@@ -134,21 +146,63 @@ pub fn run(args: BenchArgs) -> Result<()> {
             crate::bench_replay::run(capacity, args.episodes.unwrap_or(50), args.json)
         }
         BenchTarget::Learner => {
-            let backends = if args.backend.is_empty() {
-                lalb_learner::Backend::compiled()
+            use lalb_learner::Backend;
+            use lalb_proto::Algorithm;
+            let backends = chosen(
+                "--backend",
+                &args.backend,
+                &[("flex", Backend::Flex), ("ndarray", Backend::NdArray)],
+                Backend::compiled(),
+            )?;
+            if let Some(bad) = args.threads.iter().find(|&&t| t == 0 || t > 256) {
+                bail!("--threads {bad}: must be in [1, 256]");
+            }
+            let threads = if args.threads.is_empty() {
+                vec![1, 2]
             } else {
-                args.backend
-                    .iter()
-                    .map(|b| match b.as_str() {
-                        "flex" => Ok(lalb_learner::Backend::Flex),
-                        "ndarray" => Ok(lalb_learner::Backend::NdArray),
-                        other => anyhow::bail!("--backend {other}: expected flex or ndarray"),
-                    })
-                    .collect::<Result<_>>()?
+                args.threads.clone()
             };
-            crate::bench_learner::run(args.updates.unwrap_or(100), &backends, args.json)
+            let algorithms = chosen(
+                "--algorithm",
+                &args.algorithm,
+                &[("sac", Algorithm::Sac), ("td3", Algorithm::Td3)],
+                vec![Algorithm::Sac, Algorithm::Td3],
+            )?;
+            crate::bench_learner::run(
+                args.updates.unwrap_or(100),
+                &backends,
+                &threads,
+                &algorithms,
+                args.json,
+            )
         }
     }
+}
+
+/// The values a list flag names, each among `choices` (all of `default` when none is given); an
+/// unknown name is refused, naming it and the choices.
+fn chosen<T: Copy>(
+    flag: &str,
+    names: &[String],
+    choices: &[(&str, T)],
+    default: Vec<T>,
+) -> Result<Vec<T>> {
+    if names.is_empty() {
+        return Ok(default);
+    }
+    names
+        .iter()
+        .map(|name| {
+            choices
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|&(_, value)| value)
+                .ok_or_else(|| {
+                    let expected: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
+                    anyhow::anyhow!("{flag} {name}: expected {}", expected.join(" or "))
+                })
+        })
+        .collect()
 }
 
 /// Random actions in episodes of the configured length: the warm-up's workload, including resets.

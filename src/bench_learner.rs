@@ -20,16 +20,31 @@ struct UpdateFigure {
     ms_per_update: f64,
 }
 
+/// Matrix products alone, at the shapes of an optimiser step: its ceiling.
+#[derive(Serialize)]
+struct MatmulFigure {
+    backend: &'static str,
+    threads: usize,
+    /// `[m, k, n]`: `[m, k] × [k, n]`.
+    shape: [usize; 3],
+    gflop_per_s: f64,
+}
+
 #[derive(Serialize)]
 struct LearnerBench {
     /// Whether flex's AVX-512 kernels were compiled in (cargo feature `x86-v4`).
     x86_v4: bool,
+    /// Whether this CPU runs them: without AVX-512, flex's matrix products use AVX2 and FMA.
+    cpu_avx512: bool,
     batch_size: usize,
     hidden: Vec<usize>,
     timed_updates: usize,
-    /// The default backend (flex) and thread count (1).
-    sac_updates_per_s: f64,
-    td3_updates_per_s: f64,
+    /// Threads of the figures below: the learner's default (`learner.threads`).
+    threads: usize,
+    /// SAC and TD3 optimiser steps per second, the default backend (flex) at `threads`; null
+    /// where `--backend`, `--threads` or `--algorithm` left that setting out.
+    sac_updates_per_s: Option<f64>,
+    td3_updates_per_s: Option<f64>,
     /// One observation through the exported policy (`lalb_proto::Policy`), µs.
     infer_batch1_us: f64,
     /// The same through burn (flex, no autodiff), µs.
@@ -40,6 +55,15 @@ struct LearnerBench {
     checkpoint_mib: f64,
     checkpoint_load_ms: f64,
     updates: Vec<UpdateFigure>,
+    /// Matrix products of a minibatch through a hidden layer and through the first layer.
+    matmul: Vec<MatmulFigure>,
+}
+
+fn cpu_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// The best of five writes and loads of `learner`'s checkpoint in a temporary directory:
@@ -85,15 +109,21 @@ fn time_updates(
     Ok(updates as f64 / t0.elapsed().as_secs_f64())
 }
 
-pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
+pub fn run(
+    updates: usize,
+    backends: &[Backend],
+    thread_counts: &[usize],
+    algorithms: &[Algorithm],
+    json: bool,
+) -> Result<()> {
     if updates == 0 {
         bail!("--updates 0: nothing to time");
     }
     let mut figures = Vec::new();
     let default_threads = LearnerConfig::default().threads;
     for &backend in backends {
-        for threads in [1, 2] {
-            for algorithm in [Algorithm::Sac, Algorithm::Td3] {
+        for &threads in thread_counts {
+            for &algorithm in algorithms {
                 let rate = time_updates(backend, algorithm, threads, updates)?;
                 if !json {
                     eprintln!(
@@ -108,6 +138,20 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
                     threads,
                     updates_per_s: rate,
                     ms_per_update: 1e3 / rate,
+                });
+            }
+        }
+    }
+
+    let mut matmul = Vec::new();
+    for &backend in backends {
+        for &threads in thread_counts {
+            for shape in [[256, 256, 256], [256, 82, 256]] {
+                matmul.push(MatmulFigure {
+                    backend: backend.name(),
+                    threads,
+                    shape,
+                    gflop_per_s: lalb_learner::matmul_gflop_per_s(backend, threads, shape, 200)?,
                 });
             }
         }
@@ -144,13 +188,15 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
             .find(|f| {
                 f.backend == "flex" && f.algorithm == algorithm && f.threads == default_threads
             })
-            .map_or(0.0, |f| f.updates_per_s)
+            .map(|f| f.updates_per_s)
     };
     let report = LearnerBench {
         x86_v4: cfg!(feature = "x86-v4"),
+        cpu_avx512: cpu_avx512(),
         batch_size: 256,
         hidden: vec![256, 256],
         timed_updates: updates,
+        threads: default_threads,
         sac_updates_per_s: pick("sac"),
         td3_updates_per_s: pick("td3"),
         infer_batch1_us,
@@ -159,23 +205,35 @@ pub fn run(updates: usize, backends: &[Backend], json: bool) -> Result<()> {
         checkpoint_mib,
         checkpoint_load_ms,
         updates: figures,
+        matmul,
     };
     if json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
     }
     println!(
-        "learner, batch 256, hidden 256-256, {updates} timed updates each (flex AVX-512 kernels {}):",
+        "learner, batch 256, hidden 256-256, {updates} timed updates each (flex AVX-512 kernels {}, {}):",
         if report.x86_v4 {
             "compiled in"
         } else {
             "not compiled in"
+        },
+        if report.cpu_avx512 {
+            "this CPU has AVX-512"
+        } else {
+            "this CPU has no AVX-512: AVX2 kernels"
         }
     );
     for f in &report.updates {
         println!(
             "  {:<8} {:<4} {} thread(s) {:>7.1} updates/s ({:.2} ms each)",
             f.backend, f.algorithm, f.threads, f.updates_per_s, f.ms_per_update
+        );
+    }
+    for m in &report.matmul {
+        println!(
+            "  {:<8} matmul [{}, {}] × [{}, {}] {} thread(s) {:>6.1} GFLOP/s",
+            m.backend, m.shape[0], m.shape[1], m.shape[1], m.shape[2], m.threads, m.gflop_per_s
         );
     }
     println!(

@@ -43,8 +43,14 @@ pub struct ReplayBench {
     /// Ingest at k_h = 30, ms per 500-step episode.
     ingest_ms_sampled: f64,
     ingest_ms_indexed: f64,
-    /// Mean time to sample one minibatch of 256 from the full buffer, µs.
+    /// The buffer is single-threaded: one core ingests and samples.
+    threads: usize,
+    /// Time to sample one minibatch of 256 from the full buffer in the default look-back mode
+    /// (`sampled`), µs; the median of 25 blocks of 200 minibatches.
     sample_256_us: f64,
+    /// The same from the full buffer in `indexed` mode (more look-back relabels stored, so
+    /// fewer env steps in the same capacity).
+    sample_256_us_indexed: f64,
     /// Full buffer, default (`sampled`) mode: heap bytes / transitions.
     bytes_per_transition: f64,
     bytes_per_transition_indexed: f64,
@@ -122,6 +128,24 @@ fn ingest_figure(
     Ok((figure, b))
 }
 
+/// Minibatches of 256 from a full buffer: the median of 25 blocks of 200, µs per minibatch, so
+/// that a pause of the machine in one block does not move the figure.
+fn time_sampling(b: &mut ReplayBuffer) -> Result<f64> {
+    let mut batch = Batch::with_capacity(BATCH);
+    for _ in 0..200 {
+        b.sample_into(BATCH, &mut batch)?;
+    }
+    let mut blocks = Vec::with_capacity(25);
+    for _ in 0..25 {
+        let t0 = Instant::now();
+        for _ in 0..200 {
+            b.sample_into(BATCH, &mut batch)?;
+        }
+        blocks.push(t0.elapsed().as_secs_f64() * 1e6 / 200.0);
+    }
+    Ok(median(blocks))
+}
+
 fn peak_rss_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -138,7 +162,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         .map(|id| synthetic::episode(&mut rng, 1_000_000 + id, EPISODE_STEPS))
         .collect();
     let mut ingest = Vec::new();
-    let mut kept = None;
+    let (mut kept, mut kept_sampled) = (None, None);
     let mut freeze_sampled = None;
     for mode in [LookBackMode::Sampled, LookBackMode::Indexed] {
         for probes in PROBES {
@@ -157,21 +181,15 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
                 let snapshot = buffer.snapshot();
                 freeze_sampled = Some(t0.elapsed());
                 drop(snapshot);
+                kept_sampled = Some(buffer);
             }
         }
     }
+    let mut sampled = kept_sampled.expect("the sampled buffer at k_h 30 was kept");
+    let sample_256_us = time_sampling(&mut sampled)?;
+    drop(sampled);
     let mut b = kept.expect("the indexed buffer at k_h 30 was kept");
-
-    let mut batch = Batch::with_capacity(BATCH);
-    for _ in 0..200 {
-        b.sample_into(BATCH, &mut batch)?;
-    }
-    let rounds = 5_000;
-    let t0 = Instant::now();
-    for _ in 0..rounds {
-        b.sample_into(BATCH, &mut batch)?;
-    }
-    let sample_256_us = t0.elapsed().as_secs_f64() * 1e6 / rounds as f64;
+    let sample_256_us_indexed = time_sampling(&mut b)?;
 
     let dir = std::env::temp_dir().join(format!("lalb-bench-replay-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -208,7 +226,9 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         timed_episodes: episodes,
         ingest_ms_sampled: pick("sampled", 30).ingest_ms,
         ingest_ms_indexed: pick("indexed", 30).ingest_ms,
+        threads: 1,
         sample_256_us,
+        sample_256_us_indexed,
         bytes_per_transition: pick("sampled", 30).bytes_per_transition,
         bytes_per_transition_indexed: pick("indexed", 30).bytes_per_transition,
         bytes_per_transition_naive: 4 * (2 * lalb_proto::OBS_DIM + lalb_proto::ACTION_DIM + 2),
@@ -244,9 +264,10 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         );
     }
     println!(
-        "  sample 256: {:.1} µs ({:.0} minibatches/s)",
+        "  sample 256: {:.1} µs sampled mode ({:.0} minibatches/s), {:.1} µs indexed; one thread",
         report.sample_256_us,
-        1e6 / report.sample_256_us
+        1e6 / report.sample_256_us,
+        report.sample_256_us_indexed
     );
     println!(
         "  memory: {:.1} bytes per transition sampled mode, {:.1} indexed (naive copy {}); peak RSS {}",

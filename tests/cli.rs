@@ -412,12 +412,13 @@ fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
         "ingest_ms_sampled",
         "ingest_ms_indexed",
         "sample_256_us",
+        "sample_256_us_indexed",
         "bytes_per_transition",
         "snapshot_write_ms",
     ] {
         assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
     }
-    assert_eq!(v["capacity"], 30000);
+    assert_eq!((&v["capacity"], &v["threads"]), (&30000.into(), &1.into()));
     // Six settings: two look-back modes at k_h 30, 50 and 200; indexed finds more neighbours.
     let ingest = v["ingest"].as_array().unwrap();
     assert_eq!(ingest.len(), 6);
@@ -454,11 +455,40 @@ fn bench_learner_reports_updates_per_second_and_inference() {
     ] {
         assert!(v[field].as_f64().unwrap() > 0.0, "{field}: {v}");
     }
-    // Each algorithm at 1 and 2 threads.
+    // Each algorithm at 1 and 2 threads; the headline figures at the default, 2.
     assert_eq!(v["updates"].as_array().unwrap().len(), 4, "{v}");
-    let o = lalb(&["bench", "learner", "--backend", "tpu"]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("--backend tpu"), "{}", stderr(&o));
+    assert_eq!(v["threads"], 2, "{v}");
+    // One setting only: the other algorithm's headline is null, not a made-up 0.
+    let v = lalb_json(&[
+        "bench",
+        "learner",
+        "--updates",
+        "1",
+        "--backend",
+        "flex",
+        "--threads",
+        "2",
+        "--algorithm",
+        "sac",
+        "--json",
+    ]);
+    let updates = v["updates"].as_array().unwrap();
+    assert_eq!(updates.len(), 1, "{v}");
+    assert_eq!(
+        (&updates[0]["algorithm"], &updates[0]["threads"]),
+        (&"sac".into(), &2.into())
+    );
+    assert!(v["sac_updates_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["td3_updates_per_s"].is_null(), "{v}");
+    for (flags, named) in [
+        (&["--backend", "tpu"][..], "--backend tpu"),
+        (&["--threads", "0"][..], "--threads 0"),
+        (&["--algorithm", "ppo"][..], "--algorithm ppo"),
+    ] {
+        let o = lalb(&[&["bench", "learner"][..], flags].concat());
+        assert!(!o.status.success(), "{flags:?}");
+        assert!(stderr(&o).contains(named), "{}", stderr(&o));
+    }
 }
 
 #[test]

@@ -72,6 +72,42 @@ pub fn training_device(backend: Backend) -> Result<Device, SetupError> {
     Ok(plain.autodiff())
 }
 
+/// Matrix products `[m, k] × [k, n]` per second on `backend` (no autodiff) in a pool of
+/// `threads`, as GFLOP/s (2·m·k·n per product): the ceiling of an optimiser step, which is
+/// almost all products of these shapes. The best of 5 blocks of `reps`, after one warm-up.
+pub fn matmul_gflop_per_s(
+    backend: Backend,
+    threads: usize,
+    [m, k, n]: [usize; 3],
+    reps: usize,
+) -> Result<f64, SetupError> {
+    let device = training_device(backend)?.without_autodiff();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let a = Tensor::<2>::from_data(
+        TensorData::new(standard_normals(&mut rng, m * k), [m, k]),
+        &device,
+    );
+    let b = Tensor::<2>::from_data(
+        TensorData::new(standard_normals(&mut rng, k * n), [k, n]),
+        &device,
+    );
+    let pool = thread_pool(threads);
+    let block = || {
+        let t0 = std::time::Instant::now();
+        for _ in 0..reps.max(1) {
+            // Reading one value waits for the product (a lazy backend computes on demand).
+            let c = a.clone().matmul(b.clone());
+            std::hint::black_box(c.slice([0..1, 0..1]).into_scalar::<f32>());
+        }
+        t0.elapsed().as_secs_f64()
+    };
+    pool.install(block);
+    let best = (0..5)
+        .map(|_| pool.install(block))
+        .fold(f64::INFINITY, f64::min);
+    Ok(2.0 * (m * k * n) as f64 * reps.max(1) as f64 / best / 1e9)
+}
+
 /// SAC or TD3: the networks, their targets, the optimisers and the counters.
 pub struct Learner {
     pub(crate) config: LearnerConfig,

@@ -15,5 +15,6 @@ pub mod synthetic;
 pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};
 pub use config::{Backend, ConfigError, LearnerConfig, SacConfig, Td3Config};
 pub use learner::{
-    Learner, SetupError, UpdateError, UpdateStats, fill_standard_normals, standard_normals,
+    Learner, SetupError, UpdateError, UpdateStats, fill_standard_normals, matmul_gflop_per_s,
+    standard_normals,
 };
