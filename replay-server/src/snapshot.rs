@@ -316,8 +316,11 @@ impl Snapshot {
         }
         for c in &self.row_chunks {
             w.write_all(&(c.len() as u64).to_le_bytes())?;
-            write_f32s(w, &c.obs)?;
-            write_f32s(w, &c.actions)?;
+            // The file keeps a chunk's observations, then its actions.
+            let obs: Vec<f32> = (0..c.len()).flat_map(|i| *c.obs(i)).collect();
+            write_f32s(w, &obs)?;
+            let actions: Vec<f32> = (0..c.len()).flat_map(|i| c.action(i)).copied().collect();
+            write_f32s(w, &actions)?;
             write_f32s(w, &c.goal_free_rewards)?;
             let flags: Vec<u8> = c
                 .flags
@@ -439,8 +442,15 @@ fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
             return Err(format!("row chunk {c} has {n} rows, expected {expected}"));
         }
         let mut chunk = RowChunk::new();
-        chunk.obs.extend(r.f32s(n * OBS_DIM)?);
-        chunk.actions.extend(r.f32s(n * ACTION_DIM)?);
+        let obs: Vec<f32> = r.f32s(n * OBS_DIM)?.collect();
+        let actions: Vec<f32> = r.f32s(n * ACTION_DIM)?.collect();
+        for (o, a) in obs
+            .chunks_exact(OBS_DIM)
+            .zip(actions.chunks_exact(ACTION_DIM))
+        {
+            chunk.values.extend_from_slice(o);
+            chunk.values.extend_from_slice(a);
+        }
         chunk.goal_free_rewards.extend(r.f32s(n)?);
         for f in r.take(2 * n)?.chunks_exact(2) {
             if f[0] > 3 || f[1] as usize > lalb_proto::LEGS {
@@ -453,9 +463,8 @@ fn read_rows(r: &mut Reader, h: &Header) -> Result<Rows, String> {
             });
         }
         let finite = chunk
-            .obs
+            .values
             .iter()
-            .chain(&chunk.actions)
             .chain(&chunk.goal_free_rewards)
             .all(|v| v.is_finite());
         if !finite {

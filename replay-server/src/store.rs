@@ -125,10 +125,15 @@ fn prefetch_all(values: &[f32]) {
     }
 }
 
+/// Floats one row keeps side by side: its observation, then the action taken from it.
+pub(crate) const ROW_FLOATS: usize = OBS_DIM + ACTION_DIM;
+
+/// A chunk of rows. Each row's observation and action are side by side, and the next row's
+/// observation follows: what a sampled transition reads is one run of memory.
 #[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
 pub(crate) struct RowChunk {
-    pub obs: Vec<f32>,
-    pub actions: Vec<f32>,
+    /// `ROW_FLOATS` per row: observation, action.
+    pub values: Vec<f32>,
     pub goal_free_rewards: Vec<f32>,
     pub flags: Vec<StepFlags>,
 }
@@ -138,8 +143,7 @@ pub(crate) struct RowChunk {
 impl Clone for RowChunk {
     fn clone(&self) -> Self {
         let mut c = Self::new();
-        c.obs.extend_from_slice(&self.obs);
-        c.actions.extend_from_slice(&self.actions);
+        c.values.extend_from_slice(&self.values);
         c.goal_free_rewards
             .extend_from_slice(&self.goal_free_rewards);
         c.flags.extend_from_slice(&self.flags);
@@ -150,8 +154,7 @@ impl Clone for RowChunk {
 impl RowChunk {
     pub(crate) fn new() -> Self {
         Self {
-            obs: Vec::with_capacity(ROW_CHUNK * OBS_DIM),
-            actions: Vec::with_capacity(ROW_CHUNK * ACTION_DIM),
+            values: Vec::with_capacity(ROW_CHUNK * ROW_FLOATS),
             goal_free_rewards: Vec::with_capacity(ROW_CHUNK),
             flags: Vec::with_capacity(ROW_CHUNK),
         }
@@ -161,8 +164,20 @@ impl RowChunk {
         self.goal_free_rewards.len()
     }
 
+    /// Row `i`'s observation.
+    pub fn obs(&self, i: usize) -> &Obs {
+        self.values[i * ROW_FLOATS..i * ROW_FLOATS + OBS_DIM]
+            .try_into()
+            .expect("OBS_DIM floats")
+    }
+
+    /// Row `i`'s action.
+    pub fn action(&self, i: usize) -> &[f32] {
+        &self.values[i * ROW_FLOATS + OBS_DIM..(i + 1) * ROW_FLOATS]
+    }
+
     fn bytes(&self) -> usize {
-        4 * (self.obs.capacity() + self.actions.capacity() + self.goal_free_rewards.capacity())
+        4 * (self.values.capacity() + self.goal_free_rewards.capacity())
             + self.flags.capacity() * std::mem::size_of::<StepFlags>()
     }
 }
@@ -188,15 +203,13 @@ impl Rows {
     #[inline]
     pub fn obs(&self, seq: u64) -> &Obs {
         let (c, i) = self.locate(seq);
-        self.chunks[c].obs[i * OBS_DIM..(i + 1) * OBS_DIM]
-            .try_into()
-            .expect("OBS_DIM floats")
+        self.chunks[c].obs(i)
     }
 
     #[inline]
     pub fn action(&self, seq: u64) -> &[f32] {
         let (c, i) = self.locate(seq);
-        &self.chunks[c].actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]
+        self.chunks[c].action(i)
     }
 
     #[inline]
@@ -220,9 +233,15 @@ impl Rows {
     /// next row's observation.
     #[inline]
     pub fn prefetch_transition(&self, seq: u64) {
-        prefetch_all(self.obs(seq));
-        prefetch_all(self.action(seq));
-        prefetch_all(self.obs(seq + 1));
+        let (c, i) = self.locate(seq);
+        let chunk = &self.chunks[c];
+        let start = i * ROW_FLOATS;
+        if i + 1 < chunk.len() {
+            prefetch_all(&chunk.values[start..start + ROW_FLOATS + OBS_DIM]);
+        } else {
+            prefetch_all(&chunk.values[start..start + ROW_FLOATS]);
+            prefetch_all(self.obs(seq + 1));
+        }
     }
 
     /// Prefetches the body position of row `seq`.
@@ -243,8 +262,8 @@ impl Rows {
             self.chunks.push_back(Arc::new(RowChunk::new()));
         }
         let chunk = Arc::make_mut(self.chunks.back_mut().expect("a chunk was just ensured"));
-        chunk.obs.extend_from_slice(obs);
-        chunk.actions.extend_from_slice(action);
+        chunk.values.extend_from_slice(obs);
+        chunk.values.extend_from_slice(action);
         chunk.goal_free_rewards.push(goal_free_reward);
         chunk.flags.push(flags);
         self.end += 1;
