@@ -174,6 +174,28 @@ fn sampled_look_back_probes_k_h_and_finds_fewer() {
 }
 
 #[test]
+fn sampled_look_back_that_stops_early_draws_only_the_probes_it_made() {
+    // Every stored transition is within tau, so the first probe fills look_back_goals = 1 and
+    // the search stops: k_h = 30 must then leave the generator where k_h = 1 leaves it, or
+    // the next step's look-ahead goals would differ.
+    let stops_early = |probes| ReplayConfig {
+        look_back_probes: probes,
+        look_back_goals: 1,
+        similarity_m: 100.0,
+        warmup_episodes: 1,
+        ..config(100_000, LookBackMode::Sampled)
+    };
+    let (mut thirty, mut one) = (buffer(stops_early(30)), buffer(stops_early(1)));
+    for e in &episodes(6, 6, 50) {
+        thirty.ingest(e).unwrap();
+        one.ingest(e).unwrap();
+    }
+    let c = thirty.counters();
+    assert_eq!((c.look_back, c.look_back_examined), (250, 250), "{c:?}");
+    assert!(thirty.transitions().eq(one.transitions()));
+}
+
+#[test]
 fn a_full_buffer_overwrites_the_oldest_and_frees_their_rows() {
     let mut b = buffer(config(5_000, LookBackMode::Indexed));
     for e in &episodes(5, 60, 100) {
