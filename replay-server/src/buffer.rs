@@ -563,7 +563,7 @@ impl ReplayBuffer {
         }
         batch.clear();
         // Three passes, so that the reads of different transitions overlap: at capacity the
-        // store is larger than the CPU's cache and each transition is a dozen cache misses.
+        // store is larger than the CPU's cache and each transition is about ten cache misses.
         // The slots drawn are prefetched, then read and their rows prefetched, then copied.
         self.picks.clear();
         for _ in 0..n {

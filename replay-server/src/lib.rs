@@ -3,8 +3,9 @@
 //!
 //! Synchronous code with no network I/O, so the distributed service, a single-process
 //! Algorithm-1 loop, benchmarks and tests all drive the same [`ReplayBuffer`]. Every relabelled
-//! reward and mask comes from `lalb_proto`'s relabelling (`goal_reward` at ingestion, `relabel`
-//! for the observations of a minibatch).
+//! reward and mask comes from `lalb_proto`'s relabelling (`goal_reward` at ingestion, checked
+//! again in debug builds when sampled), and the observations of a minibatch get their goal by
+//! `set_goal`, as `relabel` gives it.
 
 pub mod actor_ids;
 pub mod buffer;
