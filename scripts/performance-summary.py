@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """The table of docs/results/performance.md from a scripts/performance.sh directory: medians
 over rounds, each lalb figure beside its anchor of the same rounds and their ratio."""
+import csv
 import glob
 import json
 import os
@@ -58,7 +59,6 @@ s, _ = fig([r["sample_256_us_indexed"] for r in replay])
 rows.append(("the same, indexed mode, µs", s, "—", "—"))
 def train_rate(run):
     """Optimiser steps per second of a `lalb train` run after the warm-up (metrics.csv)."""
-    import csv
     rows = [r for r in csv.DictReader(open(os.path.join(run, "metrics.csv"))) if int(r["opt_steps"]) > 0]
     first, last = rows[0], rows[-1]
     return (int(last["opt_steps"]) - int(first["opt_steps"])) / (float(last["wall_s"]) - float(first["wall_s"]))

@@ -151,7 +151,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let backends = chosen(
                 "--backend",
                 &args.backend,
-                &[("flex", Backend::Flex), ("ndarray", Backend::NdArray)],
+                &[Backend::Flex, Backend::NdArray],
+                Backend::name,
                 Backend::compiled(),
             )?;
             if let Some(bad) = args.threads.iter().find(|&&t| t == 0 || t > 256) {
@@ -165,7 +166,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let algorithms = chosen(
                 "--algorithm",
                 &args.algorithm,
-                &[("sac", Algorithm::Sac), ("td3", Algorithm::Td3)],
+                &[Algorithm::Sac, Algorithm::Td3],
+                Algorithm::name,
                 vec![Algorithm::Sac, Algorithm::Td3],
             )?;
             crate::bench_learner::run(
@@ -179,12 +181,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
 }
 
-/// The values a list flag names, each among `choices` (all of `default` when none is given); an
-/// unknown name is refused, naming it and the choices.
+/// The values a list flag names, each one of `choices` by its `name` (all of `default` when none
+/// is given); an unknown name is refused, naming it and the choices.
 fn chosen<T: Copy>(
     flag: &str,
     names: &[String],
-    choices: &[(&str, T)],
+    choices: &[T],
+    name: fn(T) -> &'static str,
     default: Vec<T>,
 ) -> Result<Vec<T>> {
     if names.is_empty() {
@@ -192,14 +195,14 @@ fn chosen<T: Copy>(
     }
     names
         .iter()
-        .map(|name| {
+        .map(|given| {
             choices
                 .iter()
-                .find(|(n, _)| n == name)
-                .map(|&(_, value)| value)
+                .copied()
+                .find(|&c| name(c) == given)
                 .ok_or_else(|| {
-                    let expected: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
-                    anyhow::anyhow!("{flag} {name}: expected {}", expected.join(" or "))
+                    let expected: Vec<&str> = choices.iter().map(|&c| name(c)).collect();
+                    anyhow::anyhow!("{flag} {given}: expected {}", expected.join(" or "))
                 })
         })
         .collect()

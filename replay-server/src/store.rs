@@ -130,7 +130,7 @@ pub(crate) const ROW_FLOATS: usize = OBS_DIM + ACTION_DIM;
 
 /// A chunk of rows. Each row's observation and action are side by side, and the next row's
 /// observation follows: what a sampled transition reads is one run of memory.
-#[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Default, PartialEq)]
 pub(crate) struct RowChunk {
     /// `ROW_FLOATS` per row: observation, action.
     pub values: Vec<f32>,
