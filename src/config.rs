@@ -39,18 +39,17 @@ pub struct TrainConfig {
     /// paper's method. Not in `--sync`.
     pub gait_episodes: f64,
     /// What drives the demonstrations: `"planned"`, the gait along a route planned round the
-    /// obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random targets; run L and
+    /// obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random targets;
     /// `configs/demonstrations.toml`), or `"gait"`, the gait steered by a local potential field
-    /// (78.4 %), which stalls in front of block 0: the demonstrator of runs C–K, and the
-    /// default, so their run directories (whose config.toml has no such key) resume as they
-    /// started.
+    /// (78.4 %), which stalls in front of block 0. `"gait"` is the default, so a run directory
+    /// whose config.toml has no such key resumes with the demonstrator it started with.
     pub demonstrator: Demonstrator,
     /// Share of the demonstrations aimed at a target drawn uniformly over the arena; the
     /// others aim at the layout's training target, the paper's single goal. 1 (the default):
-    /// all drawn, as in runs C–T and `configs/demonstrations.toml`. Below 1, with
+    /// all drawn, as in `configs/demonstrations.toml`. Below 1, with
     /// `random_goal_episodes = 0`, the buffer's original goals are mostly the training target,
     /// as in the paper's runs, where look-back's goals from other episodes are the only variety
-    /// besides look-ahead's (learnability.md, ninth round).
+    /// besides look-ahead's (docs/results/README.md).
     pub drawn_goal_demonstrations: f64,
     /// Share of the training episodes that are not demonstrations (the random warm-up's
     /// included) aimed at a target drawn uniformly over the arena
@@ -65,20 +64,20 @@ pub struct TrainConfig {
     /// show how to recover from the states the policy itself reaches, such as pushing against a
     /// block, which demonstrations from the reset rarely visit: DAgger's remedy (Ross et al.
     /// 2011) for a cloned policy's drift, with the demonstrator acting instead of labelling.
-    /// 0 (the default): every demonstration from the reset, as in runs C–M. At most
-    /// `sim.max_env_steps`.
+    /// 0 (the default): every demonstration from the reset. At most `sim.max_env_steps`.
     pub demonstration_takeover_steps: u32,
     /// Share of the drawn goals (those of the demonstrations and of the `random_goal_episodes`)
     /// taken within `failed_goal_radius_m` of a goal the actor's policy recently failed to
     /// reach in its own drawn-goal episode, instead of uniformly over the arena, once it holds
     /// one (`actor::failed_goals`). The failures of the greedy policy cluster in one patch
-    /// behind block 0 and by the arena's edges (run O), which a uniform draw visits as often as
-    /// the open floor it already masters; aimed there, the demonstrations show the way round
-    /// and the policy practises it. A goal is forgotten when the policy reaches it again. 0
-    /// (the default): every drawn goal uniform, as in runs L–P. Not in `--sync`.
+    /// behind block 0 and by the arena's edges (docs/results/README.md), which a uniform draw
+    /// visits as often as the open floor it already masters; aimed there, the demonstrations
+    /// show the way round and the policy practises it. A goal is forgotten when the policy
+    /// reaches it again. 0 (the default): every drawn goal uniform. Not in `--sync`.
     pub failed_goal_episodes: f64,
-    /// Failed goals each actor thread holds (the oldest forgotten first). 100: at run O's
-    /// late failure rate (7 % of its policy episodes) about the last 3,000 policy episodes'.
+    /// Failed goals each actor thread holds (the oldest forgotten first). 100: at the late
+    /// failure rate of a `configs/demonstrations.toml` run (7 % of its policy episodes), about
+    /// the last 3,000 policy episodes'.
     pub failed_goal_memory: usize,
     /// Radius in metres of the disc round a remembered failure from which a goal is drawn
     /// (points the target rules refuse are redrawn). 0.3: twice the success radius, a spread
@@ -88,19 +87,19 @@ pub struct TrainConfig {
     /// for this many env steps in a row, the demonstrator takes over for the rest of it, and
     /// its steps from there are demonstrations (`Episode::demonstration_from`), cloned like
     /// any: an intervention where the policy is stuck, after HG-DAgger (Kelly et al. 2019),
-    /// the expert stepping in when the novice is in trouble. Most of run Q's misses of the
-    /// 2000 test targets press against stones 1, 3 or 4 for hundreds of env steps (R6 every
-    /// step), a state demonstrations from the reset never visit. 0 (the default): never, as
-    /// in runs C–Q. At most `sim.max_env_steps`.
+    /// the expert stepping in when the novice is in trouble. Most misses of the 2000 test
+    /// targets by a policy trained with demonstrations press against stones 1, 3 or 4 for
+    /// hundreds of env steps (R6 every step; docs/results/README.md), a state demonstrations
+    /// from the reset never visit. 0 (the default): never. At most `sim.max_env_steps`.
     pub collision_takeover_steps: u32,
     /// Share of the env steps the policy drives in training (not the demonstrator's, not an
     /// evaluation's) at which the actor takes an action drawn uniformly from [-1, 1] per leg
     /// instead of the policy's exploring one: DDPG + HER's random actions (Andrychowicz et al.
     /// 2017; 0.3 in Plappert et al. 2018's multi-goal runs), for TD3, whose Gaussian noise
-    /// about a deterministic action explores this robot little (learnability.md, fifteenth and
-    /// sixteenth rounds). It lives here, not in `[learner.td3]`, because it is the actors'
-    /// choice and the learner's config is part of every checkpoint. Applies to SAC too. 0 (the
-    /// default): the paper's exploration, every policy step the policy's.
+    /// about a deterministic action explores this robot little (docs/results/README.md). It
+    /// lives here, not in `[learner.td3]`, because it is the actors' choice and the learner's
+    /// config is part of every checkpoint. Applies to SAC too. 0 (the default): the paper's
+    /// exploration, every policy step the policy's.
     pub random_action_share: f64,
     /// The environment the actors train in: a built-in layout (`"train"`, the paper's
     /// training environment; `"planks"`) or a layout file. `lalb train --env` and

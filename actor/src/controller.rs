@@ -48,8 +48,8 @@ impl std::str::FromStr for ControllerKind {
 #[serde(rename_all = "lowercase")]
 pub enum Demonstrator {
     /// The gait steered by its local potential field (76 % of 100 random targets). The default,
-    /// so the run directories of runs C–K, whose config.toml predates the key, resume with the
-    /// demonstrator they started with; `configs/demonstrations.toml` names `planned`.
+    /// so a run directory whose config.toml has no `demonstrator` key resumes with the
+    /// demonstrator it started with; `configs/demonstrations.toml` names `planned`.
     #[default]
     Gait,
     /// The gait along a planned route (99 % of 100; see [`PlannedGait`]).

@@ -1,8 +1,8 @@
 //! The actor's memory of the training goals its policy did not reach (`train.failed_goal_*`):
 //! a share of the drawn goals is taken near one of them instead of uniformly over the arena, so
 //! the episodes, the demonstrations among them, go where the policy fails (behind block 0, by
-//! the arena's edges; docs/results/learnability.md, seventh round). A goal leaves the memory
-//! when the policy reaches it again, or when newer failures push it out.
+//! the arena's edges; docs/results/README.md). A goal leaves the memory when the policy reaches
+//! it again, or when newer failures push it out.
 
 use std::collections::VecDeque;
 

@@ -97,10 +97,9 @@ pub struct LearnerConfig {
     pub lr: f64,
     /// Optimiser step from which the learning rate falls linearly from `lr` to `lr_end` over
     /// `lr_decay_opt_steps` optimiser steps, then stays at `lr_end`. The paper keeps `lr`
-    /// throughout (the default). Measured here: checkpoints of one
-    /// run 10 minutes apart differ by up to 3.8 points of success on 1000 targets at a
-    /// constant rate (docs/results/learnability.md, "Fifth round"), so a run that must end on
-    /// a good policy lowers it at the end.
+    /// throughout (the default). At a constant rate, checkpoints of one run 10 minutes apart
+    /// differ by up to 3.8 points of success on 1000 targets (docs/results/README.md), so a run
+    /// that must end on a good policy lowers it at the end.
     pub lr_decay_start_opt_step: u64,
     /// Length of that decay, in optimiser steps; 0 keeps `lr` throughout.
     pub lr_decay_opt_steps: u64,
@@ -129,8 +128,9 @@ pub struct LearnerConfig {
     /// `bc_weight` to this over the same optimiser steps, then stays there; absent (the
     /// default), it keeps `bc_weight`. A cloned Gaussian mean averages the demonstrator's
     /// choices where they part (left or right round a stone), which points straight at the
-    /// stone: most misses of runs O–S press against one. Lowering the cloning late hands those
-    /// states to the critics, which rate the push as the worst action.
+    /// stone: most misses of the policies trained with demonstrations press against one
+    /// (docs/results/README.md). Lowering the cloning late hands those states to the critics,
+    /// which rate the push as the worst action.
     pub bc_weight_end: Option<f32>,
     /// Whether the behaviour-cloning term keeps Nair et al.'s Q filter (true, the default).
     /// Without it every demonstration transition is imitated, whatever the critics think of

@@ -13,8 +13,8 @@ pub enum LookBackMode {
     Sampled,
     /// A spatial hash over stored body positions returns the transitions within tau directly;
     /// up to `look_back_goals` of them, chosen uniformly, relabel each step. k_h is unused.
-    /// About as many look-back as look-ahead relabels; with one training target it cost 6–12
-    /// points of generalisation against HER (docs/results/learnability.md, twelfth round).
+    /// About as many look-back as look-ahead relabels; with one training target it costs 6–12
+    /// points of generalisation against HER (docs/results/README.md).
     Indexed,
 }
 
