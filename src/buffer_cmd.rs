@@ -39,7 +39,7 @@ pub fn run(args: BufferArgs) -> Result<()> {
             dir.display()
         );
     }
-    let buffer = ReplayBuffer::restore(&snapshot, config.replay, config.sim.reward, None)
+    let buffer = ReplayBuffer::restore(&snapshot, config.replay_config(), config.sim.reward, None)
         .with_context(|| format!("reading the replay snapshot {}", snapshot.display()))?;
     let summary = summarise(&buffer);
     if args.json {

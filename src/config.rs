@@ -7,129 +7,14 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use lalb_actor::controller::Demonstrator;
 use lalb_actor::service::ActorServiceConfig;
 use lalb_actor::sim::{EnvLayout, SimConfig};
+pub use lalb_actor::training::TrainConfig;
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::LearnerServiceConfig;
-use lalb_replay::ReplayConfig;
 use lalb_replay::service::{ReplayServiceConfig, RunEnv};
+use lalb_replay::{Pace, ReplayConfig};
 use serde::{Deserialize, Serialize};
-
-/// `[train]`: the budget and the seed of the actors.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrainConfig {
-    /// Episodes to run over all actors (the paper: 40,000).
-    pub episodes: u64,
-    /// A budget in env steps over all actors, demonstrations included: the run stops once they
-    /// have simulated this many (the episodes in progress are dropped). 0: no budget but
-    /// `episodes`. `lalb experiment` budgets its runs this way.
-    pub env_steps: u64,
-    /// Seed of the actors' reset seeds and exploration noise (actor i, resumed at episode e,
-    /// draws from a stream of this seed, i and e).
-    pub seed: u64,
-    /// `--sync` only: the policy the actor runs is refreshed from the learner every this many
-    /// optimiser steps (and at every episode start).
-    pub policy_refresh_opt_steps: u64,
-    /// Share of the actors' training episodes driven by a hand-written demonstrator
-    /// (`demonstrator`) toward a target drawn uniformly over the arena, instead of by the
-    /// policy: demonstrations in the replay buffer, relabelled like any episode, for an
-    /// exploration the paper's random warm-up does not give this robot. 0 (the default) is the
-    /// paper's method. Not in `--sync`.
-    pub gait_episodes: f64,
-    /// What drives the demonstrations: `"planned"`, the gait along a route planned round the
-    /// obstacles (`actor::controller::PlannedGait`, 99.2 % of 1000 random targets;
-    /// `configs/demonstrations.toml`), or `"gait"`, the gait steered by a local potential field
-    /// (78.4 %), which stalls in front of block 0. `"gait"` is the default, so a run directory
-    /// whose config.toml has no such key resumes with the demonstrator it started with.
-    pub demonstrator: Demonstrator,
-    /// Share of the demonstrations aimed at a target drawn uniformly over the arena; the
-    /// others aim at the layout's training target, the paper's single goal. 1 (the default):
-    /// all drawn, as in `configs/demonstrations.toml`. Below 1, with
-    /// `random_goal_episodes = 0`, the buffer's original goals are mostly the training target,
-    /// as in the paper's runs, where look-back's goals from other episodes are the only variety
-    /// besides look-ahead's (docs/results/README.md).
-    pub drawn_goal_demonstrations: f64,
-    /// Share of the training episodes that are not demonstrations (the random warm-up's
-    /// included) aimed at a target drawn uniformly over the arena
-    /// (`TargetSampler`, the test sets' distribution) instead of the layout's training target.
-    /// 0 (the default) is the paper's single training target, from which HER's relabelling
-    /// alone must generalise. Not in `--sync`.
-    pub random_goal_episodes: f64,
-    /// Each demonstration starts with the policy (the warm-up's random actions before it has
-    /// one) driving toward the demonstration's target for a number of env steps drawn uniformly
-    /// from 0 to this; the demonstrator then takes over from wherever the policy led, and only
-    /// its actions are demonstrations (`Episode::demonstration_from`). The demonstrations then
-    /// show how to recover from the states the policy itself reaches, such as pushing against a
-    /// block, which demonstrations from the reset rarely visit: DAgger's remedy (Ross et al.
-    /// 2011) for a cloned policy's drift, with the demonstrator acting instead of labelling.
-    /// 0 (the default): every demonstration from the reset. At most `sim.max_env_steps`.
-    pub demonstration_takeover_steps: u32,
-    /// Share of the drawn goals (those of the demonstrations and of the `random_goal_episodes`)
-    /// taken within `failed_goal_radius_m` of a goal the actor's policy recently failed to
-    /// reach in its own drawn-goal episode, instead of uniformly over the arena, once it holds
-    /// one (`actor::failed_goals`). The failures of the greedy policy cluster in one patch
-    /// behind block 0 and by the arena's edges (docs/results/README.md), which a uniform draw
-    /// visits as often as the open floor it already masters; aimed there, the demonstrations
-    /// show the way round and the policy practises it. A goal is forgotten when the policy
-    /// reaches it again. 0 (the default): every drawn goal uniform. Not in `--sync`.
-    pub failed_goal_episodes: f64,
-    /// Failed goals each actor thread holds (the oldest forgotten first). 100: at the late
-    /// failure rate of a `configs/demonstrations.toml` run (7 % of its policy episodes), about
-    /// the last 3,000 policy episodes'.
-    pub failed_goal_memory: usize,
-    /// Radius in metres of the disc round a remembered failure from which a goal is drawn
-    /// (points the target rules refuse are redrawn). 0.3: twice the success radius, a spread
-    /// that keeps the patch's neighbourhood in play without leaving it.
-    pub failed_goal_radius_m: f32,
-    /// When a policy episode (not the warm-up's random actions) has touched a stone or a block
-    /// for this many env steps in a row, the demonstrator takes over for the rest of it, and
-    /// its steps from there are demonstrations (`Episode::demonstration_from`), cloned like
-    /// any: an intervention where the policy is stuck, after HG-DAgger (Kelly et al. 2019),
-    /// the expert stepping in when the novice is in trouble. Most misses of the 2000 test
-    /// targets by a policy trained with demonstrations press against stones 1, 3 or 4 for
-    /// hundreds of env steps (R6 every step; docs/results/README.md), a state demonstrations
-    /// from the reset never visit. 0 (the default): never. At most `sim.max_env_steps`.
-    pub collision_takeover_steps: u32,
-    /// Share of the env steps the policy drives in training (not the demonstrator's, not an
-    /// evaluation's) at which the actor takes an action drawn uniformly from [-1, 1] per leg
-    /// instead of the policy's exploring one: DDPG + HER's random actions (Andrychowicz et al.
-    /// 2017; 0.3 in Plappert et al. 2018's multi-goal runs), for TD3, whose Gaussian noise
-    /// about a deterministic action explores this robot little (docs/results/README.md). It
-    /// lives here, not in `[learner.td3]`, because it is the actors' choice and the learner's
-    /// config is part of every checkpoint. Applies to SAC too. 0 (the default): the paper's
-    /// exploration, every policy step the policy's.
-    pub random_action_share: f64,
-    /// The environment the actors train in: a built-in layout (`"train"`, the paper's
-    /// training environment; `"planks"`) or a layout file. `lalb train --env` and
-    /// `lalb actor --env` set it, and a run directory's config.toml keeps it, so a resumed run
-    /// goes on where it started (one written before this key resumes in `"train"`).
-    /// Evaluations name their own environment (`lalb eval --env`).
-    pub env: String,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        Self {
-            episodes: 40_000,
-            env_steps: 0,
-            seed: 0,
-            policy_refresh_opt_steps: 1,
-            gait_episodes: 0.0,
-            demonstrator: Demonstrator::default(),
-            drawn_goal_demonstrations: 1.0,
-            random_goal_episodes: 0.0,
-            demonstration_takeover_steps: 0,
-            failed_goal_episodes: 0.0,
-            failed_goal_memory: 100,
-            failed_goal_radius_m: 0.3,
-            collision_takeover_steps: 0,
-            random_action_share: 0.0,
-            env: "train".to_owned(),
-        }
-    }
-}
 
 /// `[service]`: how the roles run and talk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -307,12 +192,24 @@ impl RunConfig {
                 env_digest: layout.digest(),
                 sim_digest: self.sim.digest(),
             },
-            replay: self.replay,
+            replay: self.replay_config(),
             reward: self.sim.reward,
             snapshot_path,
             snapshot_interval_s: self.service.snapshot_interval_s,
             resume,
             tap: None,
+        }
+    }
+
+    /// The replay buffer's settings, with the rate limiter's counts paced by this run's
+    /// minibatch size and episode length.
+    pub fn replay_config(&self) -> ReplayConfig {
+        ReplayConfig {
+            pace: Pace {
+                batch_size: self.learner.batch_size,
+                episode_steps: self.sim.max_env_steps,
+            },
+            ..self.replay
         }
     }
 
@@ -353,16 +250,7 @@ impl RunConfig {
             layout: layout.clone(),
             seed,
             td3_noise_std: self.learner.td3.exploration_noise,
-            gait_episodes: self.train.gait_episodes,
-            demonstrator: self.train.demonstrator,
-            drawn_goal_demonstrations: self.train.drawn_goal_demonstrations,
-            random_goal_episodes: self.train.random_goal_episodes,
-            demonstration_takeover_steps: self.train.demonstration_takeover_steps,
-            failed_goal_episodes: self.train.failed_goal_episodes,
-            failed_goal_memory: self.train.failed_goal_memory,
-            failed_goal_radius_m: self.train.failed_goal_radius_m,
-            collision_takeover_steps: self.train.collision_takeover_steps,
-            random_action_share: self.train.random_action_share,
+            train: self.train.clone(),
             first_episode_id,
             max_episodes,
             latest_policy_timeout: Duration::from_secs_f64(self.service.latest_policy_timeout_s),
@@ -423,20 +311,7 @@ impl RunConfig {
         self.replay.validate()?;
         self.learner.validate()?;
         self.service.validate()?;
-        for (field, share) in [
-            ("gait_episodes", self.train.gait_episodes),
-            (
-                "drawn_goal_demonstrations",
-                self.train.drawn_goal_demonstrations,
-            ),
-            ("random_goal_episodes", self.train.random_goal_episodes),
-            ("failed_goal_episodes", self.train.failed_goal_episodes),
-            ("random_action_share", self.train.random_action_share),
-        ] {
-            if !(0.0..=1.0).contains(&share) {
-                bail!("train.{field} = {share}: must be a share in [0, 1]");
-            }
-        }
+        self.train.validate(self.sim.max_env_steps)?;
         let l = &self.learner;
         if l.lr_decay_opt_steps > 0 && l.lr_end > l.lr {
             bail!(
@@ -444,9 +319,6 @@ impl RunConfig {
                 l.lr_end,
                 l.lr
             );
-        }
-        if self.train.env.trim().is_empty() {
-            bail!("train.env = \"\": name a built-in layout (train, planks) or a layout file");
         }
         // The learner's sizes are free for its own tests' tasks; a run trains this robot.
         let (obs, act) = (lalb_proto::layout::OBS_DIM, lalb_proto::layout::ACTION_DIM);
@@ -457,61 +329,6 @@ impl RunConfig {
                 self.learner.obs_dim,
                 self.learner.action_dim
             );
-        }
-        let stuck = self.train.collision_takeover_steps;
-        if stuck > self.sim.max_env_steps {
-            bail!(
-                "train.collision_takeover_steps = {stuck}: must be at most sim.max_env_steps = \
-                 {}, or no episode could be taken over",
-                self.sim.max_env_steps
-            );
-        }
-        if stuck > 0 && self.train.gait_episodes == 0.0 {
-            bail!(
-                "train.collision_takeover_steps = {stuck}: needs a demonstrator, \
-                 train.gait_episodes > 0 (its demonstrations are what the learner clones)"
-            );
-        }
-        let takeover = self.train.demonstration_takeover_steps;
-        if takeover > self.sim.max_env_steps {
-            bail!(
-                "train.demonstration_takeover_steps = {takeover}: must be at most \
-                 sim.max_env_steps = {}, or the demonstrator would never drive",
-                self.sim.max_env_steps
-            );
-        }
-        let t = &self.train;
-        if t.failed_goal_memory > 1_000_000 {
-            bail!(
-                "train.failed_goal_memory = {}: must be at most 1000000 goals per actor thread \
-                 (the memory is reserved at start)",
-                t.failed_goal_memory
-            );
-        }
-        if t.failed_goal_episodes > 0.0 {
-            if t.random_goal_episodes == 0.0 {
-                bail!(
-                    "train.failed_goal_episodes = {}: needs train.random_goal_episodes > 0, \
-                     the policy episodes whose failures it remembers",
-                    t.failed_goal_episodes
-                );
-            }
-            if t.failed_goal_memory == 0 {
-                bail!(
-                    "train.failed_goal_memory = 0: must hold at least 1 goal when \
-                     train.failed_goal_episodes = {}",
-                    t.failed_goal_episodes
-                );
-            }
-        }
-        if !(t.failed_goal_radius_m.is_finite() && t.failed_goal_radius_m >= 0.0) {
-            bail!(
-                "train.failed_goal_radius_m = {}: must be a distance of 0 m or more",
-                t.failed_goal_radius_m
-            );
-        }
-        if self.train.policy_refresh_opt_steps == 0 {
-            bail!("train.policy_refresh_opt_steps = 0: must be at least 1 optimiser step");
         }
         if self.replay.warmup_episodes > 0 && self.replay.capacity < self.learner.batch_size {
             bail!(
@@ -527,6 +344,7 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use lalb_actor::controller::Demonstrator;
 
     #[test]
     fn the_documented_defaults_are_the_code_defaults() {
@@ -546,7 +364,7 @@ mod tests {
         };
         load("throughput.toml");
         let cfg = load("demonstrations.toml");
-        assert!(cfg.train.gait_episodes > 0.0 && cfg.learner.bc_weight > 0.0);
+        assert!(cfg.train.demonstration_share > 0.0 && cfg.learner.bc_weight > 0.0);
         // The long schedule is demonstrations.toml with the decay and the budget doubled.
         let mut long = load("demonstrations-long.toml");
         assert_eq!(
@@ -574,7 +392,7 @@ mod tests {
         // comment says changed.
         let mut expected = RunConfig::default();
         expected.train.env_steps = 200_000;
-        expected.train.random_goal_episodes = 1.0;
+        expected.train.random_goal_share = 1.0;
         expected.train.random_action_share = 0.3;
         expected.sim.max_env_steps = 200;
         expected.learner.threads = 1;
@@ -624,14 +442,15 @@ mod tests {
         ] {
             assert!(refused(text).contains(says), "{text}: {}", refused(text));
         }
-        assert!(refused("[train]\ngait_episodes = 1.5\n").contains("gait_episodes = 1.5"));
+        assert!(
+            refused("[train]\ndemonstration_share = 1.5\n").contains("demonstration_share = 1.5")
+        );
         assert!(
             refused("[train]\ndrawn_goal_demonstrations = 2\n")
                 .contains("drawn_goal_demonstrations = 2")
         );
         assert!(
-            refused("[train]\nrandom_goal_episodes = -0.1\n")
-                .contains("random_goal_episodes = -0.1")
+            refused("[train]\nrandom_goal_share = -0.1\n").contains("random_goal_share = -0.1")
         );
         assert!(
             refused("[train]\nrandom_action_share = 1.5\n").contains("random_action_share = 1.5")
@@ -642,16 +461,16 @@ mod tests {
                 .contains("demonstration_takeover_steps = 201")
         );
         assert!(
-            refused("[train]\nfailed_goal_episodes = 0.5\n")
-                .contains("failed_goal_episodes = 0.5: needs train.random_goal_episodes")
+            refused("[train]\nfailed_goal_share = 0.5\n")
+                .contains("failed_goal_share = 0.5: needs train.random_goal_share")
         );
         assert!(
-            refused("[train]\nrandom_goal_episodes = 1.0\nfailed_goal_episodes = 1.2\n")
-                .contains("failed_goal_episodes = 1.2")
+            refused("[train]\nrandom_goal_share = 1.0\nfailed_goal_share = 1.2\n")
+                .contains("failed_goal_share = 1.2")
         );
         assert!(
             refused(
-                "[train]\nrandom_goal_episodes = 1.0\nfailed_goal_episodes = 0.5\n\
+                "[train]\nrandom_goal_share = 1.0\nfailed_goal_share = 0.5\n\
                  failed_goal_memory = 0\n"
             )
             .contains("failed_goal_memory = 0")
@@ -661,12 +480,25 @@ mod tests {
                 .contains("failed_goal_radius_m = -0.1")
         );
         assert!(
-            refused("[train]\ngait_episodes = 0.5\ncollision_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
+            refused("[train]\ndemonstration_share = 0.5\ncollision_takeover_steps = 201\n[sim]\nmax_env_steps = 200\n")
                 .contains("collision_takeover_steps = 201")
         );
         assert!(
             refused("[train]\ncollision_takeover_steps = 10\n")
                 .contains("collision_takeover_steps = 10: needs a demonstrator")
+        );
+        // A config written before the shares had their names reads as it did.
+        let older: RunConfig = toml::from_str(
+            "[train]\ngait_episodes = 0.25\nrandom_goal_episodes = 0.5\nfailed_goal_episodes = 0.1\n",
+        )
+        .unwrap();
+        assert_eq!(
+            (
+                older.train.demonstration_share,
+                older.train.random_goal_share,
+                older.train.failed_goal_share
+            ),
+            (0.25, 0.5, 0.1)
         );
         let parsed = |text: &str| {
             toml::from_str::<RunConfig>(text)

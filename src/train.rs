@@ -274,7 +274,7 @@ struct Report {
     stored_look_back: u64,
     look_back_per_env_step: f64,
     /// Episodes the actors aimed near a goal their policy had failed to reach
-    /// (`train.failed_goal_episodes`), since this process started (a resumed run counts anew).
+    /// (`train.failed_goal_share`), since this process started (a resumed run counts anew).
     failed_goal_episodes: u64,
     /// Policy episodes the demonstrator took over, stuck against an obstacle
     /// (`train.collision_takeover_steps`), since this process started.

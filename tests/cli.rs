@@ -514,23 +514,7 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
         let out = dir.join(name);
         train_sync(config, 3, &out, extra);
         let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
-        // Every column but the wall-clock seconds is determined by the seed.
-        let wall = csv
-            .lines()
-            .next()
-            .unwrap()
-            .split(',')
-            .position(|c| c == "wall_s")
-            .unwrap();
-        let rows: Vec<String> = csv
-            .lines()
-            .map(|l| {
-                let mut cols: Vec<&str> = l.split(',').collect();
-                cols.remove(wall);
-                cols.join(",")
-            })
-            .collect();
-        (csv, rows)
+        (csv, seeded_rows(&out))
     };
     let ((a, rows_a), (_, rows_b)) = (run("a", &config, &[]), run("b", &config, &[]));
     assert_eq!(rows_a, rows_b, "two runs of one seed differ");
@@ -714,6 +698,62 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
         stderr(&o)
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn train_sync_takes_every_training_option_and_an_env_step_budget() {
+    let dir = fresh_dir("cli-train-sync-options");
+    let config = dir.join("options.toml");
+    std::fs::write(
+        &config,
+        "[train]\nseed = 5\ndemonstration_share = 0.5\ndemonstrator = \"planned\"\n\
+         random_goal_share = 1.0\ndemonstration_takeover_steps = 5\n\
+         failed_goal_episodes = 0.5\ncollision_takeover_steps = 3\nrandom_action_share = 0.2\n\
+         [sim]\nmax_env_steps = 30\n[replay]\ncapacity = 20000\nwarmup_episodes = 1\n\
+         [learner]\nhidden = [16, 16]\nbatch_size = 16\nbc_weight = 1.0\n",
+    )
+    .unwrap();
+    let rows = |run: &std::path::Path| seeded_rows(run).split_off(1);
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    train_sync(&config, 8, &a, &[]);
+    train_sync(&config, 8, &b, &[]);
+    let rows_a = rows(&a);
+    assert_eq!(rows_a, rows(&b), "two runs of one seed differ");
+    assert_eq!(rows_a.len(), 8);
+    // The demonstrator drove some episodes (the last column) and the policy the others.
+    let demonstrations = rows_a.iter().filter(|r| r.last().unwrap() == "1").count();
+    assert!(
+        (1..8).contains(&demonstrations),
+        "{demonstrations} of 8 demonstrations"
+    );
+
+    // A budget of env steps ends the run inside an episode, which is dropped.
+    let budgeted = dir.join("budgeted");
+    train_sync(&config, 1000, &budgeted, &["--env-steps", "100"]);
+    let rows_b = rows(&budgeted);
+    let lengths: u64 = rows_b.iter().map(|r| r[4].parse::<u64>().unwrap()).sum();
+    let last_env_steps: u64 = rows_b.last().unwrap()[2].parse().unwrap();
+    assert_eq!(lengths, last_env_steps, "{rows_b:?}");
+    assert!(
+        (71..=100).contains(&last_env_steps),
+        "{last_env_steps} env steps recorded for a budget of 100"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The rows of a run's metrics.csv, header first, each without the wall-clock seconds: every
+/// column a seed determines.
+fn seeded_rows(run: &std::path::Path) -> Vec<Vec<String>> {
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let wall = header.iter().position(|&c| c == "wall_s").unwrap();
+    csv.lines()
+        .map(|l| {
+            let mut cols: Vec<String> = l.split(',').map(str::to_owned).collect();
+            cols.remove(wall);
+            cols
+        })
+        .collect()
 }
 
 /// A run of `episodes` in one process (`lalb train --sync`) with `config` and the `extra`
@@ -1274,7 +1314,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
         &config,
         "[sim]\nmax_env_steps = 30\n\
          [replay]\nwarmup_episodes = 2\ncapacity = 20000\n\
-         [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
+         [replay.rate_limiter]\nlead_episodes = 2.5\n\
          [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n",
     )
     .unwrap();

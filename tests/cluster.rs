@@ -547,7 +547,7 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["stopped_by"], "signal", "{report}");
     assert!(report["opt_steps"].as_u64().unwrap() > 0, "{report}");
-    // train.failed_goal_episodes is off by default.
+    // train.failed_goal_share is off by default: no episode aimed near a failure.
     assert_eq!(report["failed_goal_episodes"].as_u64(), Some(0), "{report}");
     assert!(out.join("checkpoints/learner.ckpt").is_file());
     assert!(out.join("replay.snapshot").is_file());

@@ -12,11 +12,12 @@ use std::time::{Duration, Instant};
 use lalb_actor::controller::Demonstrator;
 use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
 use lalb_actor::sim::{EnvLayout, SimConfig};
+use lalb_actor::training::TrainConfig;
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
 use lalb_proto::{Shutdown, keys};
 use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, RunEnv};
-use lalb_replay::{RateLimiterConfig, ReplayConfig};
+use lalb_replay::{Pace, RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
 
 async fn session(listen: &[String], connect: &[String]) -> zenoh::Session {
@@ -55,21 +56,20 @@ fn actor_config(run: &str, actor_id: u32, seed: u64, max_env_steps: u32) -> Acto
         layout: EnvLayout::load("train").unwrap(),
         seed,
         td3_noise_std: 0.1,
-        gait_episodes: 0.0,
-        demonstrator: Demonstrator::Planned,
-        drawn_goal_demonstrations: 1.0,
-        random_goal_episodes: 0.0,
-        demonstration_takeover_steps: 0,
-        failed_goal_episodes: 0.0,
-        failed_goal_memory: 100,
-        failed_goal_radius_m: 0.3,
-        collision_takeover_steps: 0,
-        random_action_share: 0.0,
+        train: planned_demonstrations(),
         first_episode_id: 0,
         max_episodes: None,
         latest_policy_timeout: Duration::from_secs(2),
         eval: Default::default(),
         policy_verifier: None,
+    }
+}
+
+/// The default `[train]` settings, with the planned gait as the demonstrator wherever one drives.
+fn planned_demonstrations() -> TrainConfig {
+    TrainConfig {
+        demonstrator: Demonstrator::Planned,
+        ..TrainConfig::default()
     }
 }
 
@@ -192,11 +192,15 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     let replay_config = ReplayConfig {
         capacity: 20_000,
         warmup_episodes: 2,
+        // 16 sampled transitions per env step from 17 on, 1,600 ahead.
         rate_limiter: RateLimiterConfig {
-            samples_per_env_step: 16.0,
-            min_env_steps: 17,
-            sample_lead: 1600.0,
+            lead_episodes: 2.5,
             max_env_steps_ahead: None,
+            ..RateLimiterConfig::default()
+        },
+        pace: Pace {
+            batch_size: 16,
+            episode_steps: 40,
         },
         ..ReplayConfig::default()
     };
@@ -308,7 +312,10 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            gait_episodes: 1.0,
+            train: TrainConfig {
+                demonstration_share: 1.0,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(1),
             ..actor_config(&run, 1, 2, 40)
         },
@@ -350,8 +357,11 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            gait_episodes: 1.0,
-            drawn_goal_demonstrations: 0.0,
+            train: TrainConfig {
+                demonstration_share: 1.0,
+                drawn_goal_demonstrations: 0.0,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(2),
             ..actor_config(&run, 6, 2, 40)
         },
@@ -366,12 +376,15 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         assert_eq!(e.goal, EnvLayout::load("train").unwrap().target);
     }
 
-    // An actor whose policy episodes all aim at drawn targets (train.random_goal_episodes).
+    // An actor whose policy episodes all aim at drawn targets (train.random_goal_share).
     let (drawn, mut drawn_episodes) = side_actor(
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            random_goal_episodes: 1.0,
+            train: TrainConfig {
+                random_goal_share: 1.0,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(1),
             ..actor_config(&run, 2, 3, 20)
         },
@@ -390,8 +403,11 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            gait_episodes: 1.0,
-            demonstration_takeover_steps: 10,
+            train: TrainConfig {
+                demonstration_share: 1.0,
+                demonstration_takeover_steps: 10,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(4),
             ..actor_config(&run, 3, 4, 30)
         },
@@ -416,16 +432,19 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert!(taken_over > 0, "no demonstration of seed 4 was taken over");
 
     // An actor that aims every drawn goal near one its policy failed to reach
-    // (train.failed_goal_episodes): in 5 env steps it reaches none, so its first goal is
+    // (train.failed_goal_share): in 5 env steps it reaches none, so its first goal is
     // uniform and remembered, and the next three lie within the radius of it.
     let retry_metrics = ActorMetrics::register(&Registry::new()).unwrap();
     let (retry, mut retry_episodes) = side_actor(
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            random_goal_episodes: 1.0,
-            failed_goal_episodes: 1.0,
-            failed_goal_radius_m: 0.3,
+            train: TrainConfig {
+                random_goal_share: 1.0,
+                failed_goal_share: 1.0,
+                failed_goal_radius_m: 0.3,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(4),
             ..actor_config(&run, 4, 5, 5)
         },
@@ -467,9 +486,12 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
+            train: TrainConfig {
+                random_goal_share: 1.0,
+                collision_takeover_steps: 1,
+                ..planned_demonstrations()
+            },
             layout: ringed,
-            random_goal_episodes: 1.0,
-            collision_takeover_steps: 1,
             max_episodes: Some(2),
             ..actor_config(&run, 5, 6, 60)
         },
@@ -498,8 +520,11 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         &rogue_session,
         &deliveries,
         ActorServiceConfig {
-            random_goal_episodes: 1.0,
-            random_action_share: 0.5,
+            train: TrainConfig {
+                random_goal_share: 1.0,
+                random_action_share: 0.5,
+                ..planned_demonstrations()
+            },
             max_episodes: Some(2),
             ..actor_config(&run, 7, 7, 40)
         },

@@ -1,6 +1,7 @@
 //! The lalb actor: the robot simulator, hand-written controllers and their route planner,
 //! episode recording, rollouts,
-//! the memory of failed training goals, greedy evaluation episodes, and the actor role over Zenoh.
+//! the memory of failed training goals, training episodes without I/O (`training`), greedy
+//! evaluation episodes, and the actor role over Zenoh.
 
 pub mod controller;
 pub mod episode;
@@ -11,3 +12,4 @@ pub mod planner;
 pub mod rollout;
 pub mod service;
 pub mod sim;
+pub mod training;

@@ -33,20 +33,16 @@ use lalb_proto::{
 use prometheus::{
     Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
-use crate::controller::Demonstrator;
-use crate::episode::{EpisodeMeta, EpisodeRecorder, explore_action};
 pub use crate::eval_serving::EvalLimits;
 use crate::eval_serving::{
     ABANDON_REASONS, Askers, Evaluations, PendingEval, REFUSE_REASONS, accept_eval,
 };
-use crate::failed_goals::{FailedGoals, GoalSource};
-use crate::sim::{EnvLayout, Sim, SimConfig, TargetSampler};
+use crate::sim::{EnvLayout, SimConfig};
+use crate::training::{EpisodeIdentity, EpisodeRunner, FinishedEpisode, TrainConfig};
 
 /// What one actor needs besides its Zenoh session.
 #[derive(Clone, Debug)]
@@ -60,34 +56,9 @@ pub struct ActorServiceConfig {
     pub seed: u64,
     /// Standard deviation of TD3's Gaussian exploration noise (SAC samples its own policy).
     pub td3_noise_std: f32,
-    /// Share of episodes the demonstrator drives toward a uniformly drawn target instead of the
-    /// policy (demonstrations); 0 is the paper's method.
-    pub gait_episodes: f64,
-    /// Which controller drives the demonstrations.
-    pub demonstrator: Demonstrator,
-    /// Share of the demonstrations aimed at a uniformly drawn target; the others aim at the
-    /// layout's training target. 1: all drawn.
-    pub drawn_goal_demonstrations: f64,
-    /// Share of the episodes that are not demonstrations (warm-up included) aimed at a
-    /// uniformly drawn target instead of the layout's training target; 0 is the paper's method.
-    pub random_goal_episodes: f64,
-    /// Each demonstration starts with the policy driving for a number of env steps drawn
-    /// uniformly from 0 to this; the demonstrator then takes over from wherever the policy led.
-    /// 0: demonstrations from the reset.
-    pub demonstration_takeover_steps: u32,
-    /// Share of the drawn goals (of demonstrations and of random-goal episodes) taken near a
-    /// goal the policy recently failed to reach (`FailedGoals`) once one is held; 0: all uniform.
-    pub failed_goal_episodes: f64,
-    /// Failed goals held (the oldest forgotten first).
-    pub failed_goal_memory: usize,
-    /// Drawn goals lie within this many metres of the remembered failure.
-    pub failed_goal_radius_m: f32,
-    /// After this many env steps in a row of a policy episode touching an obstacle, the
-    /// demonstrator takes over for the rest of it; 0: never.
-    pub collision_takeover_steps: u32,
-    /// Share of the policy's env steps that take a uniformly random action instead
-    /// (`explore_action`); 0: none.
-    pub random_action_share: f64,
+    /// How training episodes are chosen and driven (the run config's `[train]`; its budget,
+    /// seed and `env` are the caller's, applied through `seed`, `layout` and `max_episodes`).
+    pub train: TrainConfig,
     /// Id of the first episode (a resumed run continues its numbering).
     pub first_episode_id: u64,
     /// Stop after this many episodes; `None` runs until shutdown.
@@ -229,11 +200,11 @@ impl ActorMetrics {
             )?,
             demonstrations: IntCounter::new(
                 "lalb_actor_demonstrations_total",
-                "Episodes the gait drove (train.gait_episodes), counted in episodes_total too",
+                "Episodes the gait drove (train.demonstration_share), counted in episodes_total too",
             )?,
             failed_goal_episodes: IntCounter::new(
                 "lalb_actor_failed_goal_episodes_total",
-                "Episodes aimed near a goal the policy failed to reach (train.failed_goal_episodes)",
+                "Episodes aimed near a goal the policy failed to reach (train.failed_goal_share)",
             )?,
             failed_goals_held: IntGauge::new(
                 "lalb_actor_failed_goals_held",
@@ -449,7 +420,7 @@ pub struct ActorReport {
     pub joined_with_policy_version: u64,
     /// Evaluation targets run for `lalb eval --cluster`.
     pub eval_targets: u64,
-    /// Episodes aimed near a remembered failed goal (`train.failed_goal_episodes`).
+    /// Episodes aimed near a remembered failed goal (`train.failed_goal_share`).
     pub failed_goal_episodes: u64,
     /// Policy episodes the demonstrator took over, stuck against an obstacle.
     pub collision_takeovers: u64,
@@ -738,19 +709,24 @@ pub async fn run(
     let thread = std::thread::Builder::new()
         .name(format!("actor-{}", config.actor_id))
         .spawn(move || -> Result<ActorReport> {
-            let mut sim = Sim::new(config.sim.clone(), config.layout.clone())
-                .context("building the simulator")?;
-            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            let mut runner = EpisodeRunner::new(
+                config.train.clone(),
+                config.sim.clone(),
+                config.layout.clone(),
+                config.td3_noise_std,
+                config.seed,
+                EpisodeIdentity {
+                    run_id: config.run_id.clone(),
+                    actor_id: config.actor_id,
+                    incarnation,
+                },
+            )
+            .context("building the simulator")?;
             let mut report = ActorReport {
                 joined_with_policy_version,
                 ..ActorReport::default()
             };
             let mut episode_id = config.first_episode_id;
-            let goal = config.layout.target;
-            let sampler = TargetSampler::new(&config.layout);
-            let mut demonstrator = config.demonstrator.controller();
-            let mut failed_goals =
-                FailedGoals::new(config.failed_goal_memory, config.failed_goal_radius_m);
             let mut evaluations = Evaluations::new(eval_requests, &config.eval);
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
                 if shutdown.is_set() {
@@ -785,66 +761,12 @@ pub async fn run(
                 let mut policy = newest.current().map(|(id, p)| (id, Policy::clone(&p)));
                 let ran = policy.as_ref().map(|(id, _)| *id);
                 let version = ran.map_or(0, |id| id.policy_version);
-                // A demonstration: the demonstrator toward a target anywhere in the arena, or
-                // toward the training target for a share of them. (No draw at a share of 1:
-                // older runs keep their random stream.)
-                let demo = config.gait_episodes > 0.0 && rng.random::<f64>() < config.gait_episodes;
-                let drawn_demo = demo
-                    && (config.drawn_goal_demonstrations >= 1.0
-                        || rng.random::<f64>() < config.drawn_goal_demonstrations);
-                // A share of the other episodes (warm-up included) toward a target anywhere in
-                // the arena. (No draw at a share of 0: the paper's runs keep their random stream.)
-                let random_goal = !demo
-                    && config.random_goal_episodes > 0.0
-                    && rng.random::<f64>() < config.random_goal_episodes;
-                // Near a remembered failure for a share of the drawn goals. (No draw at a share
-                // of 0: older runs keep their random stream.)
-                let near_failure = (drawn_demo || random_goal)
-                    && config.failed_goal_episodes > 0.0
-                    && rng.random::<f64>() < config.failed_goal_episodes;
-                let (goal, source) = match near_failure
-                    .then(|| failed_goals.draw(&sampler, &mut rng))
-                    .flatten()
-                {
-                    Some((goal, failed)) => {
-                        report.failed_goal_episodes += 1;
-                        metrics.failed_goal_episodes.inc();
-                        (goal, GoalSource::Failure(failed))
-                    }
-                    None if drawn_demo || random_goal => (
-                        sampler
-                            .sample(&mut rng)
-                            .context("drawing a training target")?,
-                        GoalSource::Uniform,
-                    ),
-                    None => (goal, GoalSource::Uniform),
-                };
-                // The env step at which the demonstrator takes over from the policy (0: it
-                // drives from the reset). No draw without takeovers: older runs keep their stream.
-                let takeover = if demo && config.demonstration_takeover_steps > 0 {
-                    rng.random_range(0..=config.demonstration_takeover_steps) as usize
-                } else {
-                    0
-                };
                 let started = Instant::now();
-                let mut obs = sim.reset(goal, rng.random())?;
-                let from_reset = demo && takeover == 0;
-                let meta = EpisodeMeta {
-                    run_id: config.run_id.clone(),
-                    actor_id: config.actor_id,
-                    incarnation,
-                    episode_id,
-                    // 0: the actions were not the policy's (warm-up or demonstration).
-                    policy_version: if from_reset { 0 } else { version },
-                    demonstration: from_reset,
-                    env_id: config.layout.name.clone(),
-                    env_digest: env_digest.clone(),
-                    sim_digest: sim_digest.clone(),
-                };
-                let mut recorder = EpisodeRecorder::new(meta, goal, &obs);
-                // The policy's env steps in a row touching an obstacle, and whether the
-                // demonstrator has taken over for that (train.collision_takeover_steps).
-                let (mut colliding, mut rescued) = (0u32, false);
+                let mut ep = runner.begin(episode_id, version, policy.is_some())?;
+                if ep.near_failure() {
+                    report.failed_goal_episodes += 1;
+                    metrics.failed_goal_episodes.inc();
+                }
                 loop {
                     if shutdown.is_set() {
                         report.dropped += 1;
@@ -854,52 +776,29 @@ pub async fn run(
                             .inc();
                         break 'episodes;
                     }
-                    let demonstrating = (demo && recorder.steps() >= takeover) || rescued;
-                    if demonstrating && takeover > 0 && recorder.steps() == takeover {
-                        demonstrator.take_over();
-                        recorder.demonstrate_from_here();
-                    }
-                    let action = if demonstrating {
-                        // The goal of this episode: the simulator's since the reset.
-                        demonstrator.act(&sim)
-                    } else {
-                        let p = policy.as_mut().map(|(_, p)| p);
-                        let explored = explore_action(
-                            p,
-                            &obs,
-                            &mut rng,
-                            config.td3_noise_std,
-                            config.random_action_share,
-                        );
-                        if explored.replaced_policy {
-                            report.random_actions += 1;
-                            metrics.random_actions.inc();
-                        }
-                        explored.action
-                    };
-                    let step = sim.step(&action)?;
+                    let step = runner.step(&mut ep, policy.as_mut().map(|(_, p)| p))?;
                     metrics.env_steps.inc();
-                    obs = step.obs;
-                    let collision = step.flags.collision;
-                    if recorder.record(&action, &step) {
+                    if step.random_action {
+                        report.random_actions += 1;
+                        metrics.random_actions.inc();
+                    }
+                    if step.rescued {
+                        report.collision_takeovers += 1;
+                        metrics.collision_takeovers.inc();
+                    }
+                    if step.over {
                         break;
                     }
-                    if !demo && !rescued && policy.is_some() && config.collision_takeover_steps > 0
-                    {
-                        colliding = if collision { colliding + 1 } else { 0 };
-                        if colliding >= config.collision_takeover_steps {
-                            // Stuck against a stone or a block: the demonstrator drives from
-                            // here, and only its steps are demonstrations.
-                            rescued = true;
-                            demonstrator.take_over();
-                            recorder.demonstrate_from_here();
-                            report.collision_takeovers += 1;
-                            metrics.collision_takeovers.inc();
-                        }
-                    }
                 }
-                let episode_return = recorder.episode_return();
-                let episode = recorder.finish();
+                let held = runner.failed_goals_held() as i64;
+                let FinishedEpisode {
+                    episode,
+                    episode_return,
+                    ..
+                } = runner.finish(ep);
+                metrics
+                    .failed_goals_held
+                    .add(runner.failed_goals_held() as i64 - held);
                 outbox.push(episode_id, encode(&episode), &metrics);
                 outbox.deliver(&session_thread, &metrics, true);
                 let lag = policy_lag(ran, newest.id());
@@ -912,17 +811,6 @@ pub async fn run(
                 report.episodes += 1;
                 report.env_steps += episode.steps() as u64;
                 report.reached += u64::from(episode.outcome == Outcome::Reached);
-                // The policy's own drawn-goal episodes (not the warm-up's random actions, not
-                // the demonstrator's) tell where it fails.
-                if random_goal && policy.is_some() && config.failed_goal_episodes > 0.0 {
-                    let held = failed_goals.len() as i64;
-                    // Reached by the demonstrator after a takeover is not the policy's.
-                    let reached = episode.outcome == Outcome::Reached && !rescued;
-                    failed_goals.record(source, goal, reached);
-                    metrics
-                        .failed_goals_held
-                        .add(failed_goals.len() as i64 - held);
-                }
                 report.last_policy_version = version;
                 evaluations.trained(started.elapsed().as_secs_f64());
                 episode_id += 1;

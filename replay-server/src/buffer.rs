@@ -212,7 +212,10 @@ impl ReplayBuffer {
             reward,
             Rows::default(),
             Slots::new(config.capacity),
-            RateLimiter::new(config.rate_limiter, config.warmup_episodes),
+            RateLimiter::new(
+                config.rate_limiter.limits(config.pace),
+                config.warmup_episodes,
+            ),
             ReplayCounters::default(),
             stream(INGEST_STREAM),
             stream(SAMPLE_STREAM),

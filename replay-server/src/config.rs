@@ -28,37 +28,182 @@ impl LookBackMode {
     }
 }
 
-/// The samples-per-insert rate limiter (in the manner of Reverb's `SampleToInsertRatio`).
+/// The samples-per-insert rate limiter (in the manner of Reverb's `SampleToInsertRatio`), set
+/// as a ratio of optimiser steps to env steps. The counts of sampled transitions it enforces
+/// are derived from the minibatch size and the episode length ([`Pace`]), so changing
+/// `learner.batch_size` keeps the ratio.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(try_from = "RateLimiterFile", into = "RateLimiterFile")]
 pub struct RateLimiterConfig {
-    /// Sampled transitions allowed per stored env step. 256 = one minibatch of 256 per env
-    /// step, Algorithm 1's one optimiser step per env step.
-    pub samples_per_env_step: f64,
-    /// No sampling before the buffer holds this many env steps (Algorithm 1: |D| > batch size
-    /// of 256). Env steps stored before sampling may start buy no samples, as in Reverb.
-    pub min_env_steps: u64,
-    /// Sampled transitions the learner may take ahead of the ratio before it must wait.
-    /// 128,000 = one 500-step episode's worth at 256 per env step: the learner may train
-    /// through the next episode while it is being collected, as Algorithm 1 does.
-    pub sample_lead: f64,
-    /// Env steps actors may store ahead of the learner (beyond what its samples so far account
-    /// for at the ratio) before an actor is told to wait before its next episode. 1,000, the
-    /// default: two 500-step episodes, one in flight per actor of a 2-core machine. Actors
-    /// simulate 3,000+ env steps/s here against the learner's ~200 updates/s, so without the
-    /// limit they would take the learner's cores and train at a sixtieth of Algorithm 1's
-    /// one optimiser step per env step. Absent from a config file means the default; set a
-    /// very large value to let actors run free.
+    /// Optimiser steps (minibatches) the learner may take per stored env step. 1: Algorithm 1's
+    /// one optimiser step per env step. Sampling opens once the buffer holds more env steps than
+    /// a minibatch has transitions (Algorithm 1: |D| > batch size); env steps stored before
+    /// that buy no optimiser steps, as in Reverb.
+    pub updates_per_env_step: f64,
+    /// Episodes (of the step limit, `sim.max_env_steps`) the learner may train ahead of the
+    /// ratio before it must wait. 1: it may train through the next episode while it is being
+    /// collected, as Algorithm 1 does.
+    pub lead_episodes: f64,
+    /// Env steps actors may store ahead of the learner (beyond what its optimiser steps so far
+    /// account for at the ratio) before an actor is told to wait before its next episode.
+    /// 1,000, the default: two 500-step episodes, one in flight per actor of a 2-core machine.
+    /// An actor simulates several times as many env steps per second as the learner takes
+    /// optimiser steps (docs/results/performance.md), so without the limit actors would take
+    /// the learner's cores and train far below the ratio. Absent from a config file means the
+    /// default; set a very large value to let actors run free.
     pub max_env_steps_ahead: Option<u64>,
+    /// The counts themselves, as a config written before the ratio gave them
+    /// (`samples_per_env_step`, `min_env_steps`, `sample_lead`): a run directory made then
+    /// resumes under the limits it ran with. Written back as read; not for new configs.
+    pub counts: Option<SampleCounts>,
 }
 
 impl Default for RateLimiterConfig {
     fn default() -> Self {
         Self {
-            samples_per_env_step: 256.0,
-            min_env_steps: 257,
-            sample_lead: 128_000.0,
+            updates_per_env_step: 1.0,
+            lead_episodes: 1.0,
             max_env_steps_ahead: Some(1000),
+            counts: None,
+        }
+    }
+}
+
+/// The rate limiter's counts as an older config gave them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleCounts {
+    pub samples_per_env_step: f64,
+    pub min_env_steps: u64,
+    pub sample_lead: f64,
+}
+
+/// `[replay.rate_limiter]` as written in a file: the ratio, or an older config's counts.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RateLimiterFile {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    updates_per_env_step: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lead_episodes: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_env_steps_ahead: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    samples_per_env_step: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    min_env_steps: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sample_lead: Option<f64>,
+}
+
+impl TryFrom<RateLimiterFile> for RateLimiterConfig {
+    type Error = String;
+
+    fn try_from(f: RateLimiterFile) -> Result<Self, String> {
+        let d = Self::default();
+        let old = [
+            f.samples_per_env_step.is_some(),
+            f.min_env_steps.is_some(),
+            f.sample_lead.is_some(),
+        ];
+        let counts = if old.contains(&true) {
+            if f.updates_per_env_step.is_some() || f.lead_episodes.is_some() {
+                return Err(
+                    "samples_per_env_step, min_env_steps and sample_lead (the counts \
+                            of an older config) cannot be mixed with updates_per_env_step and \
+                            lead_episodes (the ratio they are derived from now)"
+                        .into(),
+                );
+            }
+            // An older config's absent counts took the defaults of the paper's minibatch.
+            let paper = d.limits(Pace::PAPER);
+            Some(SampleCounts {
+                samples_per_env_step: f.samples_per_env_step.unwrap_or(paper.samples_per_env_step),
+                min_env_steps: f.min_env_steps.unwrap_or(paper.min_env_steps),
+                sample_lead: f.sample_lead.unwrap_or(paper.sample_lead),
+            })
+        } else {
+            None
+        };
+        Ok(Self {
+            updates_per_env_step: f.updates_per_env_step.unwrap_or(d.updates_per_env_step),
+            lead_episodes: f.lead_episodes.unwrap_or(d.lead_episodes),
+            max_env_steps_ahead: f.max_env_steps_ahead.or(d.max_env_steps_ahead),
+            counts,
+        })
+    }
+}
+
+impl From<RateLimiterConfig> for RateLimiterFile {
+    fn from(c: RateLimiterConfig) -> Self {
+        let ratio = c.counts.is_none();
+        Self {
+            updates_per_env_step: ratio.then_some(c.updates_per_env_step),
+            lead_episodes: ratio.then_some(c.lead_episodes),
+            max_env_steps_ahead: c.max_env_steps_ahead,
+            samples_per_env_step: c.counts.map(|k| k.samples_per_env_step),
+            min_env_steps: c.counts.map(|k| k.min_env_steps),
+            sample_lead: c.counts.map(|k| k.sample_lead),
+        }
+    }
+}
+
+/// What turns the rate limiter's ratio into counts of transitions: the learner's minibatch
+/// size and the episodes' step limit. Not a config key: the run config sets it from
+/// `learner.batch_size` and `sim.max_env_steps`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pace {
+    pub batch_size: usize,
+    pub episode_steps: u32,
+}
+
+impl Pace {
+    /// The paper's: minibatches of 256, episodes of at most 500 env steps.
+    pub const PAPER: Pace = Pace {
+        batch_size: 256,
+        episode_steps: 500,
+    };
+}
+
+impl Default for Pace {
+    fn default() -> Self {
+        Self::PAPER
+    }
+}
+
+/// The counts the rate limiter enforces, in sampled transitions and env steps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleLimits {
+    /// Sampled transitions allowed per stored env step.
+    pub samples_per_env_step: f64,
+    /// No sampling before the buffer holds this many env steps.
+    pub min_env_steps: u64,
+    /// Sampled transitions the learner may take ahead of the ratio.
+    pub sample_lead: f64,
+    /// Env steps actors may store ahead of the learner.
+    pub max_env_steps_ahead: Option<u64>,
+}
+
+impl RateLimiterConfig {
+    /// The counts at `pace`: with the defaults and the paper's pace, 256 transitions per env
+    /// step from 257 env steps on, 128,000 ahead.
+    pub fn limits(&self, pace: Pace) -> SampleLimits {
+        if let Some(k) = self.counts {
+            return SampleLimits {
+                samples_per_env_step: k.samples_per_env_step,
+                min_env_steps: k.min_env_steps,
+                sample_lead: k.sample_lead,
+                max_env_steps_ahead: self.max_env_steps_ahead,
+            };
+        }
+        let batch = pace.batch_size as f64;
+        SampleLimits {
+            samples_per_env_step: self.updates_per_env_step * batch,
+            min_env_steps: pace.batch_size as u64 + 1,
+            sample_lead: self.lead_episodes
+                * f64::from(pace.episode_steps)
+                * self.updates_per_env_step
+                * batch,
+            max_env_steps_ahead: self.max_env_steps_ahead,
         }
     }
 }
@@ -89,6 +234,10 @@ pub struct ReplayConfig {
     /// probes, minibatches).
     pub seed: u64,
     pub rate_limiter: RateLimiterConfig,
+    /// The minibatch size and episode length the rate limiter's counts derive from; set by
+    /// the run config, not a key of its own.
+    #[serde(skip)]
+    pub pace: Pace,
 }
 
 impl Default for ReplayConfig {
@@ -103,6 +252,7 @@ impl Default for ReplayConfig {
             warmup_episodes: 30,
             seed: 0,
             rate_limiter: RateLimiterConfig::default(),
+            pace: Pace::PAPER,
         }
     }
 }
@@ -174,36 +324,57 @@ impl ReplayConfig {
             );
         }
         let rl = &self.rate_limiter;
-        // Counts that no run reaches would keep sampling closed for good (an episode has at
-        // least one env step, so the bound holds for the warm-up's episodes too).
-        for (field, value) in [
-            ("rate_limiter.min_env_steps", rl.min_env_steps),
-            ("warmup_episodes", self.warmup_episodes),
-        ] {
-            if value > MAX_RUN_ENV_STEPS {
+        // A warm-up that no run finishes would keep sampling closed for good (an episode has
+        // at least one env step).
+        if self.warmup_episodes > MAX_RUN_ENV_STEPS {
+            return bad(
+                "warmup_episodes",
+                &self.warmup_episodes,
+                format!(
+                    "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
+                     simulates (11 days at 10,000 env steps/s), or sampling would never start"
+                ),
+            );
+        }
+        if !(rl.updates_per_env_step.is_finite() && rl.updates_per_env_step > 0.0) {
+            return bad(
+                "rate_limiter.updates_per_env_step",
+                &rl.updates_per_env_step,
+                "must be a positive number of optimiser steps per env step".into(),
+            );
+        }
+        if !(rl.lead_episodes.is_finite() && rl.lead_episodes >= 0.0) {
+            return bad(
+                "rate_limiter.lead_episodes",
+                &rl.lead_episodes,
+                "must be a finite number of episodes, at least 0".into(),
+            );
+        }
+        if let Some(k) = rl.counts {
+            if k.min_env_steps > MAX_RUN_ENV_STEPS {
                 return bad(
-                    field,
-                    &value,
+                    "rate_limiter.min_env_steps",
+                    &k.min_env_steps,
                     format!(
                         "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
-                         simulates (11 days at 10,000 env steps/s), or sampling would never start"
+                         simulates, or sampling would never start"
                     ),
                 );
             }
-        }
-        if !(rl.samples_per_env_step.is_finite() && rl.samples_per_env_step > 0.0) {
-            return bad(
-                "rate_limiter.samples_per_env_step",
-                &rl.samples_per_env_step,
-                "must be positive".into(),
-            );
-        }
-        if !(rl.sample_lead.is_finite() && rl.sample_lead >= 0.0) {
-            return bad(
-                "rate_limiter.sample_lead",
-                &rl.sample_lead,
-                "must be a finite number of samples, at least 0".into(),
-            );
+            if !(k.samples_per_env_step.is_finite() && k.samples_per_env_step > 0.0) {
+                return bad(
+                    "rate_limiter.samples_per_env_step",
+                    &k.samples_per_env_step,
+                    "must be positive".into(),
+                );
+            }
+            if !(k.sample_lead.is_finite() && k.sample_lead >= 0.0) {
+                return bad(
+                    "rate_limiter.sample_lead",
+                    &k.sample_lead,
+                    "must be a finite number of samples, at least 0".into(),
+                );
+            }
         }
         if rl.max_env_steps_ahead == Some(0) {
             return bad(
@@ -248,14 +419,16 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("similarity_m = -0.05"), "{e}");
         let mut c = ReplayConfig::default();
-        c.rate_limiter.sample_lead = f64::NAN;
-        assert_eq!(c.validate().unwrap_err().field, "rate_limiter.sample_lead");
+        c.rate_limiter.lead_episodes = f64::NAN;
+        assert_eq!(
+            c.validate().unwrap_err().field,
+            "rate_limiter.lead_episodes"
+        );
         let mut c = ReplayConfig::default();
-        c.rate_limiter.min_env_steps = u64::MAX;
+        c.rate_limiter.updates_per_env_step = 0.0;
         let e = c.validate().unwrap_err().to_string();
         assert!(
-            e.contains("rate_limiter.min_env_steps = 18446744073709551615")
-                && e.contains("at most 10000000000"),
+            e.contains("rate_limiter.updates_per_env_step = 0: must be a positive"),
             "{e}"
         );
         let e = ReplayConfig {
@@ -265,6 +438,77 @@ mod tests {
         .validate()
         .unwrap_err();
         assert_eq!(e.field, "warmup_episodes");
+    }
+
+    #[test]
+    fn the_limiter_counts_follow_the_minibatch_and_the_episode_length() {
+        let rl = RateLimiterConfig::default();
+        let paper = rl.limits(Pace::PAPER);
+        assert_eq!(
+            (
+                paper.samples_per_env_step,
+                paper.min_env_steps,
+                paper.sample_lead
+            ),
+            (256.0, 257, 128_000.0)
+        );
+        assert_eq!(paper.max_env_steps_ahead, Some(1000));
+        // A smaller minibatch keeps one optimiser step per env step and one episode's lead.
+        let small = rl.limits(Pace {
+            batch_size: 64,
+            episode_steps: 200,
+        });
+        assert_eq!(
+            (
+                small.samples_per_env_step,
+                small.min_env_steps,
+                small.sample_lead
+            ),
+            (64.0, 65, 12_800.0)
+        );
+        let twice = RateLimiterConfig {
+            updates_per_env_step: 2.0,
+            lead_episodes: 0.5,
+            ..rl
+        }
+        .limits(Pace::PAPER);
+        assert_eq!(
+            (twice.samples_per_env_step, twice.sample_lead),
+            (512.0, 128_000.0)
+        );
+    }
+
+    #[test]
+    fn an_older_configs_counts_are_kept_and_written_back() {
+        let text = "[rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\n";
+        let c: ReplayConfig = toml::from_str(text).unwrap();
+        let limits = c.rate_limiter.limits(Pace::PAPER);
+        assert_eq!(
+            (
+                limits.samples_per_env_step,
+                limits.min_env_steps,
+                limits.sample_lead
+            ),
+            (16.0, 17, 128_000.0)
+        );
+        let again: ReplayConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(again, c);
+        let mixed = "[rate_limiter]\nsample_lead = 16\nupdates_per_env_step = 2\n";
+        let e = toml::from_str::<ReplayConfig>(mixed)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cannot be mixed"), "{e}");
+        let typo = "[rate_limiter]\nupdates_per_envstep = 2\n";
+        let e = toml::from_str::<ReplayConfig>(typo)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("updates_per_envstep"), "{e}");
+        // A new config writes the ratio only.
+        let text = toml::to_string(&ReplayConfig::default()).unwrap();
+        assert!(
+            text.contains("updates_per_env_step = 1.0") && !text.contains("sample_lead"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -23,7 +23,7 @@ pub use buffer::{
     IngestError, IngestReport, ReplayBuffer, ReplayCounters, SampleError, SetupError,
     StoredTransition,
 };
-pub use config::{LookBackMode, RateLimiterConfig, ReplayConfig};
+pub use config::{LookBackMode, Pace, RateLimiterConfig, ReplayConfig, SampleLimits};
 pub use limiter::{RateLimiter, Wait};
 pub use snapshot::{SNAPSHOT_VERSION, Snapshot, SnapshotError, SnapshotInfo};
 pub use store::{ROW_BYTES, SLOT_BYTES, TransitionKind};

@@ -2,12 +2,13 @@
 //!
 //! Sampling may start once the warm-up episodes and `min_env_steps` env steps are stored; from
 //! then on the learner may take `samples_per_env_step` sampled transitions per env step stored
-//! since that moment, plus `sample_lead`. Asked for more, the limiter says how long to wait
+//! since that moment, plus `sample_lead` ([`SampleLimits`], derived from the configured ratio
+//! and the minibatch size by `RateLimiterConfig::limits`). Asked for more, the limiter says how long to wait
 //! (in env steps still to be stored) instead of letting a small buffer be over-sampled.
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::RateLimiterConfig;
+use crate::config::SampleLimits;
 
 /// Why a sample has to wait.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
@@ -30,7 +31,7 @@ pub enum Wait {
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RateLimiter {
-    config: RateLimiterConfig,
+    config: SampleLimits,
     warmup_episodes: u64,
     episodes: u64,
     env_steps: u64,
@@ -41,7 +42,7 @@ pub struct RateLimiter {
 }
 
 impl RateLimiter {
-    pub fn new(config: RateLimiterConfig, warmup_episodes: u64) -> Self {
+    pub fn new(config: SampleLimits, warmup_episodes: u64) -> Self {
         let mut limiter = Self {
             config,
             warmup_episodes,
@@ -160,7 +161,7 @@ impl RateLimiter {
     /// The same counts under other settings (a restored snapshot under a new config).
     /// Sampling stays open from the same point if the new warm-up and minimum size are met,
     /// closes if they are not (and reopens from the env step where they are met).
-    pub(crate) fn with_config(self, config: RateLimiterConfig, warmup_episodes: u64) -> Self {
+    pub(crate) fn with_config(self, config: SampleLimits, warmup_episodes: u64) -> Self {
         let mut limiter = Self {
             config,
             warmup_episodes,
@@ -195,7 +196,7 @@ impl RateLimiter {
         self.sampled
     }
 
-    pub fn config(&self) -> &RateLimiterConfig {
+    pub fn config(&self) -> &SampleLimits {
         &self.config
     }
 }
@@ -206,7 +207,7 @@ mod tests {
 
     fn limiter() -> RateLimiter {
         RateLimiter::new(
-            RateLimiterConfig {
+            SampleLimits {
                 samples_per_env_step: 256.0,
                 min_env_steps: 257,
                 sample_lead: 512.0,
@@ -263,7 +264,7 @@ mod tests {
     #[test]
     fn the_wait_is_the_fewest_env_steps_that_allow_the_sample() {
         let mut l = RateLimiter::new(
-            RateLimiterConfig {
+            SampleLimits {
                 samples_per_env_step: 0.3,
                 min_env_steps: 1,
                 sample_lead: 0.0,
@@ -300,7 +301,7 @@ mod tests {
             l.check_insert().unwrap();
         }
         let mut capped = RateLimiter::new(
-            RateLimiterConfig {
+            SampleLimits {
                 max_env_steps_ahead: Some(150),
                 ..*l.config()
             },

@@ -24,7 +24,7 @@ use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::{ReplayBuffer, ReplayCounters, RngState, SetupError};
-use crate::config::ReplayConfig;
+use crate::config::{LookBackMode, ReplayConfig, SampleLimits};
 use crate::delivered::{Delivered, DeliveryLog};
 use crate::limiter::RateLimiter;
 use crate::store::{ROW_CHUNK, RowChunk, Rows, SLOT_CHUNK, Slot, SlotChunk, Slots, meta_kind};
@@ -47,7 +47,7 @@ const KIND: FileKind = FileKind {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Header {
-    config: ReplayConfig,
+    config: StoredConfig,
     reward: RewardParams,
     counters: ReplayCounters,
     limiter: RateLimiter,
@@ -62,6 +62,37 @@ struct Header {
     row_chunks: u64,
     /// tau of the look-back index whose entry order follows the rows (indexed mode only).
     index_tau: Option<f32>,
+}
+
+/// The settings a snapshot records, for a reader of the file: the buffer's config with the rate
+/// limiter's counts in place of the ratio they came from, in the field order of every version.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct StoredConfig {
+    capacity: usize,
+    look_ahead_goals: usize,
+    look_back: LookBackMode,
+    look_back_probes: usize,
+    look_back_goals: usize,
+    similarity_m: f32,
+    warmup_episodes: u64,
+    seed: u64,
+    rate_limiter: SampleLimits,
+}
+
+impl StoredConfig {
+    fn of(c: &ReplayConfig) -> Self {
+        Self {
+            capacity: c.capacity,
+            look_ahead_goals: c.look_ahead_goals,
+            look_back: c.look_back,
+            look_back_probes: c.look_back_probes,
+            look_back_goals: c.look_back_goals,
+            similarity_m: c.similarity_m,
+            warmup_episodes: c.warmup_episodes,
+            seed: c.seed,
+            rate_limiter: c.rate_limiter.limits(c.pace),
+        }
+    }
 }
 
 /// A frozen copy of a buffer, cheap to take, written with [`Snapshot::write`].
@@ -106,7 +137,7 @@ impl ReplayBuffer {
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             header: Header {
-                config: self.config,
+                config: StoredConfig::of(&self.config),
                 reward: self.reward,
                 counters: self.counters,
                 limiter: self.limiter,
@@ -232,9 +263,10 @@ impl ReplayBuffer {
         if !r.bytes.is_empty() {
             return Err(malformed(format!("{} bytes after the data", r.bytes.len())));
         }
-        let limiter = header
-            .limiter
-            .with_config(config.rate_limiter, config.warmup_episodes);
+        let limiter = header.limiter.with_config(
+            config.rate_limiter.limits(config.pace),
+            config.warmup_episodes,
+        );
         let mut buffer = ReplayBuffer::assemble(
             config,
             reward,

@@ -387,11 +387,15 @@ fn sampled_transitions_are_demonstrations_from_the_takeover_on() {
 fn the_rate_limiter_makes_the_learner_wait_and_counts_it() {
     let mut b = buffer(ReplayConfig {
         warmup_episodes: 2,
+        // 2.56 sampled transitions per env step, from 257 env steps, with no lead.
         rate_limiter: lalb_replay::RateLimiterConfig {
-            samples_per_env_step: 2.56,
-            min_env_steps: 257,
-            sample_lead: 0.0,
             max_env_steps_ahead: None,
+            counts: Some(lalb_replay::config::SampleCounts {
+                samples_per_env_step: 2.56,
+                min_env_steps: 257,
+                sample_lead: 0.0,
+            }),
+            ..Default::default()
         },
         ..config(100_000, LookBackMode::Sampled)
     });

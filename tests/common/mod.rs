@@ -48,7 +48,7 @@ pub fn small_config(dir: &Path, run_id: &str) -> PathBuf {
              latest_policy_timeout_s = 0.5\nprogress_interval_s = 1\n\
              [sim]\nmax_env_steps = 40\n\
              [replay]\ncapacity = 20000\nwarmup_episodes = 2\n\
-             [replay.rate_limiter]\nsamples_per_env_step = 16\nmin_env_steps = 17\nsample_lead = 1600\n\
+             [replay.rate_limiter]\nlead_episodes = 2.5\n\
              [learner]\nhidden = [16, 16]\nbatch_size = 16\nthreads = 1\n"
         ),
     )
