@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde::Serialize;
+use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 
 use crate::run_dir::RunDir;
 
@@ -722,7 +723,8 @@ impl Comparison {
         let runs_for_significance = match (baseline_sd, candidate_sd) {
             (Some(sb), Some(sc)) if mean_difference != 0.0 && sb + sc > 0.0 => {
                 // z for a two-sided 5 % level and for 80 % power.
-                let (z_alpha, z_power) = (1.959_964, 0.841_621);
+                let z = Normal::standard();
+                let (z_alpha, z_power) = (z.inverse_cdf(0.975), z.inverse_cdf(0.8));
                 let pooled = ((sb * sb + sc * sc) / 2.0).sqrt();
                 let n = 2.0 * ((z_alpha + z_power) * pooled / mean_difference).powi(2);
                 Some(n.ceil().max(2.0) as u64)
@@ -902,77 +904,13 @@ pub fn paired_t(differences: &[f64]) -> Option<TTest> {
     })
 }
 
-/// P(|T| ≥ |t|) for Student's t with `df` degrees of freedom: I_{df/(df+t²)}(df/2, 1/2).
+/// P(|T| ≥ |t|) for Student's t with `df` degrees of freedom, by statrs (its survival
+/// function keeps the small p of a large t).
 fn student_t_two_sided_p(t: f64, df: f64) -> f64 {
-    regularized_incomplete_beta(df / 2.0, 0.5, df / (df + t * t))
-}
-
-/// ln Γ(x) for x > 0, by Lanczos' approximation (g = 7, nine terms; about 15 digits).
-fn ln_gamma(x: f64) -> f64 {
-    const COEFFICIENTS: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
-    if x < 0.5 {
-        // Reflection: Γ(x) Γ(1 − x) = π / sin(πx).
-        return (std::f64::consts::PI / (std::f64::consts::PI * x).sin()).ln() - ln_gamma(1.0 - x);
+    match StudentsT::new(0.0, 1.0, df) {
+        Ok(dist) => (2.0 * dist.sf(t.abs())).min(1.0),
+        Err(_) => f64::NAN,
     }
-    let x = x - 1.0;
-    let t = x + 7.5;
-    let sum = COEFFICIENTS[1..]
-        .iter()
-        .enumerate()
-        .fold(COEFFICIENTS[0], |s, (i, c)| s + c / (x + i as f64 + 1.0));
-    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + sum.ln()
-}
-
-/// The regularised incomplete beta function I_x(a, b), from its continued fraction (evaluated
-/// by Lentz's method) on the side of x where it converges fast.
-fn regularized_incomplete_beta(a: f64, b: f64, x: f64) -> f64 {
-    if x <= 0.0 {
-        return 0.0;
-    }
-    if x >= 1.0 {
-        return 1.0;
-    }
-    let front =
-        (ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * (1.0 - x).ln()).exp();
-    if x < (a + 1.0) / (a + b + 2.0) {
-        front * beta_continued_fraction(a, b, x) / a
-    } else {
-        1.0 - front * beta_continued_fraction(b, a, 1.0 - x) / b
-    }
-}
-
-fn beta_continued_fraction(a: f64, b: f64, x: f64) -> f64 {
-    const TINY: f64 = 1e-300;
-    let guard = |v: f64| if v.abs() < TINY { TINY } else { v };
-    let mut c = 1.0;
-    let mut d = 1.0 / guard(1.0 - (a + b) * x / (a + 1.0));
-    let mut h = d;
-    for m in 1..=300 {
-        let m = f64::from(m);
-        // The even and the odd term of the fraction.
-        for coefficient in [
-            m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m)),
-            -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0)),
-        ] {
-            d = 1.0 / guard(1.0 + coefficient * d);
-            c = guard(1.0 + coefficient / c);
-            h *= d * c;
-        }
-        if (d * c - 1.0).abs() < 1e-15 {
-            break;
-        }
-    }
-    h
 }
 
 #[cfg(test)]
@@ -1074,9 +1012,6 @@ mod tests {
         // Tables: t_{0.975} is 2.228139 at 10 degrees of freedom and 1.959964 at infinity.
         assert!((student_t_two_sided_p(2.228_139, 10.0) - 0.05).abs() < 1e-6);
         assert!((student_t_two_sided_p(1.959_964, 1e7) - 0.05).abs() < 1e-5);
-        // Γ(5) = 24, Γ(1/2) = √π.
-        assert!((ln_gamma(5.0) - 24f64.ln()).abs() < 1e-12);
-        assert!((ln_gamma(0.5) - std::f64::consts::PI.sqrt().ln()).abs() < 1e-12);
     }
 
     #[test]

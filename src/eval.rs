@@ -195,20 +195,18 @@ pub(crate) fn load(checkpoint: &Path) -> Result<(Learner, SimConfig, PathBuf)> {
     Ok((learner, sim, ckpt))
 }
 
-/// Prints `evaluated d/n targets`: every percent on a terminal, every tenth otherwise.
+/// Shows `d/n targets evaluated`: a bar with its rate and time left on a terminal, a line at
+/// every tenth otherwise.
 pub(crate) fn progress(done: usize, n: usize) {
-    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    if (tty && done.is_multiple_of((n / 100).max(1)))
-        || done.is_multiple_of((n / 10).max(1))
-        || done == n
-    {
-        eprint!(
-            "{}evaluated {done}/{n} targets",
-            if tty { "\r" } else { "" }
-        );
-        if !tty || done == n {
-            eprintln!();
+    static BAR: std::sync::OnceLock<indicatif::ProgressBar> = std::sync::OnceLock::new();
+    let bar = BAR.get_or_init(|| crate::progress::bar(n as u64, 0, "targets evaluated"));
+    if !bar.is_hidden() {
+        bar.set_position(done as u64);
+        if done == n {
+            bar.finish();
         }
+    } else if done.is_multiple_of((n / 10).max(1)) || done == n {
+        eprintln!("evaluated {done}/{n} targets");
     }
 }
 
@@ -700,14 +698,22 @@ fn write_report(
         };
         write("eval.csv", csv)?;
         write("eval.json", serde_json::to_string_pretty(report)?)?;
-        // Each answered target drawn at its place, ringed in its outcome's colour.
-        let points: Vec<(Vec<[f32; 3]>, Goal, Outcome)> = results
+        // Each answered target drawn at its place in its outcome's colour.
+        let points: Vec<(Goal, Outcome)> = results
             .iter()
             .flatten()
-            .map(|r| (vec![[r.goal[0], r.goal[1], 0.0]], r.goal, r.outcome))
+            .map(|r| (r.goal, r.outcome))
             .collect();
-        let refs: Vec<_> = points.iter().map(|(p, g, o)| (p, *g, *o)).collect();
-        crate::render::top_view(layout, &refs, &dir.join("targets.png"))?;
+        let reached = points
+            .iter()
+            .filter(|(_, o)| *o == Outcome::Reached)
+            .count();
+        let title = format!(
+            "lalb eval on {}: {reached} of {} targets reached",
+            layout.name,
+            targets.len()
+        );
+        lalb_figures::targets_view(layout, &points, &title, &dir.join("targets.png"))?;
     }
     Ok(())
 }

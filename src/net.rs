@@ -4,13 +4,11 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
 use lalb_proto::{Shutdown, ShutdownSender};
 use prometheus::{Encoder, Registry, TextEncoder};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 
 use crate::security::{self, Credential, Exposure, NetRole};
@@ -378,66 +376,52 @@ pub async fn serve_metrics(
         .await
         .with_context(|| format!("binding the metrics address {addr}"))?;
     let bound = listener.local_addr()?;
+    let app = axum::Router::new()
+        .route(
+            "/metrics",
+            axum::routing::get(move || {
+                let registry = registry.clone();
+                async move { metrics_text(&registry) }
+            }),
+        )
+        .fallback(|| async {
+            (
+                axum::http::StatusCode::NOT_FOUND,
+                [(axum::http::header::CONNECTION, "close")],
+                "lalb serves GET /metrics\n",
+            )
+        });
     tokio::spawn(async move {
-        loop {
-            let stream = tokio::select! {
-                _ = shutdown.wait() => break,
-                accepted = listener.accept() => match accepted {
-                    Ok((stream, _)) => stream,
-                    Err(e) => {
-                        tracing::warn!("metrics endpoint: {e}");
-                        continue;
-                    }
-                },
-            };
-            let registry = registry.clone();
-            tokio::spawn(async move {
-                if let Err(e) = answer_http(stream, &registry).await {
-                    tracing::debug!("metrics request: {e}");
-                }
-            });
+        let stopped = async move { shutdown.wait().await };
+        if let Err(e) = axum::serve(listener, app)
+            .with_graceful_shutdown(stopped)
+            .await
+        {
+            tracing::warn!("metrics endpoint: {e}");
         }
     });
     tracing::info!("metrics at http://{bound}/metrics");
     Ok(bound)
 }
 
-async fn answer_http(mut stream: tokio::net::TcpStream, registry: &Registry) -> Result<()> {
-    let mut head = Vec::with_capacity(1024);
-    let mut buf = [0u8; 1024];
-    // Read the request head, bounded in size and time.
-    tokio::time::timeout(Duration::from_secs(5), async {
-        while !head.windows(4).any(|w| w == b"\r\n\r\n") && head.len() < 16 * 1024 {
-            let n = stream.read(&mut buf).await?;
-            if n == 0 {
-                break;
-            }
-            head.extend_from_slice(&buf[..n]);
-        }
-        Ok::<_, std::io::Error>(())
-    })
-    .await??;
-    let line = String::from_utf8_lossy(&head);
-    let path = line.split_whitespace().nth(1).unwrap_or("");
-    let (status, content_type, body) = if line.starts_with("GET ") && (path == "/metrics") {
-        let mut body = Vec::new();
-        TextEncoder::new().encode(&registry.gather(), &mut body)?;
-        ("200 OK", TextEncoder::new().format_type().to_owned(), body)
-    } else {
-        (
-            "404 Not Found",
-            "text/plain".to_owned(),
-            b"lalb serves GET /metrics\n".to_vec(),
+/// The registry as Prometheus text. Each answer closes its connection: a scrape every few
+/// seconds costs nothing to reconnect, and no idle connection holds a task.
+fn metrics_text(registry: &Registry) -> axum::response::Response {
+    use axum::http::{StatusCode, header};
+    use axum::response::IntoResponse;
+    let encoder = TextEncoder::new();
+    let mut body = Vec::new();
+    match encoder.encode(&registry.gather(), &mut body) {
+        Ok(()) => (
+            [
+                (header::CONTENT_TYPE, encoder.format_type().to_owned()),
+                (header::CONNECTION, "close".to_owned()),
+            ],
+            body,
         )
-    };
-    let header = format!(
-        "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(header.as_bytes()).await?;
-    stream.write_all(&body).await?;
-    stream.shutdown().await?;
-    Ok(())
+            .into_response(),
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+    }
 }
 
 /// A shutdown signal: turns true on Ctrl-C or SIGTERM (or when the sender is used directly).

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 
-use crate::render::{Frame, Rgb, Shape, write_picture};
 use crate::run_dir::RunDir;
+use lalb_figures::{Curve, Trajectory};
 
 #[derive(Args)]
 pub struct PlotArgs {
@@ -132,40 +132,6 @@ pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
         .collect()
 }
 
-/// About five round tick values covering [lo, hi]; none for a range that is not finite or
-/// too narrow to tell from its ends.
-fn ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let span = hi - lo;
-    if !(lo.is_finite() && hi.is_finite() && span.is_finite()) || span <= 0.0 {
-        return Vec::new();
-    }
-    let raw = span / 5.0;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .into_iter()
-        .map(|m| m * mag)
-        .find(|s| *s >= raw)
-        .unwrap_or(10.0 * mag);
-    // Counted by index, so a step lost in the ends' rounding cannot loop for ever; values
-    // that rounding makes equal are one tick.
-    let first = (lo / step).ceil();
-    let count = ((hi + 1e-9 * span) / step).floor() - first + 1.0;
-    let mut out: Vec<f64> = (0..count.clamp(0.0, 20.0) as i64)
-        .map(|i| (first + i as f64) * step)
-        .collect();
-    out.dedup();
-    out
-}
-
-const COLOURS: [Rgb; 6] = [
-    Rgb(20, 110, 200),
-    Rgb(220, 120, 0),
-    Rgb(40, 150, 60),
-    Rgb(200, 30, 40),
-    Rgb(120, 70, 170),
-    Rgb(90, 90, 90),
-];
-
 pub fn run(args: PlotArgs) -> Result<()> {
     match args.command {
         PlotCommand::Curve { runs, out, window } => curve(&runs, &out, window),
@@ -216,7 +182,20 @@ fn episode(
         let mut act = |_: &Sim, obs: &lalb_proto::Obs| ensemble.act(obs);
         lalb_actor::evaluate::run_episode(&mut sim, &mut act, goal, seed, Some(&mut path))?
     };
-    crate::render::top_view(&layout, &[(&path, goal, r.outcome)], out)?;
+    let title = format!(
+        "Greedy episode to ({:.2}, {:.2}) on {}: {} after {} env steps",
+        goal[0],
+        goal[1],
+        layout.name,
+        r.outcome.name(),
+        r.steps
+    );
+    let drawn = Trajectory {
+        path: &path,
+        goal,
+        outcome: r.outcome,
+    };
+    lalb_figures::top_view(&layout, &[drawn], &title, out)?;
     let t = r.term_sums;
     println!(
         "target ({}, {}): {} after {} env steps, return {:.0} (R1 {:.0}, R2 {:.0}, R3 {:.0}, R4 {:.0}, R5 {:.0}, R6 {:.0}), {:.2} m from it at the end; path in {}",
@@ -238,146 +217,22 @@ fn episode(
 }
 
 fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
-    let curves: Vec<(String, Vec<f64>)> = runs
+    let curves: Vec<Curve> = runs
         .iter()
         .map(|r| {
             let name = r.file_name().map_or_else(
                 || r.display().to_string(),
                 |n| n.to_string_lossy().into_owned(),
             );
-            Ok((name, trailing_mean(&read_returns(r)?, window)))
+            Ok(Curve {
+                name,
+                means: trailing_mean(&read_returns(r)?, window),
+            })
         })
         .collect::<Result<_>>()?;
-    let (width, height) = (900u32, 520u32);
-    let (left, right, bottom, top) = (90.0f32, 20.0f32, 60.0f32, 30.0f32);
-    let episodes = curves
-        .iter()
-        .map(|(_, c)| c.len())
-        .max()
-        .unwrap_or(1)
-        .max(2);
-    let lo = curves
-        .iter()
-        .flat_map(|(_, c)| c)
-        .copied()
-        .fold(f64::INFINITY, f64::min);
-    let hi = curves
-        .iter()
-        .flat_map(|(_, c)| c)
-        .copied()
-        .fold(f64::NEG_INFINITY, f64::max);
-    // A flat curve gets a band round it, wide enough to show at its magnitude.
-    let (lo, hi) = if hi - lo < 1.0 {
-        let pad = (0.05 * hi.abs().max(lo.abs())).max(1.0);
-        (lo - pad, hi + pad)
-    } else {
-        (lo, hi)
-    };
-    let plot_w = width as f32 - left - right;
-    let plot_h = height as f32 - top - bottom;
-    // World = pixels from the bottom-left corner of the picture, y up.
-    let x_of = |e: f64| left + (e / (episodes - 1) as f64) as f32 * plot_w;
-    let y_of = |v: f64| bottom + ((v - lo) / (hi - lo)) as f32 * plot_h;
-    let ink = Rgb(40, 40, 40);
-    let grid = Rgb(225, 225, 225);
-    let mut shapes = Vec::new();
-    let label = |at: [f32; 2], text: String, centred: bool| Shape::Text {
-        at,
-        text,
-        size_px: 14.0,
-        centred,
-        colour: ink,
-    };
-    for t in ticks(lo, hi) {
-        let y = y_of(t);
-        shapes.push(Shape::Polyline {
-            points: vec![[left, y], [left + plot_w, y]],
-            stroke: grid,
-            width_m: 1.0,
-        });
-        shapes.push(label([8.0, y - 5.0], format!("{t:.0}"), false));
-    }
-    for t in ticks(0.0, (episodes - 1) as f64) {
-        let x = x_of(t);
-        shapes.push(Shape::Polyline {
-            points: vec![[x, bottom], [x, bottom + plot_h]],
-            stroke: grid,
-            width_m: 1.0,
-        });
-        shapes.push(label([x, bottom - 22.0], format!("{t:.0}"), true));
-    }
-    shapes.push(Shape::Polyline {
-        points: vec![
-            [left, bottom + plot_h],
-            [left, bottom],
-            [left + plot_w, bottom],
-        ],
-        stroke: ink,
-        width_m: 1.5,
-    });
-    shapes.push(label([left + plot_w / 2.0, 12.0], "episode".into(), true));
-    shapes.push(label(
-        [left, bottom + plot_h + 10.0],
-        format!("mean return of each episode and the {window} before it"),
-        false,
-    ));
-    for (i, (_, curve)) in curves.iter().enumerate() {
-        shapes.push(Shape::Polyline {
-            points: curve
-                .iter()
-                .enumerate()
-                .map(|(e, v)| [x_of(e as f64), y_of(*v)])
-                .collect(),
-            stroke: COLOURS[i % COLOURS.len()],
-            width_m: 2.0,
-        });
-    }
-    // The legend, on a white box in the top right corner so the curves do not cross its
-    // names: a sample line and the run's name per run, the box as wide as the longest name
-    // (about 9 px a character at 14 px).
-    let longest = curves
-        .iter()
-        .map(|(n, _)| n.chars().count())
-        .max()
-        .unwrap_or(0);
-    let (legend_w, top_y) = (50.0 + 9.0 * longest as f32, bottom + plot_h - 6.0);
-    let legend_x = left + plot_w - legend_w - 8.0;
-    let legend_bottom = top_y - 20.0 * curves.len() as f32 - 8.0;
-    shapes.push(Shape::Polygon {
-        points: vec![
-            [legend_x, legend_bottom],
-            [legend_x + legend_w, legend_bottom],
-            [legend_x + legend_w, top_y],
-            [legend_x, top_y],
-        ],
-        fill: Rgb(255, 255, 255),
-        stroke: Some(grid),
-    });
-    for (i, (name, _)) in curves.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
-        let y = top_y - 20.0 * (i as f32 + 1.0);
-        shapes.push(Shape::Polyline {
-            points: vec![[legend_x + 8.0, y + 5.0], [legend_x + 38.0, y + 5.0]],
-            stroke: colour,
-            width_m: 3.0,
-        });
-        shapes.push(Shape::Text {
-            at: [legend_x + 46.0, y],
-            text: name.clone(),
-            size_px: 14.0,
-            centred: false,
-            colour: ink,
-        });
-    }
-    let frame = Frame {
-        x0: 0.0,
-        y1: height as f32,
-        scale: 1.0,
-        margin: 0.0,
-    };
-    write_picture(&shapes, &frame, width, height, out)?;
-    eprintln!(
-        "{} run(s), up to {episodes} episodes, written to {}",
+    lalb_figures::learning_curves(&curves, window, out)?;
+    println!(
+        "learning curves of {} runs written to {}",
         curves.len(),
         out.display()
     );
@@ -394,23 +249,6 @@ mod tests {
         assert_eq!(trailing_mean(&v, 2), vec![1.0, 1.5, 2.0, 3.0, 4.0]);
         assert_eq!(trailing_mean(&v, 100), vec![1.0, 1.5, 2.0, 2.5, 3.0]);
         assert_eq!(trailing_mean(&v, 0), v.to_vec());
-    }
-
-    #[test]
-    fn ticks_are_round_and_cover_the_range() {
-        assert_eq!(ticks(0.0, 100.0), vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0]);
-        let t = ticks(-6853.0, -55.0);
-        assert!(
-            t.len() >= 3 && t.iter().all(|v| (-6853.0..=-55.0).contains(v)),
-            "{t:?}"
-        );
-        // Ends too close for their magnitude, or not finite: no ticks, and no endless loop.
-        assert_eq!(ticks(1e20, 1e20), Vec::<f64>::new());
-        let t = ticks(1e20, 1e20 + 16384.0);
-        assert!(t.windows(2).all(|w| w[0] < w[1]), "{t:?}");
-        assert_eq!(ticks(0.0, f64::INFINITY), Vec::<f64>::new());
-        let t = ticks(1e20, 1.1e20);
-        assert!((5..=6).contains(&t.len()), "{t:?}");
     }
 
     #[test]

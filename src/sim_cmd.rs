@@ -154,8 +154,19 @@ pub fn run(args: SimArgs) -> Result<()> {
         env_step_s,
     };
     if let Some(path) = &args.render {
-        crate::render::top_view(&layout, &[(&r.path, goal, r.outcome)], path)
-            .with_context(|| format!("writing {}", path.display()))?;
+        let title = format!(
+            "lalb sim: {} on {}, {} after {} env steps",
+            args.controller.name(),
+            layout.name,
+            r.outcome.name(),
+            r.env_steps
+        );
+        let drawn = lalb_figures::Trajectory {
+            path: &r.path,
+            goal,
+            outcome: r.outcome,
+        };
+        lalb_figures::top_view(&layout, &[drawn], &title, path)?;
     }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);

@@ -532,31 +532,55 @@ async fn embedded(
             replay_metrics.clone(),
         );
         let every = Duration::from_secs_f64(cfg.service.progress_interval_s);
-        tokio::spawn(async move {
+        // On a terminal a bar toward the budget, with its rate and time left; elsewhere (a
+        // log file, a container) a line every `progress_interval_s`.
+        let bar = if budget > 0 {
+            crate::progress::bar(budget, done.env_steps, "env steps")
+        } else if !unlimited {
+            crate::progress::bar(cfg.train.episodes, done.episodes, "episodes")
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        let (base_steps, base_episodes) = (done.env_steps, done.episodes);
+        let shown = bar.clone();
+        let task = tokio::spawn(async move {
             let (mut last_t, mut last_steps, mut last_updates) =
                 (Instant::now(), am.env_steps.get(), lm.updates.get());
             loop {
-                tokio::time::sleep(every).await;
+                let drawn = !bar.is_hidden();
+                tokio::time::sleep(if drawn { Duration::from_secs(1) } else { every }).await;
                 let (steps, updates) = (am.env_steps.get(), lm.updates.get());
-                let dt = last_t.elapsed().as_secs_f64();
+                let episodes = Outcome::ALL
+                    .iter()
+                    .map(|o| am.episodes.with_label_values(&[o.name()]).get())
+                    .sum::<u64>();
                 let (busy, wall) = lm.busy();
+                let busy = 100.0 * busy / wall.max(1e-9);
+                let success = am.success_rate.get() * 100.0;
+                if drawn {
+                    bar.set_position(if budget > 0 {
+                        base_steps + steps
+                    } else {
+                        base_episodes + episodes
+                    });
+                    bar.set_message(format!(
+                        "success {success:.0} % (last 100), {updates} updates, learner busy {busy:.0} %"
+                    ));
+                    continue;
+                }
+                let dt = last_t.elapsed().as_secs_f64();
                 eprintln!(
-                    "[{:>6.0} s] {} episodes, {steps} env steps ({:.0}/s), success {:.0} % (last 100), \
-                     {updates} updates ({:.0}/s, learner busy {:.0} %), {} transitions",
+                    "[{:>6.0} s] {episodes} episodes, {steps} env steps ({:.0}/s), success {success:.0} % (last 100), \
+                     {updates} updates ({:.0}/s, learner busy {busy:.0} %), {} transitions",
                     start.elapsed().as_secs_f64(),
-                    Outcome::ALL
-                        .iter()
-                        .map(|o| am.episodes.with_label_values(&[o.name()]).get())
-                        .sum::<u64>(),
                     (steps - last_steps) as f64 / dt,
-                    am.success_rate.get() * 100.0,
                     (updates - last_updates) as f64 / dt,
-                    100.0 * busy / wall.max(1e-9),
                     rm.transitions.get()
                 );
                 (last_t, last_steps, last_updates) = (Instant::now(), steps, updates);
             }
-        })
+        });
+        (task, shown)
     };
 
     // Wait for the actors' budget, a signal, or the learner or the replay server stopping
@@ -611,7 +635,8 @@ async fn embedded(
         Some(r) => r,
         None => replay_task.await?,
     };
-    progress.abort();
+    progress.0.abort();
+    progress.1.abandon();
     session
         .close()
         .await

@@ -1,38 +1,7 @@
 //! The real `lalb` binary, as a user runs it.
 
-use std::process::{Command, Output};
-
-fn lalb(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(args)
-        .output()
-        .expect("run lalb")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Runs the binary and asserts it succeeded.
-fn lalb_ok(args: &[&str]) -> Output {
-    let o = lalb(args);
-    assert!(o.status.success(), "{args:?}: {}", stderr(&o));
-    o
-}
-
-/// An empty directory of this test process named after `name`.
-fn fresh_dir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// Runs the binary, asserts it succeeded, and parses its one JSON object.
-fn lalb_json(args: &[&str]) -> serde_json::Value {
-    let o = lalb_ok(args);
-    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{args:?}: {e}"))
-}
+mod common;
+use common::{default_sim_digest, lalb, lalb_json, lalb_ok, stderr, temp_dir};
 
 #[test]
 fn sim_json_reports_the_episode() {
@@ -92,8 +61,17 @@ fn sim_renders_a_top_view_in_both_formats() {
         text.starts_with("<svg") && text.contains("<polyline"),
         "{text}"
     );
-    // 9 planks + 7 obstacle footprints + the arena.
-    assert_eq!(text.matches("<polygon").count(), 17);
+    // The arena, 9 planks, 7 obstacle footprints, the start and the target's centre.
+    assert_eq!(text.matches("<polygon").count(), 19);
+    for words in [
+        "lalb sim: random on planks",
+        "x (m)",
+        "y (m)",
+        "plank (5 cm)",
+        "block",
+    ] {
+        assert!(text.contains(words), "{words:?} missing");
+    }
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -493,7 +471,7 @@ fn bench_learner_reports_updates_per_second_and_inference() {
 
 #[test]
 fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
-    let dir = fresh_dir("cli-train");
+    let dir = temp_dir("cli-train");
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -593,7 +571,7 @@ fn train_sync_is_deterministic_for_a_seed_and_refuses_bad_configs() {
 
 #[test]
 fn targets_are_generated_usable_and_bad_lines_are_named() {
-    let dir = fresh_dir("cli-targets");
+    let dir = temp_dir("cli-targets");
     for (name, env) in [("train.csv", "train"), ("planks.json", "planks")] {
         let file = dir.join(name);
         let f = file.to_str().unwrap();
@@ -702,7 +680,7 @@ fn targets_are_generated_usable_and_bad_lines_are_named() {
 
 #[test]
 fn train_sync_takes_every_training_option_and_an_env_step_budget() {
-    let dir = fresh_dir("cli-train-sync-options");
+    let dir = temp_dir("cli-train-sync-options");
     let config = dir.join("options.toml");
     std::fs::write(
         &config,
@@ -791,7 +769,7 @@ fn small_run(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) 
 
 #[test]
 fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
-    let dir = fresh_dir("cli-eval");
+    let dir = temp_dir("cli-eval");
     let (config, run) = small_run(&dir);
     let targets = dir.join("t.csv");
     lalb_ok(&[
@@ -835,7 +813,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
     assert_eq!(v["source"], "checkpoint", "{v}");
     assert_eq!(v["averaged_policy"], false, "{v}");
     // The run's simulator settings are the built-in ones (its config sets only the step limit).
-    assert_eq!(v["sim_digest"], "f690cf607740f321", "{v}");
+    assert_eq!(v["sim_digest"], default_sim_digest(), "{v}");
     for l in csv.lines().skip(1) {
         let cols: Vec<&str> = l.split(',').collect();
         let steps: u32 = cols[4].parse().unwrap();
@@ -1040,7 +1018,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "{v}"
     );
     assert!(v["reached"].as_u64().unwrap() >= 2, "{v}");
-    assert_eq!(v["sim_digest"], "f690cf607740f321", "{v}");
+    assert_eq!(v["sim_digest"], default_sim_digest(), "{v}");
     assert_eq!(v["start_yaw_jitter_deg"], 180.0, "{v}");
     // The same under a run config's weaker gravity: the report names the settings it ran under.
     let moon = dir.join("moon.toml");
@@ -1058,7 +1036,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
         "--json",
     ]);
     let digest = m["sim_digest"].as_str().unwrap();
-    assert!(digest.len() == 16 && digest != "f690cf607740f321", "{m}");
+    assert!(digest.len() == 16 && digest != default_sim_digest(), "{m}");
     // The demonstrator, on targets behind block 0 that the gait's local steering cannot reach
     // (actor/tests/sim.rs): at most 52 env steps round the block (measured).
     let behind = dir.join("behind.csv");
@@ -1196,7 +1174,7 @@ fn eval_reports_the_table_row_for_every_target_and_refuses_bad_input() {
 
 #[test]
 fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
-    let dir = fresh_dir("cli-plot");
+    let dir = temp_dir("cli-plot");
     let header = "episode,actor,env_steps,return,length,outcome,policy_version,opt_steps,replay_transitions,wall_s\n";
     for (name, slope) in [("a.csv", 1.0), ("b.csv", -2.0)] {
         let mut csv = header.to_string();
@@ -1223,9 +1201,18 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
     }
     let svg = std::fs::read_to_string(dir.join("curve.svg")).unwrap();
-    assert!(svg.contains(">a.csv<") && svg.contains(">b.csv<"), "legend");
+    // A title, labelled axes, and a legend naming each run beside its line's colour.
+    for words in [
+        "Learning curve",
+        "mean return",
+        "policy episode",
+        "\na.csv\n",
+        "\nb.csv\n",
+    ] {
+        assert!(svg.contains(words), "{words:?} missing");
+    }
     assert_eq!(
-        svg.matches("stroke-width=\"2.0\"").count(),
+        svg.matches("stroke-width=\"2\" points=").count(),
         2,
         "one curve per run"
     );
@@ -1308,7 +1295,7 @@ fn plot_curve_draws_several_runs_and_names_a_bad_csv() {
 
 #[test]
 fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
-    let dir = fresh_dir("experiment");
+    let dir = temp_dir("experiment");
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
@@ -1954,7 +1941,7 @@ fn an_ablation_runs_reports_skips_what_is_done_and_extends_its_budget() {
 
 #[test]
 fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_no_run() {
-    let dir = fresh_dir("experiment-bad-targets");
+    let dir = temp_dir("experiment-bad-targets");
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "x,y\n0.5,-0.5\n99,99\n").unwrap();
     let out = dir.join("ablation");
@@ -2017,7 +2004,7 @@ fn an_experiment_given_bad_arguments_or_a_bad_target_set_names_them_and_starts_n
 
 #[test]
 fn a_directory_without_a_config_is_refused_as_a_run_directory_by_name() {
-    let dir = fresh_dir("bare-run-dir");
+    let dir = temp_dir("bare-run-dir");
     let path = dir.to_str().unwrap();
     for args in [vec!["buffer", path], vec!["train", "--resume", path]] {
         let o = lalb(&args);
@@ -2037,7 +2024,7 @@ fn a_directory_without_a_config_is_refused_as_a_run_directory_by_name() {
 
 #[test]
 fn a_role_refuses_to_write_over_a_run_without_resume_and_checks_what_it_resumes() {
-    let dir = fresh_dir("role-run-dir");
+    let dir = temp_dir("role-run-dir");
     let (config, run) = small_run(&dir);
     let checkpoint = run.join("checkpoints/learner.ckpt");
     let trained = std::fs::read(&checkpoint).unwrap();

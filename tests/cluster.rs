@@ -4,7 +4,8 @@
 
 mod common;
 use common::{
-    certs, free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
+    certs, default_sim_digest, free_port, metric, refused, scrape, small_config, spawn, temp_dir,
+    wait_until,
 };
 
 use std::path::Path;
@@ -183,7 +184,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     assert_eq!(report["answered"], 8, "{report}");
     assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
     // The actors' simulator settings are the built-in ones (the config sets the step limit).
-    assert_eq!(report["sim_digest"], "f690cf607740f321", "{report}");
+    assert_eq!(report["sim_digest"], default_sim_digest(), "{report}");
     assert!(
         report["policy_versions"][0].as_u64().unwrap() > 0,
         "{report}"
@@ -361,7 +362,7 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         "{report}"
     );
     assert_eq!(report["actors"], serde_json::json!([0, 1]), "{report}");
-    assert_eq!(report["sim_digest"], "f690cf607740f321", "{report}");
+    assert_eq!(report["sim_digest"], default_sim_digest(), "{report}");
     assert_eq!(report["start_yaw_jitter_deg"], 180.0, "{report}");
     let problems = report["problems"].to_string();
     assert!(

@@ -5,7 +5,7 @@
 
 mod common;
 use common::{
-    certs, free_port, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
+    certs, free_port, lalb, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
 };
 
 use std::path::{Path, PathBuf};
@@ -105,13 +105,6 @@ fn labelled(text: &str, name: &str, labels: &[(&str, &str)]) -> f64 {
         })
         .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
         .sum()
-}
-
-fn lalb(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 #[test]

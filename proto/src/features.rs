@@ -31,6 +31,7 @@
 //! | 58..70 | per leg, the vertical component of its world axis (−1: pointing straight down) |
 //! | 70..82 | per leg, its world axis along the goal's direction (−1: pointing straight back) |
 
+use nalgebra::{Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{OBS_DIM, S1, S2, S3, S4, S5, S6, S7, leg_directions};
@@ -113,17 +114,10 @@ impl std::str::FromStr for NetworkInput {
     }
 }
 
-/// The body-to-world rotation matrix, row-major, of yaw, pitch and roll as the simulator writes
-/// them: R = Rz(yaw) · Ry(pitch) · Rx(roll).
-pub fn rotation_matrix(yaw: f32, pitch: f32, roll: f32) -> [[f32; 3]; 3] {
-    let (sy, cy) = yaw.sin_cos();
-    let (sp, cp) = pitch.sin_cos();
-    let (sr, cr) = roll.sin_cos();
-    [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
+/// The body-to-world rotation of yaw, pitch and roll as the simulator writes them:
+/// R = Rz(yaw) · Ry(pitch) · Rx(roll), nalgebra's Euler-angle convention.
+pub fn rotation_matrix(yaw: f32, pitch: f32, roll: f32) -> Rotation3<f32> {
+    Rotation3::from_euler_angles(roll, pitch, yaw)
 }
 
 fn features_into(obs: &[f32; OBS_DIM], out: &mut [f32; FEATURE_DIM]) {
@@ -148,12 +142,10 @@ fn features_into(obs: &[f32; OBS_DIM], out: &mut [f32; FEATURE_DIM]) {
     put(&mut obs[S3].iter().map(|e| e / EXTENSION_UNIT_M));
     put(&mut obs[S4].iter().copied());
     put(&mut obs[S5].iter().copied());
-    put(&mut r.iter().flatten().copied());
+    // Row by row, as a row-major matrix reads.
+    put(&mut (0..3).flat_map(|i| (0..3).map(move |j| r[(i, j)])));
     put(&mut obs[S7].iter().copied());
-    let axes = leg_directions().map(|d| {
-        let row = |i: usize| r[i][0] * d[0] + r[i][1] * d[1] + r[i][2] * d[2];
-        [row(0), row(1), row(2)]
-    });
+    let axes = leg_directions().map(|d| r * Vector3::from(d));
     put(&mut axes.iter().map(|w| w[2]));
     put(&mut axes.iter().map(|w| w[0] * ux + w[1] * uy));
     debug_assert_eq!(k, FEATURE_DIM);
@@ -182,13 +174,13 @@ mod tests {
         let r = rotation_matrix(0.7, -1.1, 2.9);
         for i in 0..3 {
             for j in 0..3 {
-                let dot: f32 = (0..3).map(|k| r[i][k] * r[j][k]).sum();
+                let dot: f32 = (0..3).map(|k| r[(i, k)] * r[(j, k)]).sum();
                 assert!((dot - f32::from(i == j)).abs() < 1e-6, "{i}{j}: {dot}");
             }
         }
         // Yaw alone turns x toward y.
         let r = rotation_matrix(std::f32::consts::FRAC_PI_2, 0.0, 0.0);
-        assert!((r[1][0] - 1.0).abs() < 1e-6 && r[0][0].abs() < 1e-6);
+        assert!((r[(1, 0)] - 1.0).abs() < 1e-6 && r[(0, 0)].abs() < 1e-6);
     }
 
     #[test]

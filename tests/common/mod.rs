@@ -5,7 +5,7 @@
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// A loopback TCP port free at the time of the call.
@@ -17,6 +17,37 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// The fingerprint of the default simulator settings, as reports carry it.
+pub fn default_sim_digest() -> String {
+    lalb_actor::sim::SimConfig::default().digest()
+}
+
+/// The real binary run with `args`, to its end.
+pub fn lalb(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(args)
+        .output()
+        .expect("run lalb")
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs the binary and asserts it succeeded.
+pub fn lalb_ok(args: &[&str]) -> Output {
+    let o = lalb(args);
+    assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    o
+}
+
+/// Runs the binary, asserts it succeeded, and parses its one JSON object.
+pub fn lalb_json(args: &[&str]) -> serde_json::Value {
+    let o = lalb_ok(args);
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{args:?}: {e}"))
+}
+
+/// An empty directory of this test process named after `name`.
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("lalb-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
