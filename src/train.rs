@@ -13,6 +13,7 @@ use clap::Args;
 use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
 use lalb_learner::service::{self as learner, LearnerMetrics};
+use lalb_proto::keys::{self, Role};
 use lalb_proto::{Outcome, Shutdown};
 use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, Verdict};
 use prometheus::Registry;
@@ -21,6 +22,9 @@ use serde::Serialize;
 use crate::config::RunConfig;
 use crate::net;
 use crate::run_dir::{EpisodeRow, Progress, RunDir};
+
+/// How long the embedded replay server and learner may take to declare themselves.
+const ROLE_START_TIMEOUT: Duration = Duration::from_secs(30);
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -415,9 +419,35 @@ async fn embedded(
         learner_metrics.clone(),
         learner_rx,
     ));
-    // Give the replay server and the learner a moment to declare themselves, so the first
-    // episodes and the late-joiner query find them.
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The actors start once the replay server and the learner have declared their liveliness
+    // tokens (after their queryables), so the first episodes and the late-joiner query find
+    // them. A role that fails to start ends its task instead: the wait stops, and the error
+    // comes out below.
+    for role in [Role::Replay, Role::Learner] {
+        let key = keys::all_alive(&cfg.service.run_id, role);
+        let deadline = Instant::now() + ROLE_START_TIMEOUT;
+        loop {
+            let replies = session
+                .liveliness()
+                .get(&key)
+                .timeout(Duration::from_millis(500))
+                .await
+                .map_err(|e| anyhow::anyhow!("liveliness query {key}: {}", net::zenoh_error(e)))?;
+            if replies.recv_async().await.is_ok() {
+                break;
+            }
+            if replay_task.is_finished() || learner_task.is_finished() {
+                break;
+            }
+            if Instant::now() >= deadline {
+                bail!(
+                    "the {} role declared no liveliness token ({key}) within {} s of starting",
+                    role.as_str(),
+                    ROLE_START_TIMEOUT.as_secs()
+                );
+            }
+        }
+    }
     let mut actor_tasks = Vec::new();
     for i in 0..n_actors as u32 {
         let share =
