@@ -147,37 +147,16 @@ impl Evaluated {
                 dir.display()
             );
         }
-        let report = crate::experiment::read_json(&json_path)?;
-        let field = |name: &str| {
-            report.get(name).with_context(|| {
-                format!(
-                    "{}: no field `{name}`; not an evaluation report",
-                    json_path.display()
-                )
-            })
-        };
-        let targets = field("targets")?.as_u64().unwrap_or(0);
-        let answered = field("answered")?.as_u64().unwrap_or(0);
-        if field("complete")?.as_bool() != Some(true) {
+        let report = crate::eval::EvalRecord::read(&json_path)?;
+        let (targets, answered) = (report.targets as u64, report.answered);
+        if !report.complete {
             bail!(
                 "{}: an incomplete evaluation ({answered} of {targets} targets answered); \
                  only complete ones are compared",
                 json_path.display()
             );
         }
-        let success_rate = field("success_rate")?
-            .as_f64()
-            .with_context(|| format!("{}: `success_rate` is not a number", json_path.display()))?;
-        let env = field("env")?
-            .as_str()
-            .with_context(|| format!("{}: `env` is not a name", json_path.display()))?
-            .to_owned();
-        let max_steps_limit = field("max_steps_limit")?.as_u64().with_context(|| {
-            format!(
-                "{}: `max_steps_limit` is not a step count",
-                json_path.display()
-            )
-        })?;
+        let success_rate = report.success_rate;
 
         let csv_path = eval_dir.join("eval.csv");
         let csv = std::fs::read_to_string(&csv_path)
@@ -203,7 +182,7 @@ impl Evaluated {
         let reached_count = reached.iter().filter(|&&r| r).count() as u64;
         let csv_rate = reached_count as f64 / places.len().max(1) as f64;
         if places.len() as u64 != targets
-            || Some(reached_count) != report["reached"].as_u64()
+            || reached_count != report.reached as u64
             || (csv_rate - success_rate).abs() > 1e-9
         {
             bail!(
@@ -212,23 +191,18 @@ impl Evaluated {
                 csv_path.display(),
                 places.len(),
                 json_path.display(),
-                report["reached"]
+                report.reached
             );
         }
         Ok(Self {
             dir: eval_dir,
-            env,
-            env_digest: report["env_digest"].as_str().map(str::to_owned),
-            settings: report["sim_digest"].as_str().map(|digest| {
-                format!(
-                    "simulator settings {digest}, start heading within ±{}°",
-                    report["start_yaw_jitter_deg"]
-                )
-            }),
-            max_steps_limit,
+            env: report.env,
+            env_digest: report.env_digest,
+            settings: report.settings.map(|s| s.to_string()),
+            max_steps_limit: u64::from(report.max_steps_limit),
             success_rate,
-            avg_steps: report["avg_steps"].as_f64(),
-            max_steps: report["max_steps"].as_u64(),
+            avg_steps: report.avg_steps,
+            max_steps: report.max_steps.map(u64::from),
             targets: places,
             reached,
         })

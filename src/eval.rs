@@ -17,7 +17,7 @@ use lalb_actor::evaluate::{Ensemble, Member, run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
 use lalb_proto::{ACTION_DIM, Critics, EvalSettings, Goal, OBS_DIM, Obs, Outcome, Policy};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
 use crate::run_dir::RunDir;
@@ -91,6 +91,38 @@ pub struct TargetResult {
     pub policy_version: u64,
     /// The actor that ran it (`None` offline).
     pub actor: Option<u32>,
+}
+
+/// An `eval.json` read back: the fields of [`EvalReport`] that `lalb compare` and
+/// `lalb experiment` use. A field that a report of an older build lacks is `None`, so a reader
+/// tells "not recorded" from a value; a file without the row itself is not an evaluation.
+#[derive(Clone, Debug, Deserialize)]
+pub struct EvalRecord {
+    pub env: String,
+    pub env_digest: Option<String>,
+    /// `sim_digest` and `start_yaw_jitter_deg`, where the report records them.
+    #[serde(flatten)]
+    pub settings: Option<EvalSettings>,
+    pub opt_steps: Option<u64>,
+    pub targets: usize,
+    pub targets_digest: Option<String>,
+    pub answered: usize,
+    pub complete: bool,
+    pub reached: usize,
+    pub success_rate: f64,
+    pub avg_steps: Option<f64>,
+    pub max_steps: Option<u32>,
+    pub max_steps_limit: u32,
+}
+
+impl EvalRecord {
+    /// Reads `path`; an error names the file and what is missing.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an evaluation report", path.display()))
+    }
 }
 
 /// The Table 4 row, and where it came from.

@@ -33,6 +33,7 @@ use lalb_replay::LookBackMode;
 
 use crate::compare::mean_sd;
 use crate::config::RunConfig;
+use crate::eval::EvalRecord;
 use crate::net;
 use crate::run_dir::RunDir;
 
@@ -570,14 +571,17 @@ fn run_one(
         if !eval_path.exists() {
             return Ok(false);
         }
-        let e = read_json(&eval_path)?;
+        // A report this build cannot read (an older layout) is evaluated again.
+        let Ok(e) = EvalRecord::read(&eval_path) else {
+            return Ok(false);
+        };
         let ckpt = lalb_learner::Learner::load_checkpoint(&RunDir::checkpoint_path(dir))?;
-        Ok(e["opt_steps"].as_u64() == Some(ckpt.opt_steps())
-            && e["targets"].as_u64() == Some(set.targets as u64)
-            && e["targets_digest"].as_str() == Some(set.digest.as_str())
-            && e["max_steps_limit"].as_u64() == Some(u64::from(common.eval_max_steps))
-            && e["env"].as_str() == Some(set.env.as_str())
-            && e["env_digest"].as_str() == Some(set.env_digest.as_str()))
+        Ok(e.opt_steps == Some(ckpt.opt_steps())
+            && e.targets == set.targets
+            && e.targets_digest.as_deref() == Some(set.digest.as_str())
+            && e.max_steps_limit == common.eval_max_steps
+            && e.env == set.env
+            && e.env_digest.as_deref() == Some(set.env_digest.as_str()))
     };
     if trained()? && evaluated()? {
         eprintln!("{}, seed {seed}: done, skipped", v.label);
@@ -669,7 +673,7 @@ fn run_one(
         wait_for(share.command(&args, &log)?, &args)?;
     }
     let progress = crate::run_dir::Progress::read(dir)?;
-    let eval = read_json(&eval_path)?;
+    let eval = EvalRecord::read(&eval_path)?;
     let train_report = RunDir::report_path(dir);
     let train = match train_report.exists() {
         true => read_json(&train_report)?,
@@ -677,15 +681,15 @@ fn run_one(
     };
     Ok(Measured {
         env_steps: progress.env_steps,
-        opt_steps: eval["opt_steps"].as_u64().unwrap_or(0),
+        opt_steps: eval.opt_steps.unwrap_or(0),
         wall_s: progress.wall_s,
         time_to_threshold_s: match threshold {
             Some(t) => time_to_threshold(dir, t)?,
             None => None,
         },
-        success_rate: eval["success_rate"].as_f64().unwrap_or(0.0),
-        avg_steps: eval["avg_steps"].as_f64(),
-        max_steps: eval["max_steps"].as_u64(),
+        success_rate: eval.success_rate,
+        avg_steps: eval.avg_steps,
+        max_steps: eval.max_steps.map(u64::from),
         look_back_per_env_step: train["look_back_per_env_step"].as_f64(),
     })
 }
