@@ -16,7 +16,9 @@ use lalb_actor::controller::{Controller, ControllerKind};
 use lalb_actor::evaluate::{Ensemble, Member, run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
-use lalb_proto::{ACTION_DIM, Critics, EvalSettings, Goal, OBS_DIM, Obs, Outcome, Policy};
+use lalb_proto::{
+    ACTION_DIM, Critics, EvalSettings, Goal, OBS_DIM, Obs, Outcome, Policy, TargetEpisode,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
@@ -76,17 +78,10 @@ pub struct EvalArgs {
     pub cluster: crate::eval_cluster::ClusterArgs,
 }
 
-/// One target's episode.
+/// One target's episode, and who ran it.
 #[derive(Clone, Debug)]
 pub struct TargetResult {
-    pub goal: Goal,
-    pub outcome: Outcome,
-    pub steps: u32,
-    pub episode_return: f64,
-    /// Distance in the x–y plane from the body centre to the target at the end, m.
-    pub final_distance_m: f32,
-    /// The body centre's (x, y) at the end, m.
-    pub final_position: [f32; 2],
+    pub episode: TargetEpisode,
     /// The policy version that ran it (offline: the checkpoint's optimiser steps).
     pub policy_version: u64,
     /// The actor that ran it (`None` offline).
@@ -571,12 +566,14 @@ fn offline(
                             }
                         };
                         results.lock().unwrap()[i] = Some(TargetResult {
-                            goal,
-                            outcome: e.outcome,
-                            steps: e.steps,
-                            episode_return: e.episode_return,
-                            final_distance_m: e.final_distance_m,
-                            final_position: e.final_position,
+                            episode: TargetEpisode {
+                                goal,
+                                outcome: e.outcome,
+                                steps: e.steps,
+                                episode_return: e.episode_return,
+                                final_distance_m: e.final_distance_m,
+                                final_position: e.final_position,
+                            },
                             policy_version: version,
                             actor: None,
                         });
@@ -620,8 +617,8 @@ pub(crate) fn summarise(
     let answered: Vec<&TargetResult> = results.iter().flatten().collect();
     let reached: Vec<u32> = answered
         .iter()
-        .filter(|r| r.outcome == Outcome::Reached)
-        .map(|r| r.steps)
+        .filter(|r| r.episode.outcome == Outcome::Reached)
+        .map(|r| r.episode.steps)
         .collect();
     let versions = answered.iter().map(|r| r.policy_version);
     let mut actors: Vec<u32> = answered.iter().filter_map(|r| r.actor).collect();
@@ -658,7 +655,7 @@ pub(crate) fn summarise(
         mean_final_distance_m: (!answered.is_empty()).then(|| {
             answered
                 .iter()
-                .map(|r| f64::from(r.final_distance_m))
+                .map(|r| f64::from(r.episode.final_distance_m))
                 .sum::<f64>()
                 / answered.len() as f64
         }),
@@ -710,12 +707,12 @@ fn write_report(
                     i + 1,
                     goal[0],
                     goal[1],
-                    r.outcome.name(),
-                    r.steps,
-                    r.episode_return,
-                    r.final_distance_m,
-                    r.final_position[0],
-                    r.final_position[1],
+                    r.episode.outcome.name(),
+                    r.episode.steps,
+                    r.episode.episode_return,
+                    r.episode.final_distance_m,
+                    r.episode.final_position[0],
+                    r.episode.final_position[1],
                     r.policy_version,
                     r.actor.map_or(String::new(), |a| a.to_string())
                 ),
@@ -734,7 +731,7 @@ fn write_report(
         let points: Vec<(Goal, Outcome)> = results
             .iter()
             .flatten()
-            .map(|r| (r.goal, r.outcome))
+            .map(|r| (r.episode.goal, r.episode.outcome))
             .collect();
         let reached = points
             .iter()

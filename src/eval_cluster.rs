@@ -358,23 +358,18 @@ impl Round<'_> {
                     Ok(EvalReply::Target(t)) => {
                         let i = t.index as usize;
                         let ours = shares[slot].1.iter().any(|s| s.index == t.index);
-                        if !ours || self.targets.get(i) != Some(&t.goal) {
+                        if !ours || self.targets.get(i) != Some(&t.episode.goal) {
                             problems.push(format!(
                                 "actor {actor} answered target {} at ({}, {}), which it was not sent; ignored",
                                 i + 1,
-                                t.goal[0],
-                                t.goal[1]
+                                t.episode.goal[0],
+                                t.episode.goal[1]
                             ));
                             continue;
                         }
                         if results[i].is_none() {
                             results[i] = Some(TargetResult {
-                                goal: t.goal,
-                                outcome: t.outcome,
-                                steps: t.steps,
-                                episode_return: t.episode_return,
-                                final_distance_m: t.final_distance_m,
-                                final_position: t.final_position,
+                                episode: t.episode,
                                 policy_version: t.policy_version,
                                 actor: Some(actor),
                             });

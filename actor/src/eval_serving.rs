@@ -14,7 +14,9 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use lalb_proto::{EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Policy, decode, encode};
+use lalb_proto::{
+    EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Policy, TargetEpisode, decode, encode,
+};
 use zenoh::Wait;
 use zenoh::query::Query;
 
@@ -321,12 +323,14 @@ impl Evaluations {
                 .inc();
             let result = EvalReply::Target(EvalTargetResult {
                 index: t.index,
-                goal: t.goal,
-                outcome: e.outcome,
-                steps: e.steps,
-                episode_return: e.episode_return,
-                final_distance_m: e.final_distance_m,
-                final_position: e.final_position,
+                episode: TargetEpisode {
+                    goal: t.goal,
+                    outcome: e.outcome,
+                    steps: e.steps,
+                    episode_return: e.episode_return,
+                    final_distance_m: e.final_distance_m,
+                    final_position: e.final_position,
+                },
                 actor_id: config.actor_id,
                 policy_version: r.policy_version,
             });

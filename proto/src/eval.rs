@@ -100,10 +100,10 @@ pub enum EvalReply {
     Target(EvalTargetResult),
 }
 
-/// One target's greedy evaluation episode.
+/// How one target's greedy evaluation episode ended: what an actor reports for it, and what
+/// `lalb eval` records for a target it runs itself.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EvalTargetResult {
-    pub index: u32,
+pub struct TargetEpisode {
     pub goal: Goal,
     pub outcome: Outcome,
     /// Env steps until the episode ended.
@@ -113,6 +113,14 @@ pub struct EvalTargetResult {
     pub final_distance_m: f32,
     /// The body centre's (x, y) at the end, m.
     pub final_position: [f32; 2],
+}
+
+/// One target's greedy evaluation episode, as an actor answers it. (bincode writes the nested
+/// episode's fields in place, so the wire layout is the flat one of format 8.)
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalTargetResult {
+    pub index: u32,
+    pub episode: TargetEpisode,
     pub actor_id: u32,
     pub policy_version: u64,
 }
@@ -192,24 +200,24 @@ impl EvalReply {
         match self {
             EvalReply::Accepted { settings, .. } => settings.validate(),
             EvalReply::Target(r) => {
-                check_goal(r.index, r.goal)?;
-                if !(r.final_distance_m.is_finite() && r.final_distance_m >= 0.0) {
+                check_goal(r.index, r.episode.goal)?;
+                if !(r.episode.final_distance_m.is_finite() && r.episode.final_distance_m >= 0.0) {
                     return Err(EvalError::Distance {
                         index: r.index,
-                        distance: r.final_distance_m,
+                        distance: r.episode.final_distance_m,
                     });
                 }
-                if !r.final_position.iter().all(|v| v.is_finite()) {
+                if !r.episode.final_position.iter().all(|v| v.is_finite()) {
                     return Err(EvalError::Position {
                         index: r.index,
-                        x: r.final_position[0],
-                        y: r.final_position[1],
+                        x: r.episode.final_position[0],
+                        y: r.episode.final_position[1],
                     });
                 }
-                if r.steps == 0 {
+                if r.episode.steps == 0 {
                     return Err(EvalError::Steps {
                         index: r.index,
-                        steps: r.steps,
+                        steps: r.episode.steps,
                     });
                 }
                 Ok(())
@@ -266,12 +274,14 @@ mod tests {
             },
             EvalReply::Target(EvalTargetResult {
                 index: 5,
-                goal: [-1.5, 0.25],
-                outcome: Outcome::Reached,
-                steps: 41,
-                episode_return: 612.5,
-                final_distance_m: 0.12,
-                final_position: [-1.41, 0.17],
+                episode: TargetEpisode {
+                    goal: [-1.5, 0.25],
+                    outcome: Outcome::Reached,
+                    steps: 41,
+                    episode_return: 612.5,
+                    final_distance_m: 0.12,
+                    final_position: [-1.41, 0.17],
+                },
                 actor_id: 3,
                 policy_version: 1200,
             }),
@@ -335,15 +345,63 @@ mod tests {
         ));
     }
     #[test]
+    fn a_target_result_keeps_the_flat_wire_layout() {
+        // The fields in the order format 8 wrote them, flat.
+        #[derive(Serialize)]
+        struct Flat {
+            index: u32,
+            goal: Goal,
+            outcome: Outcome,
+            steps: u32,
+            episode_return: f64,
+            final_distance_m: f32,
+            final_position: [f32; 2],
+            actor_id: u32,
+            policy_version: u64,
+        }
+        let flat = Flat {
+            index: 7,
+            goal: [0.5, -0.25],
+            outcome: Outcome::OutOfBounds,
+            steps: 33,
+            episode_return: -812.25,
+            final_distance_m: 2.5,
+            final_position: [2.75, -1.5],
+            actor_id: 2,
+            policy_version: 4100,
+        };
+        let nested = EvalTargetResult {
+            index: 7,
+            episode: TargetEpisode {
+                goal: [0.5, -0.25],
+                outcome: Outcome::OutOfBounds,
+                steps: 33,
+                episode_return: -812.25,
+                final_distance_m: 2.5,
+                final_position: [2.75, -1.5],
+            },
+            actor_id: 2,
+            policy_version: 4100,
+        };
+        let standard = bincode::config::standard();
+        assert_eq!(
+            bincode::serde::encode_to_vec(&nested, standard).unwrap(),
+            bincode::serde::encode_to_vec(&flat, standard).unwrap()
+        );
+    }
+
+    #[test]
     fn bad_replies_are_refused_by_what_is_wrong() {
         let good = EvalTargetResult {
             index: 4,
-            goal: [1.0, 2.0],
-            outcome: Outcome::Truncated,
-            steps: 500,
-            episode_return: -6_000.0,
-            final_distance_m: 1.5,
-            final_position: [1.0, 0.5],
+            episode: TargetEpisode {
+                goal: [1.0, 2.0],
+                outcome: Outcome::Truncated,
+                steps: 500,
+                episode_return: -6_000.0,
+                final_distance_m: 1.5,
+                final_position: [1.0, 0.5],
+            },
             actor_id: 1,
             policy_version: 9,
         };
@@ -369,11 +427,11 @@ mod tests {
         let err = decode::<EvalReply>(&encode(&long)).unwrap_err();
         assert!(matches!(err, DecodeError::Oversize { .. }), "{err}");
         let mut distance = good;
-        distance.final_distance_m = f32::NAN;
+        distance.episode.final_distance_m = f32::NAN;
         let mut position = good;
-        position.final_position[1] = f32::INFINITY;
+        position.episode.final_position[1] = f32::INFINITY;
         let mut steps = good;
-        steps.steps = 0;
+        steps.episode.steps = 0;
         for (bad, says) in [
             (distance, "final distance NaN"),
             (position, "final position (1, inf)"),

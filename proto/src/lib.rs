@@ -25,7 +25,9 @@ pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
 pub use critic::{CriticNet, CriticWeights, Critics};
 pub use episode::{Episode, EpisodeError, Outcome};
-pub use eval::{EvalError, EvalReply, EvalRequest, EvalSettings, EvalTarget, EvalTargetResult};
+pub use eval::{
+    EvalError, EvalReply, EvalRequest, EvalSettings, EvalTarget, EvalTargetResult, TargetEpisode,
+};
 pub use features::{FEATURE_DIM, NetworkInput};
 pub use layout::{
     ACTION_DIM, Action, GOAL_DIM, Goal, JOINTS, LEGS, OBS_DIM, Obs, THREAT_OBSTACLES,
