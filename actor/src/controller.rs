@@ -3,6 +3,7 @@
 //! gait steered along a route planned round the obstacles (the demonstrator).
 
 use lalb_proto::{ACTION_DIM, Action, Goal, LEGS};
+use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -135,11 +136,9 @@ impl Gait {
     /// so the robot slides along a wall instead of stopping in front of it.
     pub fn heading(&self, sim: &Sim, p: [f32; 2], goal: Goal) -> [f32; 2] {
         const AVOID_M: f32 = 0.6;
-        let unit = |v: [f32; 2]| {
-            let n = (v[0] * v[0] + v[1] * v[1]).sqrt().max(1e-6);
-            [v[0] / n, v[1] / n]
-        };
-        let pull = unit([goal[0] - p[0], goal[1] - p[1]]);
+        let unit = |v: Vector2<f32>| v / v.norm().max(1e-6);
+        let at = Vector2::from(p);
+        let pull = unit(Vector2::from(goal) - at);
         let mut h = pull;
         for f in sim.footprints() {
             let d = f.distance(p[0], p[1]).max(0.02);
@@ -148,33 +147,27 @@ impl Gait {
             }
             // The outward normal of the footprint, by central differences of the distance.
             let e = 1e-3;
-            let n = unit([
+            let n = unit(Vector2::new(
                 f.distance(p[0] + e, p[1]) - f.distance(p[0] - e, p[1]),
                 f.distance(p[0], p[1] + e) - f.distance(p[0], p[1] - e),
-            ]);
+            ));
             let w = AVOID_M / d - 1.0;
             // Slide along the wall on the side the goal lies.
-            let side = if n[0] * pull[1] - n[1] * pull[0] > 0.0 {
-                1.0
-            } else {
-                -1.0
-            };
-            let tangent = [-n[1] * side, n[0] * side];
-            h = [
-                h[0] + w * (n[0] + tangent[0]),
-                h[1] + w * (n[1] + tangent[1]),
-            ];
+            let side = if n.perp(&pull) > 0.0 { 1.0 } else { -1.0 };
+            let tangent = Vector2::new(-n.y, n.x) * side;
+            h += (n + tangent) * w;
         }
-        unit(h)
+        unit(h).into()
     }
 
     /// The action that rolls the robot along the unit x–y direction `heading`.
     pub fn act_towards(&self, sim: &Sim, heading: [f32; 2]) -> Action {
         let axes = sim.leg_axes_world();
         let mut action = [-1.0; ACTION_DIM];
+        let heading = Vector2::from(heading);
         for leg in 0..LEGS {
             let w = axes[leg];
-            let behind = -(w[0] * heading[0] + w[1] * heading[1]);
+            let behind = -Vector2::new(w[0], w[1]).dot(&heading);
             if w[2] < self.down_below && behind > self.push_behind {
                 action[leg] = 1.0;
             }
