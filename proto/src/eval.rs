@@ -385,7 +385,7 @@ mod tests {
         };
         let standard = bincode::config::standard();
         assert_eq!(
-            bincode::serde::encode_to_vec(&nested, standard).unwrap(),
+            bincode::serde::encode_to_vec(nested, standard).unwrap(),
             bincode::serde::encode_to_vec(&flat, standard).unwrap()
         );
     }
