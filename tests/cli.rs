@@ -414,15 +414,20 @@ fn bench_replay_reports_ingest_sampling_memory_and_snapshots() {
 
 #[test]
 fn bench_learner_reports_updates_per_second_and_inference() {
-    let v = lalb_json(&[
-        "bench",
-        "learner",
-        "--updates",
-        "1",
-        "--backend",
-        "flex",
-        "--json",
-    ]);
+    // One optimiser step per setting on burn's flex backend, and `extra` flags.
+    let bench = |extra: &[&str]| {
+        let base = [
+            "bench",
+            "learner",
+            "--updates",
+            "1",
+            "--backend",
+            "flex",
+            "--json",
+        ];
+        lalb_json(&[&base[..], extra].concat())
+    };
+    let v = bench(&[]);
     for field in [
         "sac_updates_per_s",
         "td3_updates_per_s",
@@ -437,19 +442,7 @@ fn bench_learner_reports_updates_per_second_and_inference() {
     assert_eq!(v["updates"].as_array().unwrap().len(), 4, "{v}");
     assert_eq!(v["threads"], 2, "{v}");
     // One setting only: the other algorithm's headline is null, not a made-up 0.
-    let v = lalb_json(&[
-        "bench",
-        "learner",
-        "--updates",
-        "1",
-        "--backend",
-        "flex",
-        "--threads",
-        "2",
-        "--algorithm",
-        "sac",
-        "--json",
-    ]);
+    let v = bench(&["--threads", "2", "--algorithm", "sac"]);
     let updates = v["updates"].as_array().unwrap();
     assert_eq!(updates.len(), 1, "{v}");
     assert_eq!(

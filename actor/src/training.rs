@@ -311,20 +311,6 @@ impl TrainingEpisode {
     pub fn near_failure(&self) -> bool {
         matches!(self.source, GoalSource::Failure(_))
     }
-
-    pub fn goal(&self) -> Goal {
-        self.goal
-    }
-
-    /// The observation the next action answers.
-    pub fn obs(&self) -> &Obs {
-        &self.obs
-    }
-
-    /// Env steps taken so far.
-    pub fn steps(&self) -> usize {
-        self.recorder.steps()
-    }
 }
 
 /// What one env step did.
@@ -342,8 +328,6 @@ pub struct StepReport {
 pub struct FinishedEpisode {
     pub episode: Episode,
     pub episode_return: f64,
-    /// The demonstrator took over a policy episode stuck against an obstacle.
-    pub rescued: bool,
 }
 
 impl EpisodeRunner {
@@ -513,7 +497,6 @@ impl EpisodeRunner {
         FinishedEpisode {
             episode,
             episode_return,
-            rescued: ep.rescued,
         }
     }
 }

@@ -126,11 +126,7 @@ macro_rules! render {
 /// Learning curves, one line per run, named in a legend: the mean return of each policy
 /// episode and the `window` before it, against the policy episode's index.
 pub fn learning_curves(curves: &[Curve], window: usize, out: &Path) -> Result<(), FigureError> {
-    let points: Vec<f64> = curves
-        .iter()
-        .flat_map(|c| c.means.iter().copied())
-        .collect();
-    if points.is_empty() {
+    if curves.iter().all(|c| c.means.is_empty()) {
         return Err(FigureError::Empty {
             path: out.into(),
             reason: "no episodes".into(),
@@ -194,14 +190,7 @@ fn draw_curves<DB: DrawingBackend>(
                 PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((FONT, 15))
-        .draw()
-        .map_err(err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 15).map_err(err)?;
     Ok(())
 }
 
@@ -249,7 +238,23 @@ fn canvas(layout: &EnvLayout) -> (u32, u32) {
     )
 }
 
+/// A chart in metres or episodes on both axes: every figure here is one.
 type TopChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The series' names in a box at `position`, over what lies beneath.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TopChart<'a, DB>,
+    position: SeriesLabelPosition,
+    size: u32,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, size))
+        .draw()
+}
 
 fn draw_top_view<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
@@ -328,14 +333,7 @@ fn draw_top_view<DB: DrawingBackend>(
         .label("start")
         .legend(|(x, y)| Circle::new((x, y), 5, START.filled()));
     overlay(&mut chart).map_err(err)?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((FONT, 14))
-        .draw()
-        .map_err(err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 14).map_err(err)?;
     Ok(())
 }
 

@@ -116,7 +116,8 @@ pub struct TargetEpisode {
 }
 
 /// One target's greedy evaluation episode, as an actor answers it. (bincode writes the nested
-/// episode's fields in place, so the wire layout is the flat one of format 8.)
+/// episode's fields in place, so the wire layout stays flat: index, the episode's fields, actor,
+/// policy version.)
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalTargetResult {
     pub index: u32,
@@ -346,7 +347,7 @@ mod tests {
     }
     #[test]
     fn a_target_result_keeps_the_flat_wire_layout() {
-        // The fields in the order format 8 wrote them, flat.
+        // The fields in the order the wire carries them, flat.
         #[derive(Serialize)]
         struct Flat {
             index: u32,

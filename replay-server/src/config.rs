@@ -324,17 +324,25 @@ impl ReplayConfig {
             );
         }
         let rl = &self.rate_limiter;
-        // A warm-up that no run finishes would keep sampling closed for good (an episode has
-        // at least one env step).
-        if self.warmup_episodes > MAX_RUN_ENV_STEPS {
-            return bad(
-                "warmup_episodes",
-                &self.warmup_episodes,
-                format!(
-                    "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
-                     simulates (11 days at 10,000 env steps/s), or sampling would never start"
-                ),
-            );
+        // Counts that no run reaches would keep sampling closed for good (an episode has at
+        // least one env step, so the bound holds for the warm-up's episodes too).
+        let older_minimum = rl
+            .counts
+            .map(|k| ("rate_limiter.min_env_steps", k.min_env_steps));
+        for (field, value) in [("warmup_episodes", self.warmup_episodes)]
+            .into_iter()
+            .chain(older_minimum)
+        {
+            if value > MAX_RUN_ENV_STEPS {
+                return bad(
+                    field,
+                    &value,
+                    format!(
+                        "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
+                         simulates (11 days at 10,000 env steps/s), or sampling would never start"
+                    ),
+                );
+            }
         }
         if !(rl.updates_per_env_step.is_finite() && rl.updates_per_env_step > 0.0) {
             return bad(
@@ -351,16 +359,6 @@ impl ReplayConfig {
             );
         }
         if let Some(k) = rl.counts {
-            if k.min_env_steps > MAX_RUN_ENV_STEPS {
-                return bad(
-                    "rate_limiter.min_env_steps",
-                    &k.min_env_steps,
-                    format!(
-                        "must be at most {MAX_RUN_ENV_STEPS}, more env steps than a run \
-                         simulates, or sampling would never start"
-                    ),
-                );
-            }
             if !(k.samples_per_env_step.is_finite() && k.samples_per_env_step > 0.0) {
                 return bad(
                     "rate_limiter.samples_per_env_step",
