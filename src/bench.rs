@@ -1,11 +1,8 @@
-//! `lalb bench`: throughput measured by the system itself, on this machine.
-
-use std::time::Instant;
+//! `lalb bench`: throughput measured by the system itself, on this machine (`lalb_bench`).
 
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use lalb_actor::controller::{Controller, ControllerKind};
-use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
+use lalb_actor::sim::EnvLayout;
 use serde::Serialize;
 
 #[derive(Args)]
@@ -57,46 +54,6 @@ enum BenchTarget {
     Learner,
 }
 
-#[derive(Serialize)]
-struct SimBench {
-    env: String,
-    env_steps: u32,
-    env_steps_per_s: f64,
-    physics_steps_per_s: f64,
-    env_step_s: f32,
-    physics_dt_s: f32,
-    substeps: u32,
-    solver_iterations: usize,
-    episodes: u32,
-    /// Worst distance of any joint beyond its travel during the timed steps, m.
-    max_joint_overrun_m: f32,
-    /// Fastest joint during the timed steps, m/s.
-    max_joint_speed_m_per_s: f32,
-    /// Range of the body height over 9 s of the all-zero action, after 1 s to settle, m.
-    rest_height_range_m: f32,
-}
-
-/// How much the resting body moves: the all-zero action for 10 s, the last 9 s measured.
-/// One episode long enough for all of it, whatever the config's step limit.
-fn rest_height_range(cfg: &SimConfig, layout: &EnvLayout) -> Result<f32> {
-    let steps = (10.0 / cfg.env_step_s()).round() as u32;
-    let long = SimConfig {
-        max_env_steps: cfg.max_env_steps.max(steps),
-        ..cfg.clone()
-    };
-    let mut sim = Sim::new(long, layout.clone())?;
-    sim.reset(layout.target, 0)?;
-    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for i in 0..steps {
-        sim.step(&[0.0; lalb_proto::ACTION_DIM])?;
-        if i >= steps / 10 {
-            let z = sim.body_position()[2];
-            (lo, hi) = (lo.min(z), hi.max(z));
-        }
-    }
-    Ok(hi - lo)
-}
-
 /// The smallest buffer `bench replay` fills: two of its 500-step episodes with their
 /// look-ahead and look-back relabels (about 5,500 transitions each).
 const MIN_BENCH_CAPACITY: usize = 10_000;
@@ -135,7 +92,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         );
     }
     match args.target {
-        BenchTarget::Sim => bench_sim(&args),
+        BenchTarget::Sim => {
+            let layout = EnvLayout::load(args.env.as_deref().unwrap_or("train"))?;
+            let cfg = crate::sim_cmd::load_sim_config(args.config.as_deref())?;
+            let b = lalb_bench::sim::measure(&cfg, &layout, args.steps.unwrap_or(20_000))?;
+            print(&b, args.json)
+        }
         BenchTarget::Replay => {
             let capacity = args.capacity.unwrap_or(1_000_000);
             if capacity < MIN_BENCH_CAPACITY {
@@ -143,7 +105,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     "--capacity {capacity}: at least {MIN_BENCH_CAPACITY}; the bench fills the buffer with 500-step episodes and their relabels, about 5,500 transitions each"
                 );
             }
-            crate::bench_replay::run(capacity, args.episodes.unwrap_or(50), args.json)
+            let each = |f: &lalb_bench::replay::IngestFigure| {
+                if !args.json {
+                    eprintln!(
+                        "ingest {:>7} k_h {:>3}: {:.2} ms per episode, {:.2} look-back relabels per step",
+                        f.look_back, f.look_back_probes, f.ingest_ms, f.look_back_per_step
+                    );
+                }
+            };
+            let b = lalb_bench::replay::measure(capacity, args.episodes.unwrap_or(50), &each)?;
+            print(&b, args.json)
         }
         BenchTarget::Learner => {
             use lalb_learner::Backend;
@@ -170,13 +141,22 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 Algorithm::name,
                 vec![Algorithm::Sac, Algorithm::Td3],
             )?;
-            crate::bench_learner::run(
+            let each = |f: &lalb_bench::learner::UpdateFigure| {
+                if !args.json {
+                    eprintln!(
+                        "{} {} {} thread(s): {:.1} updates/s",
+                        f.backend, f.algorithm, f.threads, f.updates_per_s
+                    );
+                }
+            };
+            let b = lalb_bench::learner::measure(
                 args.updates.unwrap_or(100),
                 &backends,
                 &threads,
                 &algorithms,
-                args.json,
-            )
+                &each,
+            )?;
+            print(&b, args.json)
         }
     }
 }
@@ -208,74 +188,12 @@ fn chosen<T: Copy>(
         .collect()
 }
 
-/// Random actions in episodes of the configured length: the warm-up's workload, including resets.
-fn bench_sim(args: &BenchArgs) -> Result<()> {
-    let steps = args.steps.unwrap_or(20_000);
-    if steps == 0 {
-        bail!("--steps 0: nothing to time");
-    }
-    let layout = EnvLayout::load(args.env.as_deref().unwrap_or("train"))?;
-    let cfg: SimConfig = crate::sim_cmd::load_sim_config(args.config.as_deref())?;
-    let mut sim = Sim::new(cfg.clone(), layout.clone())?;
-    let mut controller = Controller::new(ControllerKind::Random, 1);
-    let mut episodes = 0;
-    let (mut overrun, mut speed) = (0.0f32, 0.0f32);
-    let mut run = |steps: u32, sim: &mut Sim| -> Result<f64> {
-        let t0 = Instant::now();
-        let mut done = 0;
-        while done < steps {
-            sim.reset(layout.target, episodes as u64)?;
-            episodes += 1;
-            loop {
-                let a = controller.act(sim);
-                let s = sim.step(&a)?;
-                done += 1;
-                overrun = overrun.max(s.info.max_joint_overrun_m);
-                speed = speed.max(s.info.max_joint_speed_m_per_s);
-                if s.terminal || s.truncated || done >= steps {
-                    break;
-                }
-            }
-        }
-        Ok(t0.elapsed().as_secs_f64())
-    };
-    run(steps / 10 + 1, &mut sim)?;
-    let seconds = run(steps, &mut sim)?;
-    let rate = steps as f64 / seconds;
-    let rest_height_range_m = rest_height_range(&cfg, &layout)?;
-    let b = SimBench {
-        env: layout.name,
-        env_steps: steps,
-        env_steps_per_s: rate,
-        physics_steps_per_s: rate * cfg.physics.substeps as f64,
-        env_step_s: cfg.env_step_s(),
-        physics_dt_s: cfg.physics.dt_s,
-        substeps: cfg.physics.substeps,
-        solver_iterations: cfg.physics.solver_iterations,
-        episodes,
-        max_joint_overrun_m: overrun,
-        max_joint_speed_m_per_s: speed,
-        rest_height_range_m,
-    };
-    if args.json {
-        println!("{}", serde_json::to_string(&b)?);
+/// A bench's figures as one JSON object, or as text.
+fn print(bench: &(impl Serialize + std::fmt::Display), json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(bench)?);
     } else {
-        println!(
-            "sim ({}): {:.0} env steps/s on one core ({:.0} physics steps/s; env step {:.4} s = {} × {:.5} s, {} solver iterations)",
-            b.env,
-            b.env_steps_per_s,
-            b.physics_steps_per_s,
-            b.env_step_s,
-            b.substeps,
-            b.physics_dt_s,
-            b.solver_iterations
-        );
-        println!(
-            "stability: joints at most {:.1} mm beyond their travel, fastest joint {:.2} m/s, resting body height range {:.1} mm",
-            b.max_joint_overrun_m * 1e3,
-            b.max_joint_speed_m_per_s,
-            b.rest_height_range_m * 1e3
-        );
+        print!("{bench}");
     }
     Ok(())
 }

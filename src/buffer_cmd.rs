@@ -9,7 +9,7 @@ use clap::Args;
 use lalb_replay::ReplayBuffer;
 use lalb_replay::summary::{BufferSummary, GOAL_CELL_M, summarise};
 
-use crate::run_dir::RunDir;
+use lalb_run::RunDir;
 
 #[derive(Args)]
 pub struct BufferArgs {

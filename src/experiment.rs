@@ -31,11 +31,12 @@ use clap::{Args, Subcommand};
 use lalb_proto::Algorithm;
 use lalb_replay::LookBackMode;
 
-use crate::compare::mean_sd;
-use crate::config::RunConfig;
-use crate::eval::EvalRecord;
 use crate::net;
-use crate::run_dir::RunDir;
+use lalb_eval::EvalRecord;
+use lalb_experiment::compare::mean_sd;
+use lalb_experiment::{Comparison, EnvStepWindow, Evaluated, ExperimentError};
+use lalb_run::RunConfig;
+use lalb_run::RunDir;
 
 #[derive(Args)]
 pub struct ExperimentArgs {
@@ -281,7 +282,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         // Nor trained to a larger budget, whose figures would be reported as this one's (a
         // run short of this budget is resumed to it, whatever it was given before).
         if trained_to(&dir, common.env_steps)? {
-            let done = crate::run_dir::Progress::read(&dir)?;
+            let done = lalb_run::Progress::read(&dir)?;
             let on_record = done.env_steps;
             match given_budget(&dir, &done)? {
                 GivenBudget::Recorded { budget, file } if budget > common.env_steps => bail!(
@@ -341,7 +342,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     let goals = crate::targets::read_usable(&targets, &layout, "; no run was started")?;
     let set = EvalSet {
         targets: goals.len(),
-        digest: crate::targets::digest(&goals),
+        digest: lalb_eval::targets::digest(&goals),
         env_digest: layout.digest(),
         env: layout.name,
         path: targets.clone(),
@@ -672,7 +673,7 @@ fn run_one(
         }
         wait_for(share.command(&args, &log)?, &args)?;
     }
-    let progress = crate::run_dir::Progress::read(dir)?;
+    let progress = lalb_run::Progress::read(dir)?;
     let eval = EvalRecord::read(&eval_path)?;
     let train_report = RunDir::report_path(dir);
     let train = match train_report.exists() {
@@ -702,7 +703,7 @@ fn trained_to(dir: &Path, budget: u64) -> Result<bool> {
     if !RunDir::csv_path(dir).exists() {
         return Ok(false);
     }
-    let p = crate::run_dir::Progress::read(dir)?;
+    let p = lalb_run::Progress::read(dir)?;
     Ok(p.env_steps >= budget && p.last_opt_steps <= RunDir::checkpointed_opt_steps(dir)?)
 }
 
@@ -718,7 +719,7 @@ enum GivenBudget {
     WentOn { reported: u64, file: PathBuf },
 }
 
-fn given_budget(dir: &Path, done: &crate::run_dir::Progress) -> Result<GivenBudget> {
+fn given_budget(dir: &Path, done: &lalb_run::Progress) -> Result<GivenBudget> {
     let file = RunDir::report_path(dir);
     if !file.exists() {
         return Ok(GivenBudget::Recorded {
@@ -925,35 +926,37 @@ fn write_report(
             };
             let (her, lalb) = (dirs(&her), dirs(&lalb));
             let names = [format!("{name}+HER"), format!("{name}+LALB-HER")];
-            let evaluated = crate::compare::Evaluated::load_all;
-            let mut c =
-                crate::compare::Comparison::new(names, &evaluated(&her)?, &evaluated(&lalb)?)?;
+            let evaluated = Evaluated::load_all;
+            let mut c = Comparison::new(names, &evaluated(&her)?, &evaluated(&lalb)?)?;
+            for note in c.notes() {
+                eprintln!("note: {note}");
+            }
             // How fast each learns: its training episodes over the budget's second half. A
             // budget too short for an episode to end there has no such section, and says why.
-            let window = crate::compare::EnvStepWindow {
+            let window = EnvStepWindow {
                 from: common.env_steps / 2,
                 to: common.env_steps,
             };
             let no_training = match c.add_training(window, &her, &lalb) {
                 Ok(()) => None,
-                Err(e) => match e.downcast::<crate::compare::NoEpisodeInWindow>() {
-                    Ok(none) => Some(none),
-                    Err(e) => return Err(e),
-                },
+                Err(ExperimentError::NoEpisodeInWindow { metrics, window }) => {
+                    Some((metrics, window))
+                }
+                Err(e) => return Err(e.into()),
             };
             writeln!(
                 md,
                 "\n## LALB-HER against HER, {name}\n\n{}",
                 c.markdown_under("###")
             )?;
-            if let Some(none) = no_training {
+            if let Some((metrics, window)) = no_training {
                 writeln!(
                     md,
                     "\nNo comparison of the training episodes over the budget's second half: in \
                      {}, no episode of the policy ended from {} up to {} env steps.",
-                    none.metrics.display(),
-                    none.window.from,
-                    none.window.to
+                    metrics.display(),
+                    window.from,
+                    window.to
                 )?;
             }
         }
@@ -1034,7 +1037,7 @@ mod tests {
         let mut cfg = RunConfig::default();
         cfg.train.env_steps = 300;
         std::fs::write(RunDir::config_path(&dir), toml::to_string(&cfg).unwrap()).unwrap();
-        let done = |episodes| crate::run_dir::Progress {
+        let done = |episodes| lalb_run::Progress {
             episodes,
             ..Default::default()
         };
@@ -1080,7 +1083,7 @@ mod tests {
     fn time_to_threshold_skips_demonstrations_and_needs_a_full_window() {
         let dir = std::env::temp_dir().join(format!("lalb-ttt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut csv = format!("{}\n", crate::run_dir::CSV_HEADER);
+        let mut csv = format!("{}\n", lalb_run::CSV_HEADER);
         // 100 policy episodes, every other one reached, each followed by a reached
         // demonstration that must not count; then 100 reached ones.
         let mut wall = 0.0;

@@ -1,21 +1,16 @@
 //! `lalb`: the one binary. Each subcommand parses its arguments and hands them to a library.
 
 mod bench;
-mod bench_learner;
-mod bench_replay;
 mod buffer_cmd;
 mod certs;
 mod compare;
-mod config;
 mod eval;
-mod eval_cluster;
 mod experiment;
 mod net;
 mod plot;
 mod policy_signature;
 mod progress;
 mod roles;
-mod run_dir;
 mod security;
 mod sim_cmd;
 mod targets;

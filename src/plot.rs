@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 
-use crate::run_dir::RunDir;
 use lalb_figures::{Curve, Trajectory};
+use lalb_run::RunDir;
 
 #[derive(Args)]
 pub struct PlotArgs {
@@ -167,14 +167,14 @@ fn episode(
     }
     let mut path = Vec::new();
     let r = if let ([checkpoint], 1) = (checkpoints, candidates) {
-        let (learner, mut sim_config, _) = crate::eval::load(checkpoint)?;
+        let (learner, mut sim_config, _) = lalb_eval::offline::load(checkpoint)?;
         sim_config.max_env_steps = max_steps;
         let mut policy =
             lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
         let mut sim = Sim::new(sim_config, layout.clone())?;
         lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?
     } else {
-        let mut loaded = crate::eval::load_ensemble(checkpoints, false, candidates)?;
+        let mut loaded = lalb_eval::offline::load_ensemble(checkpoints, false, candidates)?;
         loaded.sim.max_env_steps = max_steps;
         let mut sim = Sim::new(loaded.sim, layout.clone())?;
         let ensemble = &mut loaded.ensemble;

@@ -15,11 +15,11 @@ use lalb_proto::{PolicySigner, PolicyVerifier};
 use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
 
-use crate::config::RunConfig;
 use crate::net::{self, ZenohArgs};
 use crate::policy_signature::{CaVerifier, CredentialSigner};
-use crate::run_dir::RunDir;
 use crate::security::{self, Exposure, NetRole};
+use lalb_run::RunConfig;
+use lalb_run::RunDir;
 
 /// What every role takes.
 #[derive(Args, Clone, Debug)]

@@ -19,9 +19,9 @@ use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServic
 use prometheus::Registry;
 use serde::Serialize;
 
-use crate::config::RunConfig;
 use crate::net;
-use crate::run_dir::{EpisodeRow, Progress, RunDir};
+use lalb_run::RunConfig;
+use lalb_run::{EpisodeRow, Progress, RunDir};
 
 /// How long the embedded replay server and learner may take to declare themselves.
 const ROLE_START_TIMEOUT: Duration = Duration::from_secs(30);

@@ -13,8 +13,8 @@ use lalb_learner::Learner;
 use lalb_proto::{Batch, Outcome, Policy};
 use lalb_replay::ReplayBuffer;
 
-use crate::config::RunConfig;
-use crate::run_dir::{EpisodeRow, RunDir};
+use lalb_run::RunConfig;
+use lalb_run::{EpisodeRow, RunDir};
 
 /// Runs `cfg.train.episodes` episodes of Algorithm 1 on `layout` (fewer if `cfg.train.env_steps`
 /// runs out first: the episode in progress then is dropped, as the actors drop theirs), writing

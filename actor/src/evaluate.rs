@@ -2,13 +2,12 @@
 //! every env step until the target is reached, a foot leaves the arena, or the step limit.
 //! Offline `lalb eval`, `lalb plot episode` and the actors' in-cluster evaluation all run it.
 
-use anyhow::Result;
 use lalb_proto::policy::fill_standard_normals;
 use lalb_proto::{ACTION_DIM, Action, Critics, Goal, Obs, Outcome, Policy};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::sim::Sim;
+use crate::sim::{Sim, SimError};
 
 /// How one greedy episode ended.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -33,7 +32,7 @@ pub fn run_greedy(
     goal: Goal,
     seed: u64,
     path: Option<&mut Vec<[f32; 3]>>,
-) -> Result<GreedyEpisode> {
+) -> Result<GreedyEpisode, SimError> {
     run_episode(sim, &mut |_, obs| policy.greedy(obs), goal, seed, path)
 }
 
@@ -45,7 +44,7 @@ pub fn run_episode(
     goal: Goal,
     seed: u64,
     mut path: Option<&mut Vec<[f32; 3]>>,
-) -> Result<GreedyEpisode> {
+) -> Result<GreedyEpisode, SimError> {
     let mut obs = sim.reset(goal, seed)?;
     let mut episode_return = 0.0;
     let mut term_sums = [0.0f64; 6];

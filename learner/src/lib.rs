@@ -12,6 +12,10 @@ pub mod nets;
 pub mod service;
 pub mod synthetic;
 
+/// Whether flex's AVX-512 matrix kernels were compiled in (feature `x86-v4`); a CPU without
+/// AVX-512 runs its AVX2 kernels either way.
+pub const X86_V4_KERNELS: bool = cfg!(feature = "x86-v4");
+
 pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};
 pub use config::{Backend, ConfigError, LearnerConfig, SacConfig, Td3Config};
 pub use learner::{

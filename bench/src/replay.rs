@@ -1,4 +1,4 @@
-//! `lalb bench replay`: ingestion, sampling, memory and snapshots of a full replay buffer.
+//! The replay buffer's bench (`lalb bench replay`): ingestion, sampling, memory and snapshots of a full replay buffer.
 //!
 //! The buffer is filled with synthetic 500-step episodes (`lalb_replay::synthetic`: body paths
 //! shaped like the robot's in the training arena) until it is full and overwriting, then
@@ -6,67 +6,70 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, bail};
 use lalb_proto::{Batch, Episode, RewardParams};
 use lalb_replay::{LookBackMode, ReplayBuffer, ReplayConfig, synthetic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::BenchError;
+
+type Result<T, E = BenchError> = std::result::Result<T, E>;
+
 const EPISODE_STEPS: usize = 500;
 const PROBES: [usize; 3] = [30, 50, 200];
 const BATCH: usize = 256;
 
 #[derive(Serialize)]
-struct IngestFigure {
-    look_back: &'static str,
-    look_back_probes: usize,
+pub struct IngestFigure {
+    pub look_back: &'static str,
+    pub look_back_probes: usize,
     /// Median time to store one 500-step episode with all its relabels, ms.
-    ingest_ms: f64,
+    pub ingest_ms: f64,
     /// Transitions stored per episode, all kinds.
-    transitions_per_episode: f64,
+    pub transitions_per_episode: f64,
     /// Look-back relabels per env step (the hit rate).
-    look_back_per_step: f64,
+    pub look_back_per_step: f64,
     /// Look-back cost per env step: probes (sampled) or index entries examined (indexed).
-    look_back_examined_per_step: f64,
-    bytes_per_transition: f64,
-    memory_mib: f64,
+    pub look_back_examined_per_step: f64,
+    pub bytes_per_transition: f64,
+    pub memory_mib: f64,
 }
 
 #[derive(Serialize)]
 pub struct ReplayBench {
-    capacity: usize,
-    episode_steps: usize,
-    look_ahead_goals: usize,
-    look_back_goals: usize,
-    timed_episodes: usize,
+    pub capacity: usize,
+    pub episode_steps: usize,
+    pub look_ahead_goals: usize,
+    pub look_back_goals: usize,
+    pub timed_episodes: usize,
     /// Ingest at k_h = 30, ms per 500-step episode.
-    ingest_ms_sampled: f64,
-    ingest_ms_indexed: f64,
+    pub ingest_ms_sampled: f64,
+    pub ingest_ms_indexed: f64,
     /// The buffer is single-threaded: one core ingests and samples.
-    threads: usize,
+    pub threads: usize,
     /// Time to sample one minibatch of 256 from the full buffer in the default look-back mode
     /// (`sampled`), µs; the median of 25 blocks of 200 minibatches.
-    sample_256_us: f64,
+    pub sample_256_us: f64,
     /// The same from the full buffer in `indexed` mode (more look-back relabels stored, so
     /// fewer env steps in the same capacity).
-    sample_256_us_indexed: f64,
+    pub sample_256_us_indexed: f64,
     /// Full buffer, default (`sampled`) mode: heap bytes / transitions.
-    bytes_per_transition: f64,
-    bytes_per_transition_indexed: f64,
+    pub bytes_per_transition: f64,
+    pub bytes_per_transition_indexed: f64,
     /// A naive store of (obs, action, reward, next_obs, mask) per transition, for comparison.
-    bytes_per_transition_naive: usize,
+    pub bytes_per_transition_naive: usize,
     /// Time `snapshot()` holds the full indexed buffer (the stall), µs; the write runs beside
     /// ingestion. Most of it is copying the index order, 4 bytes per transition.
-    snapshot_freeze_us: f64,
+    pub snapshot_freeze_us: f64,
     /// The same for the full buffer in sampled mode (no index): pointer copies only.
-    snapshot_freeze_us_sampled: f64,
-    snapshot_write_ms: f64,
-    snapshot_restore_ms: f64,
-    snapshot_mib: f64,
+    pub snapshot_freeze_us_sampled: f64,
+    pub snapshot_write_ms: f64,
+    pub snapshot_restore_ms: f64,
+    pub snapshot_mib: f64,
     /// Peak resident memory of this process, MiB (all buffers built during the run).
-    peak_rss_mib: Option<f64>,
-    ingest: Vec<IngestFigure>,
+    pub peak_rss_mib: Option<f64>,
+    pub ingest: Vec<IngestFigure>,
 }
 
 fn config(capacity: usize, mode: LookBackMode, probes: usize) -> ReplayConfig {
@@ -153,9 +156,16 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
+/// Fills a buffer of `capacity` transitions for each look-back mode and k_h, times the
+/// ingestion of `episodes` more, then sampling, memory and snapshots. `each` is called with
+/// every ingest figure as it is measured.
+pub fn measure(
+    capacity: usize,
+    episodes: usize,
+    each: &dyn Fn(&IngestFigure),
+) -> Result<ReplayBench> {
     if episodes == 0 {
-        bail!("--episodes 0: nothing to time");
+        return Err(BenchError::NothingToTime { flag: "--episodes" });
     }
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let timed: Vec<Episode> = (0..episodes as u64)
@@ -167,12 +177,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
     for mode in [LookBackMode::Sampled, LookBackMode::Indexed] {
         for probes in PROBES {
             let (figure, buffer) = ingest_figure(capacity, mode, probes, &timed)?;
-            if !json {
-                eprintln!(
-                    "ingest {:>7} k_h {:>3}: {:.2} ms per episode, {:.2} look-back relabels per step",
-                    figure.look_back, probes, figure.ingest_ms, figure.look_back_per_step
-                );
-            }
+            each(&figure);
             ingest.push(figure);
             if mode == LookBackMode::Indexed && probes == PROBES[0] {
                 kept = Some(buffer);
@@ -192,7 +197,7 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
     let sample_256_us_indexed = time_sampling(&mut b)?;
 
     let dir = std::env::temp_dir().join(format!("lalb-bench-replay-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    std::fs::create_dir_all(&dir).map_err(BenchError::io(&dir))?;
     let path = dir.join("replay.snapshot");
     let t0 = Instant::now();
     let snapshot = b.snapshot();
@@ -204,12 +209,14 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
     let t0 = Instant::now();
     let restored = ReplayBuffer::restore(&path, *b.config(), *b.reward_params(), None)?;
     let restore = t0.elapsed();
-    anyhow::ensure!(
-        restored.len() == b.len(),
-        "restored buffer has another size"
-    );
+    if restored.len() != b.len() {
+        return Err(BenchError::Restored {
+            stored: b.len(),
+            restored: restored.len(),
+        });
+    }
     drop(restored);
-    std::fs::remove_dir_all(&dir)?;
+    std::fs::remove_dir_all(&dir).map_err(BenchError::io(&dir))?;
 
     let pick = |mode: &str, probes: usize| {
         ingest
@@ -240,51 +247,59 @@ pub fn run(capacity: usize, episodes: usize, json: bool) -> Result<()> {
         peak_rss_mib: peak_rss_mib(),
         ingest,
     };
-    if json {
-        println!("{}", serde_json::to_string(&report)?);
-        return Ok(());
+    Ok(report)
+}
+
+/// The figures as a reader wants them on a terminal.
+impl std::fmt::Display for ReplayBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "replay, {} transitions, 500-step episodes, k = {}:",
+            self.capacity, self.look_ahead_goals
+        )?;
+        writeln!(
+            f,
+            "  look-back  k_h  ingest ms  transitions/episode  look-back/step  examined/step  bytes/transition"
+        )?;
+        for i in &self.ingest {
+            writeln!(
+                f,
+                "  {:<9} {:>4} {:>10.2} {:>20.0} {:>15.2} {:>14.1} {:>17.1}",
+                i.look_back,
+                i.look_back_probes,
+                i.ingest_ms,
+                i.transitions_per_episode,
+                i.look_back_per_step,
+                i.look_back_examined_per_step,
+                i.bytes_per_transition
+            )?;
+        }
+        writeln!(
+            f,
+            "  sample 256: {:.1} µs sampled mode ({:.0} minibatches/s), {:.1} µs indexed; one thread",
+            self.sample_256_us,
+            1e6 / self.sample_256_us,
+            self.sample_256_us_indexed
+        )?;
+        writeln!(
+            f,
+            "  memory: {:.1} bytes per transition sampled mode, {:.1} indexed (naive copy {}); peak RSS {}",
+            self.bytes_per_transition,
+            self.bytes_per_transition_indexed,
+            self.bytes_per_transition_naive,
+            self.peak_rss_mib
+                .map_or("unknown".into(), |m| format!("{m:.0} MiB"))
+        )?;
+        writeln!(
+            f,
+            "  snapshot: freeze {:.0} µs ({:.0} µs without an index), write {:.0} ms ({:.1} MiB), restore {:.0} ms",
+            self.snapshot_freeze_us,
+            self.snapshot_freeze_us_sampled,
+            self.snapshot_write_ms,
+            self.snapshot_mib,
+            self.snapshot_restore_ms
+        )?;
+        Ok(())
     }
-    println!(
-        "replay, {} transitions, 500-step episodes, k = {}:",
-        report.capacity, report.look_ahead_goals
-    );
-    println!(
-        "  look-back  k_h  ingest ms  transitions/episode  look-back/step  examined/step  bytes/transition"
-    );
-    for f in &report.ingest {
-        println!(
-            "  {:<9} {:>4} {:>10.2} {:>20.0} {:>15.2} {:>14.1} {:>17.1}",
-            f.look_back,
-            f.look_back_probes,
-            f.ingest_ms,
-            f.transitions_per_episode,
-            f.look_back_per_step,
-            f.look_back_examined_per_step,
-            f.bytes_per_transition
-        );
-    }
-    println!(
-        "  sample 256: {:.1} µs sampled mode ({:.0} minibatches/s), {:.1} µs indexed; one thread",
-        report.sample_256_us,
-        1e6 / report.sample_256_us,
-        report.sample_256_us_indexed
-    );
-    println!(
-        "  memory: {:.1} bytes per transition sampled mode, {:.1} indexed (naive copy {}); peak RSS {}",
-        report.bytes_per_transition,
-        report.bytes_per_transition_indexed,
-        report.bytes_per_transition_naive,
-        report
-            .peak_rss_mib
-            .map_or("unknown".into(), |m| format!("{m:.0} MiB"))
-    );
-    println!(
-        "  snapshot: freeze {:.0} µs ({:.0} µs without an index), write {:.0} ms ({:.1} MiB), restore {:.0} ms",
-        report.snapshot_freeze_us,
-        report.snapshot_freeze_us_sampled,
-        report.snapshot_write_ms,
-        report.snapshot_mib,
-        report.snapshot_restore_ms
-    );
-    Ok(())
 }

@@ -1,181 +1,91 @@
-//! `lalb eval --cluster`: evaluation inside a running cluster. The CLI finds the actors of the
+//! Evaluation inside a running cluster (`lalb eval --cluster`). The asker finds the actors of the
 //! run by their liveliness tokens, splits the target set among them and sends each its share on
 //! `lalb/<run>/eval/<actor>`; each actor runs its share greedily with its current policy between
 //! training episodes and replies once per target. Shares an actor refused (no policy yet) or
 //! left unanswered (it stopped) go to the actors that answered, in rounds, until every target is
 //! answered or the deadline passes; what is still unanswered then makes the report incomplete.
-//! While it waits the CLI holds a liveliness token, `lalb/<run>/alive/eval-asker/<its session
+//! While it waits the asker holds a liveliness token, `lalb/<run>/alive/eval-asker/<its session
 //! id>`; once the token goes, however the command ends, the actors drop what is left of its
 //! shares.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow, bail};
-use clap::Args;
 use lalb_actor::sim::EnvLayout;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{EvalReply, EvalRequest, EvalSettings, EvalTarget, Goal, decode, encode};
 use zenoh::query::ConsolidationMode;
 
-use crate::config::RunConfig;
-use crate::eval::{EvalReport, TargetResult, progress, summarise};
-use crate::net::{self, ZenohArgs};
-use crate::security::NetRole;
+use crate::report::{EvalReport, TargetResult, summarise};
+use crate::{EvalError, Evaluation};
 
-#[derive(Args, Clone, Debug)]
-pub struct ClusterArgs {
-    /// Send the set over Zenoh to the actors of a running cluster, which run it with their
-    /// current policy, instead of loading a checkpoint.
-    #[arg(long)]
-    pub cluster: bool,
-    /// The run whose actors evaluate: its config's `[service] run_id` [default: `--config`'s,
-    /// else lalb].
-    #[arg(long)]
-    pub run_id: Option<String>,
-    /// Seconds to look for actors before giving up with an error [default: 5].
-    #[arg(long, allow_hyphen_values = true)]
-    pub discover_timeout_s: Option<f64>,
-    /// Seconds the whole set may take; targets unanswered by then are reported as not run
-    /// [default: 600].
-    #[arg(long, allow_hyphen_values = true)]
-    pub timeout_s: Option<f64>,
-    #[command(flatten)]
-    pub zenoh: ZenohArgs,
+/// One evaluation by a cluster's actors, over a session the caller opened.
+pub struct Cluster<'a> {
+    pub session: &'a zenoh::Session,
+    pub run_id: &'a str,
+    pub layout: &'a EnvLayout,
+    pub targets: &'a [Goal],
+    /// Step limit of one evaluation episode, at most `MAX_EPISODE_STEPS`.
+    pub max_steps: u32,
+    /// Target i resets with seed + i (its start heading).
+    pub seed: u64,
+    /// The settings an actor must run to take a share, or `None` for the actors' own, which
+    /// must then be one for all.
+    pub settings: Option<EvalSettings>,
+    /// How long to look for actors before giving up.
+    pub discover: Duration,
+    /// How long the whole set may take; targets unanswered by then are not run.
+    pub timeout: Duration,
+    /// Where the session looks for actors (its endpoints, or "peers found by this session"),
+    /// for the error when none answer.
+    pub endpoints: String,
+    /// Called with (targets answered, targets) after each answer.
+    pub progress: &'a (dyn Fn(usize, usize) + Sync),
 }
 
-fn seconds(flag: &str, s: f64) -> Result<Duration> {
-    const WEEK_S: f64 = 7.0 * 24.0 * 3600.0;
-    if !(s.is_finite() && s > 0.0 && s <= WEEK_S) {
-        bail!("{flag} {s}: must be a positive number of seconds, at most a week ({WEEK_S})");
-    }
-    Ok(Duration::from_secs_f64(s))
+/// Evaluates the set on the actors of a running cluster. While it runs a liveliness token
+/// says that this asker still waits; it goes when this returns.
+pub async fn evaluate(c: &Cluster<'_>) -> Result<Evaluation, EvalError> {
+    // While this token lives the actors run its shares; once it goes (the asker ends, however
+    // it ends, the process killed too) they drop what is left of them.
+    let asker = c.session.zid().to_string();
+    let key = keys::alive(c.run_id, Role::EvalAsker, &asker);
+    let token = c
+        .session
+        .liveliness()
+        .declare_token(&key)
+        .await
+        .map_err(EvalError::zenoh(format!(
+            "declaring the liveliness token {key}"
+        )))?;
+    let round = Round { c, asker: &asker };
+    let result = round.evaluate().await;
+    let _ = token.undeclare().await;
+    let (report, results) = result?;
+    Ok(Evaluation { report, results })
 }
 
-impl ClusterArgs {
-    /// The flags given that only an evaluation by the cluster reads, by name.
-    pub fn cluster_only_flags(&self) -> Vec<&'static str> {
-        [
-            ("--run-id", self.run_id.is_some()),
-            ("--discover-timeout-s", self.discover_timeout_s.is_some()),
-            ("--timeout-s", self.timeout_s.is_some()),
-        ]
-        .into_iter()
-        .filter_map(|(flag, given)| given.then_some(flag))
-        .chain(self.zenoh.given_flags())
-        .collect()
-    }
-}
-
-/// Evaluates `targets` on the actors of a running cluster. `run` is the run config given
-/// with `--config`, if any: its run id is the default of `--run-id`, and only actors of its
-/// simulator settings run the set.
-pub fn run(
-    args: &ClusterArgs,
-    run: Option<&RunConfig>,
-    layout: &EnvLayout,
-    targets: &[Goal],
-    max_steps: u32,
-    seed: u64,
-) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
-    let run_id = args
-        .run_id
-        .as_deref()
-        .or(run.map(|c| c.service.run_id.as_str()))
-        .unwrap_or("lalb");
-    keys::check_chunk("--run-id", run_id)?;
-    let limit = lalb_proto::episode::MAX_EPISODE_STEPS;
-    if max_steps as usize > limit {
-        bail!("--max-steps {max_steps}: an actor runs at most {limit} env steps per target");
-    }
-    let discover = seconds(
-        "--discover-timeout-s",
-        args.discover_timeout_s.unwrap_or(5.0),
-    )?;
-    let timeout = seconds("--timeout-s", args.timeout_s.unwrap_or(600.0))?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    runtime.block_on(async {
-        let (session, _) = net::open_session(&args.zenoh, NetRole::Eval, run_id).await?;
-        // While this token lives the actors run its shares; once it goes (this command ends,
-        // however it ends, the process killed too) they drop what is left of them.
-        let asker = session.zid().to_string();
-        let key = keys::alive(run_id, Role::EvalAsker, &asker);
-        let token = session
-            .liveliness()
-            .declare_token(&key)
-            .await
-            .map_err(|e| {
-                anyhow!(
-                    "declaring the liveliness token {key}: {}",
-                    crate::net::zenoh_error(e)
-                )
-            })?;
-        let round = Round {
-            session: &session,
-            run: run_id,
-            layout,
-            targets,
-            max_steps,
-            seed,
-            settings: run.map(|c| c.sim.eval_settings()),
-            asker: &asker,
-        };
-        let result = round.evaluate(discover, timeout, &args.zenoh).await;
-        let _ = token.undeclare().await;
-        let _ = session.close().await;
-        result
-    })
-}
-
-/// Why actors of several settings cannot answer one set: their results would be one row of
-/// several robots or tasks.
-fn mixed_settings(sims: &[(EvalSettings, BTreeSet<u32>)]) -> String {
-    let each: Vec<String> = sims
-        .iter()
-        .map(|(settings, actors)| {
-            let ids: Vec<String> = actors.iter().map(u32::to_string).collect();
-            let who = if actors.len() == 1 { "actor" } else { "actors" };
-            format!("{who} {} under {settings}", ids.join(", "))
-        })
-        .collect();
-    format!(
-        "the actors run different simulator settings ({}: their configs' [sim.robot], [sim.physics], [sim.reward] or sim.start_yaw_jitter_deg differ), so their results are not one evaluation; give --config with the run's config to evaluate on the actors of its settings only",
-        each.join("; ")
-    )
-}
-
-/// What one evaluation needs from the command line.
 struct Round<'a> {
-    session: &'a zenoh::Session,
-    run: &'a str,
-    layout: &'a EnvLayout,
-    targets: &'a [Goal],
-    max_steps: u32,
-    seed: u64,
-    /// The settings an actor must run to take a share (`--config`'s), or `None` for the
-    /// actors' own, which must then be one for all.
-    settings: Option<EvalSettings>,
-    /// The id of this command's liveliness token (its session's).
+    c: &'a Cluster<'a>,
+    /// The id of this asker's liveliness token (its session's).
     asker: &'a str,
 }
 
 impl Round<'_> {
     /// The ids of the actors present, retried until one shows or `within` passes.
-    async fn discover(&self, within: Duration, zenoh: &ZenohArgs) -> Result<Vec<u32>> {
-        let key = keys::all_alive(self.run, Role::Actor);
+    async fn discover(&self, within: Duration) -> Result<Vec<u32>, EvalError> {
+        let key = keys::all_alive(self.c.run_id, Role::Actor);
         let deadline = Instant::now() + within;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             let replies = self
+                .c
                 .session
                 .liveliness()
                 .get(&key)
                 .timeout(left.max(Duration::from_millis(100)))
                 .await
-                .map_err(|e| anyhow!("liveliness query {key}: {}", crate::net::zenoh_error(e)))?;
+                .map_err(EvalError::zenoh(format!("liveliness query {key}")))?;
             let mut found = BTreeSet::new();
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result()
@@ -189,35 +99,23 @@ impl Round<'_> {
                 return Ok(found.into_iter().collect());
             }
             if Instant::now() >= deadline {
-                let at = match (&zenoh.zenoh_config, zenoh.connect.is_empty()) {
-                    (_, false) => zenoh.connect.join(", "),
-                    (Some(path), true) => {
-                        format!(
-                            "peers found by this session (--zenoh-config {})",
-                            path.display()
-                        )
-                    }
-                    (None, true) => "peers found by this session".to_owned(),
-                };
-                bail!(
-                    "no actors of run {:?} are present at {at}: no liveliness token matched {key} within {} s; start the cluster, or check --run-id and the endpoints (--connect, --zenoh-config)",
-                    self.run,
-                    within.as_secs_f64()
-                );
+                return Err(EvalError::NoActors {
+                    run: self.c.run_id.to_owned(),
+                    at: self.c.endpoints.clone(),
+                    key: key.to_string(),
+                    within_s: within.as_secs_f64(),
+                });
             }
             tokio::time::sleep(Duration::from_millis(250)).await;
         }
     }
 
-    async fn evaluate(
-        &self,
-        discover: Duration,
-        timeout: Duration,
-        zenoh: &ZenohArgs,
-    ) -> Result<(EvalReport, Vec<Option<TargetResult>>)> {
-        let mut actors = self.discover(discover, zenoh).await?;
+    async fn evaluate(&self) -> Result<(EvalReport, Vec<Option<TargetResult>>), EvalError> {
+        let c = self.c;
+        let timeout = c.timeout;
+        let mut actors = self.discover(c.discover).await?;
         let deadline = Instant::now() + timeout;
-        let n = self.targets.len();
+        let n = c.targets.len();
         let mut results: Vec<Option<TargetResult>> = vec![None; n];
         let mut problems = Vec::new();
         let mut answered = 0;
@@ -226,7 +124,7 @@ impl Round<'_> {
         eprintln!(
             "sending {n} targets to {} actor(s) of run {:?}: {:?}",
             actors.len(),
-            self.run,
+            c.run_id,
             actors
         );
         loop {
@@ -249,7 +147,7 @@ impl Round<'_> {
             for (k, &i) in pending.iter().enumerate() {
                 shares[k % actors.len()].1.push(EvalTarget {
                     index: i as u32,
-                    goal: self.targets[i],
+                    goal: c.targets[i],
                 });
             }
             let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
@@ -258,30 +156,27 @@ impl Round<'_> {
                     continue;
                 }
                 let request = EvalRequest {
-                    run_id: self.run.to_owned(),
-                    env_id: self.layout.name.clone(),
-                    env_digest: self.layout.digest(),
-                    settings: self.settings.clone(),
-                    max_env_steps: self.max_steps,
-                    seed: self.seed,
+                    run_id: c.run_id.to_owned(),
+                    env_id: c.layout.name.clone(),
+                    env_digest: c.layout.digest(),
+                    settings: c.settings.clone(),
+                    max_env_steps: c.max_steps,
+                    seed: c.seed,
                     timeout_ms: left.as_millis() as u64,
                     asker: self.asker.to_owned(),
                     targets: share.clone(),
                 };
-                let replies = self
+                let replies = c
                     .session
-                    .get(keys::eval(self.run, *actor))
+                    .get(keys::eval(c.run_id, *actor))
                     .payload(encode(&request))
                     // Every reply shares the key: consolidation would keep only the last.
                     .consolidation(ConsolidationMode::None)
                     .timeout(left)
                     .await
-                    .map_err(|e| {
-                        anyhow!(
-                            "evaluation query to actor {actor}: {}",
-                            crate::net::zenoh_error(e)
-                        )
-                    })?;
+                    .map_err(EvalError::zenoh(format!(
+                        "evaluation query to actor {actor}"
+                    )))?;
                 let (tx, actor) = (tx.clone(), *actor);
                 tokio::spawn(async move {
                     while let Ok(reply) = replies.recv_async().await {
@@ -327,7 +222,7 @@ impl Round<'_> {
                         settings,
                         ..
                     }) => {
-                        if let Some(wanted) = self.settings.as_ref().filter(|w| **w != settings) {
+                        if let Some(wanted) = c.settings.as_ref().filter(|w| **w != settings) {
                             refused[slot] = true;
                             problems.push(format!(
                                 "actor {actor} took its share under {settings}, not {wanted}; its results are ignored"
@@ -343,7 +238,7 @@ impl Round<'_> {
                             None => sims.push((settings, BTreeSet::from([actor]))),
                         }
                         if sims.len() > 1 {
-                            bail!("{}", mixed_settings(&sims));
+                            return Err(EvalError::MixedSettings(sims));
                         }
                     }
                     // Results count only from a share accepted under known settings.
@@ -358,7 +253,7 @@ impl Round<'_> {
                     Ok(EvalReply::Target(t)) => {
                         let i = t.index as usize;
                         let ours = shares[slot].1.iter().any(|s| s.index == t.index);
-                        if !ours || self.targets.get(i) != Some(&t.episode.goal) {
+                        if !ours || c.targets.get(i) != Some(&t.episode.goal) {
                             problems.push(format!(
                                 "actor {actor} answered target {} at ({}, {}), which it was not sent; ignored",
                                 i + 1,
@@ -375,7 +270,7 @@ impl Round<'_> {
                             });
                             answers[slot] += 1;
                             answered += 1;
-                            progress(answered, n);
+                            (c.progress)(answered, n);
                         }
                     }
                     Err(e) => problems.push(format!("actor {actor} sent a bad reply: {e}")),
@@ -396,7 +291,7 @@ impl Round<'_> {
             }
             actors = keep;
         }
-        let mut report = summarise(self.layout, self.targets, &results, self.max_steps);
+        let mut report = summarise(c.layout, c.targets, &results, c.max_steps);
         report.source = "cluster";
         report.settings = sims.into_iter().next().map(|(settings, _)| settings);
         report.problems = problems;

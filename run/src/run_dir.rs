@@ -4,11 +4,12 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-
 use lalb_actor::sim::EnvLayout;
 
 use crate::config::RunConfig;
+use crate::error::{FileError, RunError};
+
+type Result<T, E = RunError> = std::result::Result<T, E>;
 
 /// One CSV row per episode: the learning curve (Figure 8) and what produced it. `env_steps`,
 /// `opt_steps` and `replay_transitions` are totals when the episode was recorded.
@@ -42,10 +43,9 @@ impl RunDir {
     pub fn load_config(dir: &Path) -> Result<RunConfig> {
         let path = Self::config_path(dir);
         if !path.exists() {
-            bail!(
-                "{}: no config.toml there, so it is not a run directory",
-                dir.display()
-            );
+            return Err(RunError::NotRunDirectory {
+                dir: dir.to_owned(),
+            });
         }
         RunConfig::load(Some(&path))
     }
@@ -53,8 +53,7 @@ impl RunDir {
     /// before the key reads as `train` whatever it trained in.
     pub fn records_env(dir: &Path) -> Result<bool> {
         let path = Self::config_path(dir);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).map_err(FileError::with("reading", &path))?;
         // Read by lines, not as a TOML table, whose integers stop at i64 (an experiment's
         // `episodes` is u64::MAX); `open` writes the file, one `key = value` a line under
         // its `[section]`.
@@ -101,12 +100,10 @@ impl RunDir {
         .map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string())
         .collect();
         if !held.is_empty() {
-            bail!(
-                "--out {}: it already holds a run ({}); `lalb train --resume {}` continues it, or give --out a new directory (nothing was written)",
-                dir.display(),
-                held.join(", "),
-                dir.display()
-            );
+            return Err(RunError::RunExists {
+                dir: dir.to_owned(),
+                held,
+            });
         }
         Ok(())
     }
@@ -143,20 +140,23 @@ impl RunDir {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound && restored_episodes == 0 => {
                 return Ok(0);
             }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!(
-                "--resume {}: {} is missing, but the replay snapshot holds {restored_episodes} episodes, so how many episodes and env steps the run has done is lost; restore the file, or start a new run from scratch",
-                dir.display(),
-                path.display()
-            ),
-            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(RunError::CsvMissing {
+                    dir: dir.to_owned(),
+                    path,
+                    restored_episodes,
+                });
+            }
+            Err(e) => return Err(FileError::with("reading", &path)(e).into()),
         };
         let mut lines = text.lines();
         let header = lines.next().unwrap_or("");
         if header != CSV_HEADER {
-            bail!(
-                "{}: its header {header:?} is not this build's {CSV_HEADER:?}, so rows cannot be appended; start a new run (nothing was changed)",
-                path.display()
-            );
+            return Err(RunError::CsvHeader {
+                path,
+                header: header.to_owned(),
+                untouched: true,
+            });
         }
         let columns = CSV_HEADER.split(',').count();
         let (mut kept, mut moved) = (String::new(), String::new());
@@ -181,17 +181,24 @@ impl RunDir {
             .create(true)
             .append(true)
             .open(&aside)
-            .with_context(|| format!("opening {}", aside.display()))?;
-        if file.metadata()?.len() == 0 {
-            writeln!(file, "{header}")?;
-        }
-        file.write_all(moved.as_bytes())?;
-        file.sync_all()
-            .with_context(|| format!("writing {}", aside.display()))?;
+            .map_err(FileError::with("opening", &aside))?;
+        let empty = file
+            .metadata()
+            .map_err(FileError::with("reading", &aside))?
+            .len()
+            == 0;
+        let text = if empty {
+            format!("{header}\n{moved}")
+        } else {
+            moved
+        };
+        file.write_all(text.as_bytes())
+            .and_then(|()| file.sync_all())
+            .map_err(FileError::with("writing", &aside))?;
         let tmp = dir.join("metrics.csv.tmp");
         std::fs::write(&tmp, format!("{header}\n{kept}"))
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).with_context(|| format!("replacing {}", path.display()))?;
+            .map_err(FileError::with("writing", &tmp))?;
+        std::fs::rename(&tmp, &path).map_err(FileError::with("replacing", &path))?;
         Ok(n)
     }
 
@@ -208,16 +215,17 @@ impl RunDir {
         let recorded = match std::fs::read_to_string(&path) {
             Ok(text) => text.trim().to_owned(),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            Err(e) => return Err(FileError::with("reading", &path)(e).into()),
         };
         let now = layout.digest();
         if recorded != now {
-            bail!(
-                "{}: the environment `{env}` is not the layout the run started in (fingerprint {recorded} in {}, {now} now): its layout file was edited since, or this build reads layouts otherwise; restore the file, or start a new run (deleting {} skips this check)",
-                dir.display(),
-                path.display(),
-                path.display()
-            );
+            return Err(RunError::EnvChanged {
+                dir: dir.to_owned(),
+                env: env.to_owned(),
+                recorded,
+                now,
+                path,
+            });
         }
         Ok(())
     }
@@ -226,27 +234,28 @@ impl RunDir {
     /// and the layout's fingerprint.
     pub fn open(dir: &Path, cfg: &RunConfig, layout: &EnvLayout, resume: bool) -> Result<Self> {
         std::fs::create_dir_all(dir.join("checkpoints"))
-            .with_context(|| format!("creating run directory {}", dir.display()))?;
+            .map_err(FileError::with("creating run directory", dir))?;
         let digest = Self::env_digest_path(dir);
         if !resume || !digest.exists() {
             std::fs::write(&digest, format!("{}\n", layout.digest()))
-                .with_context(|| format!("writing {}", digest.display()))?;
+                .map_err(FileError::with("writing", &digest))?;
         }
         if !resume {
-            std::fs::write(Self::config_path(dir), toml::to_string(cfg)?)
-                .with_context(|| format!("writing {}", Self::config_path(dir).display()))?;
+            let config = Self::config_path(dir);
+            std::fs::write(&config, toml::to_string(cfg)?)
+                .map_err(FileError::with("writing", &config))?;
         }
         let path = Self::csv_path(dir);
         let fresh = !resume || !path.exists();
         if !fresh {
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
+            let text = std::fs::read_to_string(&path).map_err(FileError::with("reading", &path))?;
             let header = text.lines().next().unwrap_or("");
             if header != CSV_HEADER {
-                bail!(
-                    "{}: its header {header:?} is not this build's {CSV_HEADER:?}, so rows cannot be appended; start a new run",
-                    path.display()
-                );
+                return Err(RunError::CsvHeader {
+                    header: header.to_owned(),
+                    path,
+                    untouched: false,
+                });
             }
         }
         let file = std::fs::OpenOptions::new()
@@ -255,10 +264,10 @@ impl RunDir {
             .write(true)
             .truncate(fresh)
             .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
+            .map_err(FileError::with("opening", &path))?;
         let mut csv = std::io::BufWriter::new(file);
         if fresh {
-            writeln!(csv, "{CSV_HEADER}")?;
+            writeln!(csv, "{CSV_HEADER}").map_err(FileError::with("writing", &path))?;
         }
         Ok(Self {
             dir: dir.to_owned(),
@@ -267,7 +276,7 @@ impl RunDir {
     }
 
     pub fn write_row(&mut self, r: &EpisodeRow) -> Result<()> {
-        writeln!(
+        let written = writeln!(
             self.csv,
             "{},{},{},{},{},{},{},{},{},{:.3},{}",
             r.episode,
@@ -281,10 +290,10 @@ impl RunDir {
             r.replay_transitions,
             r.wall_s,
             u8::from(r.demonstration)
-        )?;
+        )
         // A row is on disk as soon as its episode is over: a killed run keeps its curve.
-        self.csv.flush()?;
-        Ok(())
+        .and_then(|()| self.csv.flush());
+        Ok(written.map_err(FileError::with("writing", Self::csv_path(&self.dir)))?)
     }
 }
 
@@ -307,7 +316,7 @@ impl Progress {
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
-            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            Err(e) => return Err(FileError::with("reading", &path)(e).into()),
         };
         let mut p = Self::default();
         for (i, line) in text.lines().enumerate().skip(1) {
@@ -317,20 +326,13 @@ impl Progress {
                 if i + 1 == text.lines().count() {
                     break;
                 }
-                anyhow::bail!(
-                    "{} line {}: expected the columns {CSV_HEADER}",
-                    path.display(),
-                    i + 1
-                );
+                return Err(RunError::CsvColumns { path, line: i + 1 });
             }
             let num = |k: usize| -> Result<f64> {
-                f[k].parse::<f64>().with_context(|| {
-                    format!(
-                        "{} line {}: {:?} is not a number",
-                        path.display(),
-                        i + 1,
-                        f[k]
-                    )
+                f[k].parse::<f64>().map_err(|_| RunError::CsvNumber {
+                    path: path.clone(),
+                    line: i + 1,
+                    field: f[k].to_owned(),
                 })
             };
             p.episodes += 1;

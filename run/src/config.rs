@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
 use lalb_actor::service::ActorServiceConfig;
 use lalb_actor::sim::{EnvLayout, SimConfig};
 pub use lalb_actor::training::TrainConfig;
@@ -15,6 +14,8 @@ use lalb_learner::service::LearnerServiceConfig;
 use lalb_replay::service::{ReplayServiceConfig, RunEnv};
 use lalb_replay::{Pace, ReplayConfig};
 use serde::{Deserialize, Serialize};
+
+use crate::error::{ConfigError, FileError, RunError};
 
 /// `[service]`: how the roles run and talk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,45 +80,54 @@ impl Default for ServiceConfig {
 }
 
 impl ServiceConfig {
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         lalb_proto::keys::check_chunk("service.run_id", &self.run_id)?;
         if !(1..=1_000_000).contains(&self.publish_interval_opt_steps) {
-            bail!(
-                "service.publish_interval_opt_steps = {}: must be in 1 ..= 1000000 optimiser \
-                 steps, or actors would run one policy (or random actions) for the whole run",
-                self.publish_interval_opt_steps
-            );
+            return Err(ConfigError::value(
+                "service.publish_interval_opt_steps",
+                self.publish_interval_opt_steps,
+                "must be in 1 ..= 1000000 optimiser steps, or actors would run one policy (or \
+                 random actions) for the whole run",
+            ));
         }
         if !(1..=64).contains(&self.sample_queries_in_flight) {
-            bail!(
-                "service.sample_queries_in_flight = {}: must be in 1 ..= 64",
-                self.sample_queries_in_flight
-            );
+            return Err(ConfigError::value(
+                "service.sample_queries_in_flight",
+                self.sample_queries_in_flight,
+                "must be in 1 ..= 64",
+            ));
         }
         if self.actors > 256 {
-            bail!("service.actors = {}: must be at most 256", self.actors);
+            return Err(ConfigError::value(
+                "service.actors",
+                self.actors,
+                "must be at most 256",
+            ));
         }
         let (most_targets, most_steps) = (
             lalb_proto::eval::MAX_EVAL_TARGETS,
             lalb_proto::episode::MAX_EPISODE_STEPS,
         );
         if !(1..=most_targets).contains(&(self.eval_max_targets as usize)) {
-            bail!(
-                "service.eval_max_targets = {}: must be in 1 ..= {most_targets}, the most a request carries",
-                self.eval_max_targets
-            );
+            return Err(ConfigError::value(
+                "service.eval_max_targets",
+                self.eval_max_targets,
+                format!("must be in 1 ..= {most_targets}, the most a request carries"),
+            ));
         }
         if !(1..=most_steps).contains(&(self.eval_max_env_steps as usize)) {
-            bail!(
-                "service.eval_max_env_steps = {}: must be in 1 ..= {most_steps}, the longest episode",
-                self.eval_max_env_steps
-            );
+            return Err(ConfigError::value(
+                "service.eval_max_env_steps",
+                self.eval_max_env_steps,
+                format!("must be in 1 ..= {most_steps}, the longest episode"),
+            ));
         }
         if !(self.eval_share > 0.0 && self.eval_share <= 1.0) {
-            bail!(
-                "service.eval_share = {}: must be a share in (0, 1] of the actors' time",
-                self.eval_share
-            );
+            return Err(ConfigError::value(
+                "service.eval_share",
+                self.eval_share,
+                "must be a share in (0, 1] of the actors' time",
+            ));
         }
         for (field, value, zero_ok) in [
             ("service.sample_timeout_s", self.sample_timeout_s, false),
@@ -143,10 +153,14 @@ impl ServiceConfig {
             ),
         ] {
             if !value.is_finite() || value < 0.0 || (value == 0.0 && !zero_ok) || value > 1e7 {
-                bail!(
-                    "{field} = {value}: must be a {} number of seconds, at most 1e7",
-                    if zero_ok { "non-negative" } else { "positive" }
-                );
+                return Err(ConfigError::value(
+                    field,
+                    value,
+                    format!(
+                        "must be a {} number of seconds, at most 1e7",
+                        if zero_ok { "non-negative" } else { "positive" }
+                    ),
+                ));
             }
         }
         Ok(())
@@ -272,32 +286,32 @@ impl RunConfig {
     }
 
     /// Reads and checks a run config; `None` gives the defaults.
-    pub fn load(path: Option<&Path>) -> Result<Self> {
+    pub fn load(path: Option<&Path>) -> Result<Self, RunError> {
         let Some(path) = path else {
             return Ok(Self::default());
         };
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading config {}", path.display()))?;
-        let cfg: RunConfig = toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!(
-                "config {}: {}",
-                path.display(),
-                lalb_proto::text::clip_long_lines(&e.to_string())
-            )
+        let text =
+            std::fs::read_to_string(path).map_err(FileError::with("reading config", path))?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| RunError::Syntax {
+            path: path.to_owned(),
+            message: lalb_proto::text::clip_long_lines(&e.to_string()),
         })?;
-        cfg.validate()
-            .with_context(|| format!("config {}", path.display()))?;
+        cfg.validate().map_err(|source| RunError::Config {
+            path: path.to_owned(),
+            source,
+        })?;
         Ok(cfg)
     }
 
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         // Its episodes go to the replay server, which stores at most this many env steps.
         let longest = lalb_proto::episode::MAX_EPISODE_STEPS;
         if self.sim.max_env_steps as usize > longest {
-            bail!(
-                "sim.max_env_steps = {}: at most {longest}, the longest episode the replay server stores",
-                self.sim.max_env_steps
-            );
+            return Err(ConfigError::value(
+                "sim.max_env_steps",
+                self.sim.max_env_steps,
+                format!("at most {longest}, the longest episode the replay server stores"),
+            ));
         }
         // A run config's [sim] keys are named as they are written there, sim.*.
         self.sim.validate().map_err(|e| match e {
@@ -305,8 +319,8 @@ impl RunConfig {
                 field,
                 value,
                 reason,
-            } => anyhow::anyhow!("sim.{field} = {value}: {reason}"),
-            e => e.into(),
+            } => ConfigError::value(format!("sim.{field}"), value, reason),
+            e => ConfigError::Sim(e),
         })?;
         self.replay.validate()?;
         self.learner.validate()?;
@@ -314,28 +328,30 @@ impl RunConfig {
         self.train.validate(self.sim.max_env_steps)?;
         let l = &self.learner;
         if l.lr_decay_opt_steps > 0 && l.lr_end > l.lr {
-            bail!(
-                "learner.lr_end = {}: above learner.lr = {}; the decay falls from lr to lr_end",
+            return Err(ConfigError::value(
+                "learner.lr_end",
                 l.lr_end,
-                l.lr
-            );
+                format!(
+                    "above learner.lr = {}; the decay falls from lr to lr_end",
+                    l.lr
+                ),
+            ));
         }
         // The learner's sizes are free for its own tests' tasks; a run trains this robot.
         let (obs, act) = (lalb_proto::layout::OBS_DIM, lalb_proto::layout::ACTION_DIM);
         if (self.learner.obs_dim, self.learner.action_dim) != (obs, act) {
-            bail!(
-                "learner.obs_dim = {}, learner.action_dim = {}: this robot's observations have \
-                 {obs} values and its actions {act}",
-                self.learner.obs_dim,
-                self.learner.action_dim
-            );
+            return Err(ConfigError::RobotSize {
+                obs_dim: self.learner.obs_dim,
+                action_dim: self.learner.action_dim,
+                robot_obs: obs,
+                robot_action: act,
+            });
         }
         if self.replay.warmup_episodes > 0 && self.replay.capacity < self.learner.batch_size {
-            bail!(
-                "replay.capacity = {} is smaller than learner.batch_size = {}",
-                self.replay.capacity,
-                self.learner.batch_size
-            );
+            return Err(ConfigError::CapacityBelowBatch {
+                capacity: self.replay.capacity,
+                batch_size: self.learner.batch_size,
+            });
         }
         Ok(())
     }
@@ -348,7 +364,7 @@ mod tests {
 
     #[test]
     fn the_documented_defaults_are_the_code_defaults() {
-        let text = include_str!("../configs/service.toml");
+        let text = include_str!("../../configs/service.toml");
         let cfg: RunConfig = toml::from_str(text).unwrap();
         assert_eq!(cfg, RunConfig::default());
         cfg.validate().unwrap();
@@ -358,9 +374,9 @@ mod tests {
     fn the_shipped_run_configs_load() {
         let load = |name: &str| {
             let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("configs")
+                .join("../configs")
                 .join(name);
-            RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{name}: {e:#}"))
+            RunConfig::load(Some(&path)).unwrap_or_else(|e| panic!("{name}: {e}"))
         };
         load("throughput.toml");
         let cfg = load("demonstrations.toml");
@@ -406,7 +422,7 @@ mod tests {
             let r: Result<RunConfig, _> = toml::from_str(text);
             match r {
                 Err(e) => e.to_string(),
-                Ok(cfg) => format!("{:#}", cfg.validate().unwrap_err()),
+                Ok(cfg) => cfg.validate().unwrap_err().to_string(),
             }
         };
         assert!(refused("[service]\ncheckpoint_interval = 5\n").contains("checkpoint_interval"));

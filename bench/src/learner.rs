@@ -1,9 +1,8 @@
-//! `lalb bench learner`: SAC and TD3 optimiser steps per second and batch-1 policy inference,
+//! The learner's bench (`lalb bench learner`): SAC and TD3 optimiser steps per second and batch-1 policy inference,
 //! at the paper's shapes (batch 256, hidden 256-256, the 82 features → 12).
 
 use std::time::Instant;
 
-use anyhow::{Result, bail};
 use lalb_learner::synthetic::batch;
 use lalb_learner::{Backend, Learner, LearnerConfig};
 use lalb_proto::{Algorithm, Batch, OBS_DIM, Policy};
@@ -11,52 +10,56 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::BenchError;
+
+type Result<T, E = BenchError> = std::result::Result<T, E>;
+
 #[derive(Serialize)]
-struct UpdateFigure {
-    backend: &'static str,
-    algorithm: &'static str,
-    threads: usize,
-    updates_per_s: f64,
-    ms_per_update: f64,
+pub struct UpdateFigure {
+    pub backend: &'static str,
+    pub algorithm: &'static str,
+    pub threads: usize,
+    pub updates_per_s: f64,
+    pub ms_per_update: f64,
 }
 
 /// Matrix products alone, at the shapes of an optimiser step: its ceiling.
 #[derive(Serialize)]
-struct MatmulFigure {
-    backend: &'static str,
-    threads: usize,
+pub struct MatmulFigure {
+    pub backend: &'static str,
+    pub threads: usize,
     /// `[m, k, n]`: `[m, k] × [k, n]`.
-    shape: [usize; 3],
-    gflop_per_s: f64,
+    pub shape: [usize; 3],
+    pub gflop_per_s: f64,
 }
 
 #[derive(Serialize)]
-struct LearnerBench {
+pub struct LearnerBench {
     /// Whether flex's AVX-512 kernels were compiled in (cargo feature `x86-v4`).
-    x86_v4: bool,
+    pub x86_v4: bool,
     /// Whether this CPU runs them: without AVX-512, flex's matrix products use AVX2 and FMA.
-    cpu_avx512: bool,
-    batch_size: usize,
-    hidden: Vec<usize>,
-    timed_updates: usize,
+    pub cpu_avx512: bool,
+    pub batch_size: usize,
+    pub hidden: Vec<usize>,
+    pub timed_updates: usize,
     /// Threads of the figures below: the learner's default (`learner.threads`).
-    threads: usize,
+    pub threads: usize,
     /// SAC and TD3 optimiser steps per second, the default backend (flex) at `threads`; null
     /// where `--backend`, `--threads` or `--algorithm` left that setting out.
-    sac_updates_per_s: Option<f64>,
-    td3_updates_per_s: Option<f64>,
+    pub sac_updates_per_s: Option<f64>,
+    pub td3_updates_per_s: Option<f64>,
     /// One observation through the exported policy (`lalb_proto::Policy`), µs.
-    infer_batch1_us: f64,
+    pub infer_batch1_us: f64,
     /// The same through burn (flex, no autodiff), µs.
-    infer_batch1_us_burn: f64,
+    pub infer_batch1_us_burn: f64,
     /// Writing a checkpoint of the default SAC learner (networks, targets, Adam moments), the
     /// learner stopped meanwhile, ms; its size; and loading it back, ms. The best of 5.
-    checkpoint_write_ms: f64,
-    checkpoint_mib: f64,
-    checkpoint_load_ms: f64,
-    updates: Vec<UpdateFigure>,
+    pub checkpoint_write_ms: f64,
+    pub checkpoint_mib: f64,
+    pub checkpoint_load_ms: f64,
+    pub updates: Vec<UpdateFigure>,
     /// Matrix products of a minibatch through a hidden layer and through the first layer.
-    matmul: Vec<MatmulFigure>,
+    pub matmul: Vec<MatmulFigure>,
 }
 
 fn cpu_avx512() -> bool {
@@ -70,7 +73,7 @@ fn cpu_avx512() -> bool {
 /// (write ms, MiB, load ms).
 fn time_checkpoint(learner: &Learner) -> Result<(f64, f64, f64)> {
     let dir = std::env::temp_dir().join(format!("lalb-bench-ckpt-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    std::fs::create_dir_all(&dir).map_err(BenchError::io(&dir))?;
     let path = dir.join("learner.ckpt");
     let (mut write, mut load, mut bytes) = (f64::INFINITY, f64::INFINITY, 0);
     for _ in 0..5 {
@@ -109,15 +112,18 @@ fn time_updates(
     Ok(updates as f64 / t0.elapsed().as_secs_f64())
 }
 
-pub fn run(
+/// Times `updates` optimiser steps for each backend, thread count and algorithm, matrix
+/// products at the step's shapes, batch-1 inference and the checkpoint. `each` is called with
+/// every update figure as it is measured.
+pub fn measure(
     updates: usize,
     backends: &[Backend],
     thread_counts: &[usize],
     algorithms: &[Algorithm],
-    json: bool,
-) -> Result<()> {
+    each: &dyn Fn(&UpdateFigure),
+) -> Result<LearnerBench> {
     if updates == 0 {
-        bail!("--updates 0: nothing to time");
+        return Err(BenchError::NothingToTime { flag: "--updates" });
     }
     let mut figures = Vec::new();
     let default_threads = LearnerConfig::default().threads;
@@ -125,20 +131,15 @@ pub fn run(
         for &threads in thread_counts {
             for &algorithm in algorithms {
                 let rate = time_updates(backend, algorithm, threads, updates)?;
-                if !json {
-                    eprintln!(
-                        "{} {} {threads} thread(s): {rate:.1} updates/s",
-                        backend.name(),
-                        algorithm.name()
-                    );
-                }
-                figures.push(UpdateFigure {
+                let figure = UpdateFigure {
                     backend: backend.name(),
                     algorithm: algorithm.name(),
                     threads,
                     updates_per_s: rate,
                     ms_per_update: 1e3 / rate,
-                });
+                };
+                each(&figure);
+                figures.push(figure);
             }
         }
     }
@@ -191,7 +192,7 @@ pub fn run(
             .map(|f| f.updates_per_s)
     };
     let report = LearnerBench {
-        x86_v4: cfg!(feature = "x86-v4"),
+        x86_v4: lalb_learner::X86_V4_KERNELS,
         cpu_avx512: cpu_avx512(),
         batch_size: 256,
         hidden: vec![256, 256],
@@ -207,42 +208,51 @@ pub fn run(
         updates: figures,
         matmul,
     };
-    if json {
-        println!("{}", serde_json::to_string(&report)?);
-        return Ok(());
-    }
-    println!(
-        "learner, batch 256, hidden 256-256, {updates} timed updates each (flex AVX-512 kernels {}, {}):",
-        if report.x86_v4 {
-            "compiled in"
-        } else {
-            "not compiled in"
-        },
-        if report.cpu_avx512 {
-            "this CPU has AVX-512"
-        } else {
-            "this CPU has no AVX-512: AVX2 kernels"
+    Ok(report)
+}
+
+/// The figures as a reader wants them on a terminal.
+impl std::fmt::Display for LearnerBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let updates = self.timed_updates;
+        writeln!(
+            f,
+            "learner, batch 256, hidden 256-256, {updates} timed updates each (flex AVX-512 kernels {}, {}):",
+            if self.x86_v4 {
+                "compiled in"
+            } else {
+                "not compiled in"
+            },
+            if self.cpu_avx512 {
+                "this CPU has AVX-512"
+            } else {
+                "this CPU has no AVX-512: AVX2 kernels"
+            }
+        )?;
+        for u in &self.updates {
+            writeln!(
+                f,
+                "  {:<8} {:<4} {} thread(s) {:>7.1} updates/s ({:.2} ms each)",
+                u.backend, u.algorithm, u.threads, u.updates_per_s, u.ms_per_update
+            )?;
         }
-    );
-    for f in &report.updates {
-        println!(
-            "  {:<8} {:<4} {} thread(s) {:>7.1} updates/s ({:.2} ms each)",
-            f.backend, f.algorithm, f.threads, f.updates_per_s, f.ms_per_update
-        );
+        for m in &self.matmul {
+            writeln!(
+                f,
+                "  {:<8} matmul [{}, {}] × [{}, {}] {} thread(s) {:>6.1} GFLOP/s",
+                m.backend, m.shape[0], m.shape[1], m.shape[1], m.shape[2], m.threads, m.gflop_per_s
+            )?;
+        }
+        writeln!(
+            f,
+            "  batch-1 inference: {:.1} µs exported policy, {:.1} µs through burn",
+            self.infer_batch1_us, self.infer_batch1_us_burn
+        )?;
+        writeln!(
+            f,
+            "  checkpoint (SAC, best of 5): write {:.1} ms ({:.1} MiB), load {:.1} ms",
+            self.checkpoint_write_ms, self.checkpoint_mib, self.checkpoint_load_ms
+        )?;
+        Ok(())
     }
-    for m in &report.matmul {
-        println!(
-            "  {:<8} matmul [{}, {}] × [{}, {}] {} thread(s) {:>6.1} GFLOP/s",
-            m.backend, m.shape[0], m.shape[1], m.shape[1], m.shape[2], m.threads, m.gflop_per_s
-        );
-    }
-    println!(
-        "  batch-1 inference: {:.1} µs exported policy, {:.1} µs through burn",
-        report.infer_batch1_us, report.infer_batch1_us_burn
-    );
-    println!(
-        "  checkpoint (SAC, best of 5): write {:.1} ms ({:.1} MiB), load {:.1} ms",
-        report.checkpoint_write_ms, report.checkpoint_mib, report.checkpoint_load_ms
-    );
-    Ok(())
 }
