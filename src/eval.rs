@@ -17,7 +17,7 @@ use lalb_proto::keys;
 use lalb_run::RunConfig;
 
 use crate::net::{self, ZenohArgs};
-use crate::security::NetRole;
+use lalb_net::security::NetRole;
 
 #[derive(Args)]
 pub struct EvalArgs {

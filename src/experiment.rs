@@ -21,20 +21,18 @@
 //! compare --training-window`). Ctrl-C or SIGTERM stops the runs in
 //! progress (they checkpoint) and the command, which says how to go on.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use lalb_proto::Algorithm;
-use lalb_replay::LookBackMode;
 
 use crate::net;
 use lalb_eval::EvalRecord;
-use lalb_experiment::compare::mean_sd;
-use lalb_experiment::{Comparison, EnvStepWindow, Evaluated, ExperimentError};
+use lalb_experiment::plan::{Variant, ablation, chosen, grid};
+use lalb_experiment::report::Measured;
+use lalb_experiment::runs::{GivenBudget, given_budget, read_json, time_to_threshold, trained_to};
 use lalb_run::RunConfig;
 use lalb_run::RunDir;
 
@@ -94,99 +92,6 @@ struct Common {
     jobs: usize,
 }
 
-/// One run of an experiment: a name and what it changes in the base config.
-struct Variant {
-    name: String,
-    label: String,
-    /// The paper's figure for this variant, as printed in the report.
-    paper: String,
-    apply: Box<dyn Fn(&mut RunConfig) + Send + Sync>,
-}
-
-fn ablation() -> Vec<Variant> {
-    let paper = |a: Algorithm, lb: LookBackMode| match (a, lb) {
-        (Algorithm::Sac, LookBackMode::Off) => "86.1 %",
-        (Algorithm::Sac, _) => "94.2 %",
-        (Algorithm::Td3, LookBackMode::Off) => "84.9 %",
-        (Algorithm::Td3, _) => "92.7 %",
-    };
-    let mut v = Vec::new();
-    for (algorithm, a) in [(Algorithm::Sac, "sac"), (Algorithm::Td3, "td3")] {
-        for (look_back, h) in [(LookBackMode::Off, "her"), (LookBackMode::Sampled, "lalb")] {
-            v.push(Variant {
-                name: format!("{a}-{h}"),
-                label: format!(
-                    "{}+{}",
-                    a.to_uppercase(),
-                    if h == "her" { "HER" } else { "LALB-HER" }
-                ),
-                paper: paper(algorithm, look_back).to_owned(),
-                apply: Box::new(move |c: &mut RunConfig| {
-                    c.learner.algorithm = algorithm;
-                    c.replay.look_back = look_back;
-                }),
-            });
-        }
-    }
-    v
-}
-
-fn grid() -> Vec<Variant> {
-    // Table 3: training time in hours, mean ± sd.
-    let paper = |k: usize, kh: usize| match (k, kh) {
-        (5, 30) => "35.37 ± 0.55 h",
-        (10, 30) => "32.67 ± 1.24 h",
-        (15, 30) => "42.13 ± 1.06 h",
-        (5, 40) => "43.07 ± 1.29 h",
-        (10, 40) => "38.31 ± 0.61 h",
-        (15, 40) => "49.66 ± 0.59 h",
-        (5, 50) => "52.93 ± 1.63 h",
-        (10, 50) => "46.77 ± 1.15 h",
-        _ => "61.33 ± 1.16 h",
-    };
-    let mut v = Vec::new();
-    for kh in [30, 40, 50] {
-        for k in [5, 10, 15] {
-            v.push(Variant {
-                name: format!("k{k}-kh{kh}"),
-                label: format!("({k}, {kh})"),
-                paper: paper(k, kh).to_owned(),
-                apply: Box::new(move |c: &mut RunConfig| {
-                    c.learner.algorithm = Algorithm::Sac;
-                    c.replay.look_back = LookBackMode::Sampled;
-                    c.replay.look_ahead_goals = k;
-                    c.replay.look_back_goals = k;
-                    c.replay.look_back_probes = kh;
-                }),
-            });
-        }
-    }
-    v
-}
-
-/// The variants named by `--variants`, in the experiment's order; all of them when none is.
-fn chosen(all: Vec<Variant>, names: &[String]) -> Result<Vec<Variant>> {
-    if names.is_empty() {
-        return Ok(all);
-    }
-    for (i, name) in names.iter().enumerate() {
-        if !all.iter().any(|v| v.name == *name) {
-            let known: Vec<&str> = all.iter().map(|v| v.name.as_str()).collect();
-            bail!(
-                "--variants: unknown variant {name:?}; this experiment's are {}",
-                known.join(", ")
-            );
-        }
-        if names[..i].contains(name) {
-            bail!("--variants: {name:?} is given twice");
-        }
-    }
-    Ok(all
-        .into_iter()
-        .filter(|v| names.contains(&v.name))
-        .collect())
-}
-
 /// The target set every run is evaluated on: its file, its size, its fingerprint
 /// (`targets::digest`) and its environment's name.
 struct EvalSet {
@@ -196,22 +101,6 @@ struct EvalSet {
     env: String,
     /// The layout's fingerprint: an evaluation in another layout of the same name is redone.
     env_digest: String,
-}
-
-/// What one finished run measured.
-struct Measured {
-    env_steps: u64,
-    opt_steps: u64,
-    wall_s: f64,
-    /// Wall seconds until the training episodes' success over the last 100 first reached the
-    /// threshold (grid only).
-    time_to_threshold_s: Option<f64>,
-    success_rate: f64,
-    avg_steps: Option<f64>,
-    max_steps: Option<u64>,
-    /// Look-back relabels per env step, from the run's report.json (absent in runs written
-    /// before it was reported).
-    look_back_per_env_step: Option<f64>,
 }
 
 pub fn run(args: ExperimentArgs) -> Result<()> {
@@ -543,13 +432,6 @@ fn train(args: &[&str], share: &Share, log: &Path, stop: &lalb_proto::Shutdown) 
     Ok(())
 }
 
-/// A JSON file's value; an error names the file.
-pub fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))
-}
-
 #[allow(clippy::too_many_arguments)]
 fn run_one(
     common: &Common,
@@ -695,90 +577,7 @@ fn run_one(
     })
 }
 
-/// Whether the run in `dir` is trained to `budget`: its metrics CSV has the budget's env steps
-/// (the budget counts published episodes, so a run stopped by it has them on record however
-/// it was stopped after), none of them recorded after the learner checkpoint (a run killed
-/// between checkpoints is resumed, which runs those again).
-fn trained_to(dir: &Path, budget: u64) -> Result<bool> {
-    if !RunDir::csv_path(dir).exists() {
-        return Ok(false);
-    }
-    let p = lalb_run::Progress::read(dir)?;
-    Ok(p.env_steps >= budget && p.last_opt_steps <= RunDir::checkpointed_opt_steps(dir)?)
-}
-
-/// The env-step budget a run was last given.
-#[derive(Debug, PartialEq)]
-enum GivenBudget {
-    /// The `env_steps_budget` of its report.json (the last `lalb train` to finish on it; a
-    /// resumed one's new total), or, before any finished, its config.toml's `[train]
-    /// env_steps`: `file` is the one it is read from.
-    Recorded { budget: u64, file: PathBuf },
-    /// Episodes were recorded after the report.json of a run stopped on its budget: a
-    /// `lalb train` given a larger one went on and did not finish.
-    WentOn { reported: u64, file: PathBuf },
-}
-
-fn given_budget(dir: &Path, done: &lalb_run::Progress) -> Result<GivenBudget> {
-    let file = RunDir::report_path(dir);
-    if !file.exists() {
-        return Ok(GivenBudget::Recorded {
-            budget: RunDir::load_config(dir)?.train.env_steps,
-            file: RunDir::config_path(dir),
-        });
-    }
-    let r = read_json(&file)?;
-    let Some(budget) = r["env_steps_budget"].as_u64() else {
-        bail!(
-            "{}: no env_steps_budget; a report.json of lalb train has one",
-            file.display()
-        );
-    };
-    let went_on =
-        r["stopped_by"] == "budget" && r["episodes"].as_u64().is_some_and(|n| done.episodes > n);
-    Ok(match went_on {
-        true => GivenBudget::WentOn {
-            reported: budget,
-            file,
-        },
-        false => GivenBudget::Recorded { budget, file },
-    })
-}
-
-/// Wall seconds until the success over the last 100 training episodes (demonstrations left
-/// out) first reached `threshold`, from the run's metrics CSV.
-fn time_to_threshold(dir: &Path, threshold: f64) -> Result<Option<f64>> {
-    let path = RunDir::csv_path(dir);
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .with_context(|| format!("{}: no {name:?} column", path.display()))
-    };
-    let (outcome, wall, demo) = (col("outcome")?, col("wall_s")?, col("demonstration")?);
-    let mut recent = std::collections::VecDeque::new();
-    for line in lines {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.get(demo) == Some(&"1") {
-            continue;
-        }
-        if recent.len() == 100 {
-            recent.pop_front();
-        }
-        recent.push_back(f.get(outcome) == Some(&"reached"));
-        let rate = recent.iter().filter(|&&r| r).count() as f64 / 100.0;
-        if recent.len() == 100 && rate >= threshold {
-            let t = f.get(wall).and_then(|w| w.parse().ok());
-            return Ok(t);
-        }
-    }
-    Ok(None)
-}
-
+/// Writes `OUT/report.md` (`lalb_experiment::report::markdown`) for the runs done so far.
 fn write_report(
     common: &Common,
     env: &str,
@@ -788,321 +587,19 @@ fn write_report(
     rows: &[(&Variant, u64, &Measured)],
     targets: &Path,
 ) -> Result<()> {
-    let mut md = String::new();
-    writeln!(md, "# {title}\n")?;
-    writeln!(
-        md,
-        "Each run: {} env steps on `{}`, seeds {:?}, evaluated greedily on `{}` (episodes of at most {} env steps). \
-         Runs in `{}`; run the same `lalb experiment` command again to resume or extend.\n",
-        common.env_steps,
-        env,
-        common.seeds,
-        targets.display(),
-        common.eval_max_steps,
-        common.out.display()
-    )?;
-    let every = match threshold {
-        None => ablation().len(),
-        Some(_) => grid().len(),
+    let shared = lalb_experiment::report::Shared {
+        out: common.out.clone(),
+        env_steps: common.env_steps,
+        seeds: common.seeds.clone(),
+        env: env.to_owned(),
+        targets: targets.to_owned(),
+        eval_max_steps: common.eval_max_steps,
     };
-    if variants.len() < every {
-        let names: Vec<&str> = variants.iter().map(|v| v.name.as_str()).collect();
-        writeln!(md, "Only the variants {} (--variants).\n", names.join(", "))?;
-    }
-    let pct = |v: f64| format!("{:.1} %", 100.0 * v);
-    let hours = |s: f64| {
-        if s < 3600.0 {
-            format!("{:.1} min", s / 60.0)
-        } else {
-            format!("{:.2} h", s / 3600.0)
-        }
-    };
-    match threshold {
-        None => {
-            writeln!(
-                md,
-                "| variant | paper (Table 5, 2000 targets) | runs | success | avg steps | max steps | look-back relabels per env step | env steps | optimiser steps | wall |"
-            )?;
-            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
-        }
-        Some(t) => {
-            writeln!(
-                md,
-                "Time to learn: wall time until the success of the last 100 training episodes reached {:.0} %.\n",
-                100.0 * t
-            )?;
-            writeln!(
-                md,
-                "| (k, k_h) | paper training time (Table 3) | runs | time to learn | success | avg steps | max steps | look-back relabels per env step | env steps | optimiser steps | wall |"
-            )?;
-            writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
-        }
-    }
-    for v in variants {
-        let mine: Vec<&Measured> = rows
-            .iter()
-            .filter(|(rv, _, _)| std::ptr::eq(*rv, v))
-            .map(|(_, _, m)| *m)
-            .collect();
-        if mine.is_empty() {
-            continue;
-        }
-        let rates: Vec<f64> = mine.iter().map(|m| m.success_rate).collect();
-        let success = match mean_sd(&rates) {
-            (mean, Some(sd)) => format!("{} ± {:.1}", pct(mean), 100.0 * sd),
-            (mean, None) => pct(mean),
-        };
-        let avg: Vec<f64> = mine.iter().filter_map(|m| m.avg_steps).collect();
-        let avg = if avg.is_empty() {
-            "—".to_owned()
-        } else {
-            format!("{:.1}", mean_sd(&avg).0)
-        };
-        let max = mine
-            .iter()
-            .filter_map(|m| m.max_steps)
-            .max()
-            .map_or("—".to_owned(), |m| m.to_string());
-        let sum =
-            |f: fn(&Measured) -> f64| mine.iter().map(|m| f(m)).sum::<f64>() / mine.len() as f64;
-        let look_back: Vec<f64> = mine
-            .iter()
-            .filter_map(|m| m.look_back_per_env_step)
-            .collect();
-        let look_back = if look_back.len() == mine.len() {
-            format!("{:.2}", mean_sd(&look_back).0)
-        } else {
-            "—".to_owned()
-        };
-        let tail = format!(
-            "{look_back} | {:.0} | {:.0} | {}",
-            sum(|m| m.env_steps as f64),
-            sum(|m| m.opt_steps as f64),
-            hours(sum(|m| m.wall_s))
-        );
-        match threshold {
-            None => writeln!(
-                md,
-                "| {} | {} | {} | {success} | {avg} | {max} | {tail} |",
-                v.label,
-                v.paper,
-                mine.len()
-            )?,
-            Some(_) => {
-                let reached: Vec<f64> = mine.iter().filter_map(|m| m.time_to_threshold_s).collect();
-                let time = if reached.len() == mine.len() {
-                    hours(mean_sd(&reached).0)
-                } else {
-                    format!(
-                        "not reached in {} of {}",
-                        mine.len() - reached.len(),
-                        mine.len()
-                    )
-                };
-                writeln!(
-                    md,
-                    "| {} | {} | {} | {time} | {success} | {avg} | {max} | {tail} |",
-                    v.label,
-                    v.paper,
-                    mine.len()
-                )?
-            }
-        }
-    }
-    if threshold.is_none() {
-        // Each algorithm's LALB-HER runs against its HER runs, paired by seed: the seeds both
-        // have finished, in the order given (with --jobs, one may be ahead of the other).
-        for (a, name) in [("sac", "SAC"), ("td3", "TD3")] {
-            let (her, lalb) = (format!("{a}-her"), format!("{a}-lalb"));
-            let seeds = seeds_of_both(rows, &common.seeds, [&her, &lalb]);
-            if seeds.is_empty() {
-                continue;
-            }
-            let dirs = |variant: &str| -> Vec<PathBuf> {
-                seeds
-                    .iter()
-                    .map(|seed| common.out.join(format!("{variant}-seed{seed}")))
-                    .collect()
-            };
-            let (her, lalb) = (dirs(&her), dirs(&lalb));
-            let names = [format!("{name}+HER"), format!("{name}+LALB-HER")];
-            let evaluated = Evaluated::load_all;
-            let mut c = Comparison::new(names, &evaluated(&her)?, &evaluated(&lalb)?)?;
-            for note in c.notes() {
-                eprintln!("note: {note}");
-            }
-            // How fast each learns: its training episodes over the budget's second half. A
-            // budget too short for an episode to end there has no such section, and says why.
-            let window = EnvStepWindow {
-                from: common.env_steps / 2,
-                to: common.env_steps,
-            };
-            let no_training = match c.add_training(window, &her, &lalb) {
-                Ok(()) => None,
-                Err(ExperimentError::NoEpisodeInWindow { metrics, window }) => {
-                    Some((metrics, window))
-                }
-                Err(e) => return Err(e.into()),
-            };
-            writeln!(
-                md,
-                "\n## LALB-HER against HER, {name}\n\n{}",
-                c.markdown_under("###")
-            )?;
-            if let Some((metrics, window)) = no_training {
-                writeln!(
-                    md,
-                    "\nNo comparison of the training episodes over the budget's second half: in \
-                     {}, no episode of the policy ended from {} up to {} env steps.",
-                    metrics.display(),
-                    window.from,
-                    window.to
-                )?;
-            }
-        }
+    let (md, notes) = lalb_experiment::report::markdown(&shared, title, threshold, variants, rows)?;
+    for note in notes {
+        eprintln!("note: {note}");
     }
     let path = common.out.join("report.md");
     std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
-}
-
-/// The seeds, in the order given, that both variants (by name) have among `rows`.
-fn seeds_of_both(rows: &[(&Variant, u64, &Measured)], seeds: &[u64], names: [&str; 2]) -> Vec<u64> {
-    let done = |name: &str, seed: u64| rows.iter().any(|(v, s, _)| v.name == name && *s == seed);
-    seeds
-        .iter()
-        .copied()
-        .filter(|&s| names.iter().all(|n| done(n, s)))
-        .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_report_pairs_only_the_seeds_both_variants_have_finished() {
-        let variants = ablation();
-        let [sac_her, sac_lalb, td3_her, _] = &variants[..] else {
-            panic!("four variants")
-        };
-        let m = Measured {
-            env_steps: 1,
-            opt_steps: 1,
-            wall_s: 1.0,
-            time_to_threshold_s: None,
-            success_rate: 0.5,
-            avg_steps: None,
-            max_steps: None,
-            look_back_per_env_step: None,
-        };
-        // With --jobs, LALB-HER's seed 2 finished before HER's; TD3's runs do not count.
-        let rows = [
-            (sac_her, 3, &m),
-            (sac_lalb, 1, &m),
-            (sac_lalb, 2, &m),
-            (sac_her, 1, &m),
-            (td3_her, 2, &m),
-            (sac_lalb, 3, &m),
-        ];
-        let names = ["sac-her", "sac-lalb"];
-        assert_eq!(seeds_of_both(&rows, &[3, 1, 2], names), [3, 1]);
-        assert_eq!(seeds_of_both(&rows, &[2], names), Vec::<u64>::new());
-        assert_eq!(seeds_of_both(&rows, &[1, 2], ["sac-lalb", "td3-her"]), [2]);
-    }
-
-    #[test]
-    fn variants_are_chosen_by_name_in_the_experiments_order() {
-        let names = |v: Vec<Variant>| v.into_iter().map(|v| v.name).collect::<Vec<_>>();
-        let pick = |s: &[&str]| s.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        assert_eq!(names(chosen(grid(), &[]).unwrap()).len(), 9);
-        assert_eq!(
-            names(chosen(grid(), &pick(&["k10-kh50", "k10-kh30"])).unwrap()),
-            ["k10-kh30", "k10-kh50"]
-        );
-        let err = chosen(grid(), &pick(&["k10-kh60"]))
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(
-            err.contains("\"k10-kh60\"") && err.contains("k15-kh50"),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn a_runs_budget_is_its_last_finished_trainings_or_else_its_configs() {
-        let dir = std::env::temp_dir().join(format!("lalb-budget-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let mut cfg = RunConfig::default();
-        cfg.train.env_steps = 300;
-        std::fs::write(RunDir::config_path(&dir), toml::to_string(&cfg).unwrap()).unwrap();
-        let done = |episodes| lalb_run::Progress {
-            episodes,
-            ..Default::default()
-        };
-        let recorded = |budget, file| GivenBudget::Recorded { budget, file };
-        // No lalb train has finished: the config's.
-        assert_eq!(
-            given_budget(&dir, &done(4)).unwrap(),
-            recorded(300, RunDir::config_path(&dir))
-        );
-        // Started at 300, stopped and resumed to 150, which finished: the report's.
-        let report = |stopped_by: &str| {
-            let r = serde_json::json!({
-                "stopped_by": stopped_by,
-                "env_steps_budget": 150,
-                "episodes": 5,
-            });
-            std::fs::write(RunDir::report_path(&dir), r.to_string()).unwrap();
-        };
-        report("budget");
-        let file = RunDir::report_path(&dir);
-        assert_eq!(
-            given_budget(&dir, &done(5)).unwrap(),
-            recorded(150, file.clone())
-        );
-        // Episodes after a report of a run stopped on its budget: a larger budget went on.
-        assert_eq!(
-            given_budget(&dir, &done(7)).unwrap(),
-            GivenBudget::WentOn {
-                reported: 150,
-                file: file.clone()
-            }
-        );
-        // After one stopped by a signal, its resumption may have had the same budget.
-        report("signal");
-        assert_eq!(given_budget(&dir, &done(7)).unwrap(), recorded(150, file));
-        std::fs::write(RunDir::report_path(&dir), "{}").unwrap();
-        let err = given_budget(&dir, &done(7)).unwrap_err().to_string();
-        assert!(err.contains("report.json: no env_steps_budget"), "{err}");
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn time_to_threshold_skips_demonstrations_and_needs_a_full_window() {
-        let dir = std::env::temp_dir().join(format!("lalb-ttt-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let mut csv = format!("{}\n", lalb_run::CSV_HEADER);
-        // 100 policy episodes, every other one reached, each followed by a reached
-        // demonstration that must not count; then 100 reached ones.
-        let mut wall = 0.0;
-        for i in 0..300 {
-            wall += 1.0;
-            let (outcome, demo) = match i {
-                0..200 if i % 2 == 1 => ("reached", 1),
-                0..200 if i % 4 == 0 => ("reached", 0),
-                0..200 => ("truncated", 0),
-                _ => ("reached", 0),
-            };
-            csv.push_str(&format!("{i},0,{i},1.0,10,{outcome},1,1,1,{wall},{demo}\n"));
-        }
-        std::fs::write(RunDir::csv_path(&dir), csv).unwrap();
-        // The 100th policy episode (wall 199) completes a window that reached half; 75 % needs
-        // 50 more reached ones.
-        assert_eq!(time_to_threshold(&dir, 0.5).unwrap(), Some(199.0));
-        assert_eq!(time_to_threshold(&dir, 0.75).unwrap(), Some(250.0));
-        assert_eq!(time_to_threshold(&dir, 1.01).unwrap(), None);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
 }

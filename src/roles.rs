@@ -16,8 +16,8 @@ use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
 
 use crate::net::{self, ZenohArgs};
-use crate::policy_signature::{CaVerifier, CredentialSigner};
-use crate::security::{self, Exposure, NetRole};
+use lalb_net::policy_signature::{CaVerifier, CredentialSigner};
+use lalb_net::security::{self, Exposure, NetRole};
 use lalb_run::RunConfig;
 use lalb_run::RunDir;
 

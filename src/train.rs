@@ -315,7 +315,7 @@ async fn embedded(
     let actor_metrics = ActorMetrics::register(&registry)?;
     let learner_metrics = LearnerMetrics::register(&registry)?;
     let replay_metrics = ReplayMetrics::register(&registry)?;
-    crate::security::register(&registry)?;
+    lalb_net::security::register(&registry)?;
     let (signal_tx, signal_rx) = net::shutdown_on_signals();
     if let Some(addr) = &metrics_addr {
         let bound = net::serve_metrics(addr, registry.clone(), signal_rx.clone()).await?;

@@ -9,8 +9,11 @@ use crate::EnvStepWindow;
 pub enum ExperimentError {
     #[error(transparent)]
     File(#[from] lalb_run::FileError),
+    /// Boxed: a run's and an evaluation's errors are large, and rare.
     #[error(transparent)]
-    Eval(#[from] lalb_eval::EvalError),
+    Run(Box<lalb_run::RunError>),
+    #[error(transparent)]
+    Eval(Box<lalb_eval::EvalError>),
     #[error(
         "{}: no evaluation there (neither eval.json nor eval/eval.json); `lalb eval \
          --checkpoint RUN --targets FILE --out RUN/eval` writes one",
@@ -148,4 +151,30 @@ pub enum ExperimentError {
         targets: usize,
         at: usize,
     },
+    #[error("--variants: unknown variant {name:?}; this experiment's are {known}")]
+    UnknownVariant { name: String, known: String },
+    #[error("--variants: {name:?} is given twice")]
+    VariantTwice { name: String },
+    #[error("{}: no env_steps_budget; a report.json of lalb train has one", file.display())]
+    NoBudget { file: PathBuf },
+    #[error("{} is not JSON: {source}", path.display())]
+    NotJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("formatting the report: {0}")]
+    Format(#[from] std::fmt::Error),
+}
+
+impl From<lalb_run::RunError> for ExperimentError {
+    fn from(e: lalb_run::RunError) -> Self {
+        Self::Run(Box::new(e))
+    }
+}
+
+impl From<lalb_eval::EvalError> for ExperimentError {
+    fn from(e: lalb_eval::EvalError) -> Self {
+        Self::Eval(Box::new(e))
+    }
 }

@@ -21,9 +21,12 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::{LazyLock, Mutex};
 
-use anyhow::{Context, Result, bail};
 use prometheus::{IntCounterVec, IntGauge, Opts, Registry};
 use serde::{Deserialize, Serialize};
+
+use crate::NetError;
+
+type Result<T, E = NetError> = std::result::Result<T, E>;
 
 /// The roles that join a run over a network, each with its own kind of credential.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -117,35 +120,34 @@ impl Credential {
             } else {
                 "; make the run's credentials with `lalb certs --out DIR`".to_owned()
             };
-            bail!(
-                "--credentials {}: no {CREDENTIAL_FILE} there{hint}",
-                dir.display()
-            );
+            return Err(NetError::credential(
+                dir,
+                format!("no {CREDENTIAL_FILE} there{hint}"),
+            ));
         }
-        let text = std::fs::read_to_string(&file).with_context(|| {
-            format!(
-                "--credentials {}: reading {}",
-                dir.display(),
-                file.display()
-            )
-        })?;
+        let text = std::fs::read_to_string(&file)
+            .map_err(|e| NetError::credential(dir, format!("reading {}: {e}", file.display())))?;
         let info: CredentialInfo = toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!(
-                "--credentials {}: {}: {}",
-                dir.display(),
-                file.display(),
-                lalb_proto::text::clip_long_lines(&e.to_string())
+            NetError::credential(
+                dir,
+                format!(
+                    "{}: {}",
+                    file.display(),
+                    lalb_proto::text::clip_long_lines(&e.to_string())
+                ),
             )
         })?;
         if info.role != role {
-            bail!(
-                "--credentials {}: this is the {} credential {:?}; {} needs a {} credential",
-                dir.display(),
-                info.role.as_str(),
-                info.name,
-                role.command(),
-                role.as_str()
-            );
+            return Err(NetError::credential(
+                dir,
+                format!(
+                    "this is the {} credential {:?}; {} needs a {} credential",
+                    info.role.as_str(),
+                    info.name,
+                    role.command(),
+                    role.as_str()
+                ),
+            ));
         }
         let credential = Self {
             dir: dir.to_owned(),
@@ -153,11 +155,13 @@ impl Credential {
         };
         for path in [credential.ca(), credential.cert(), credential.key()] {
             if !path.is_file() {
-                bail!(
-                    "--credentials {}: {} is missing; make it again with `lalb certs`",
-                    dir.display(),
-                    path.display()
-                );
+                return Err(NetError::credential(
+                    dir,
+                    format!(
+                        "{} is missing; make it again with `lalb certs`",
+                        path.display()
+                    ),
+                ));
             }
         }
         check_private(&credential.key())?;
@@ -166,12 +170,13 @@ impl Credential {
             check_unchangeable(&path)?;
         }
         if credential.info.expires_unix <= unix_now() {
-            bail!(
-                "--credentials {}: the certificate of {:?} expired at {}; renew it with `lalb certs --out DIR --renew`",
-                dir.display(),
-                credential.info.name,
-                credential.info.expires
-            );
+            return Err(NetError::credential(
+                dir,
+                format!(
+                    "the certificate of {:?} expired at {}; renew it with `lalb certs --out DIR --renew`",
+                    credential.info.name, credential.info.expires
+                ),
+            ));
         }
         Ok(credential)
     }
@@ -206,21 +211,21 @@ fn check_private(path: &Path) -> Result<()> {
 
 /// Refuses `path` if its mode has any of the `forbidden` bits: `what` they allow, and the
 /// command that takes them away.
-fn check_mode(path: &Path, forbidden: u32, what: &str, fix: &str) -> Result<()> {
+fn check_mode(path: &Path, forbidden: u32, what: &'static str, fix: &'static str) -> Result<()> {
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         let mode = std::fs::metadata(path)
-            .with_context(|| format!("reading the permissions of {}", path.display()))?
+            .map_err(NetError::file("reading the permissions of", path))?
             .permissions()
             .mode();
         if mode & forbidden != 0 {
-            bail!(
-                "{}: {what} (mode {:o}); `{fix} {}`",
-                path.display(),
-                mode & 0o777,
-                path.display()
-            );
+            return Err(NetError::Permissions {
+                path: path.to_owned(),
+                what,
+                mode: mode & 0o777,
+                fix,
+            });
         }
     }
     #[cfg(not(unix))]

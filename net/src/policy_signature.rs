@@ -7,13 +7,13 @@
 //! little-endian), then the signature of the encoded message (ECDSA P-256 with SHA-256, the
 //! key type `lalb certs` makes).
 
-use anyhow::{Context, Result};
 use lalb_proto::{PolicySigner, PolicyVerifier, SignatureError};
 use rcgen::{KeyPair, SigningKey};
 use rustls_pki_types::pem::PemObject;
 use rustls_pki_types::{CertificateDer, UnixTime};
 use webpki::{EndEntityCert, KeyUsage};
 
+use crate::NetError;
 use crate::security::Credential;
 
 /// Whose signature an actor takes: the learner's, and the replay credential's, which is
@@ -40,13 +40,20 @@ impl std::fmt::Debug for CredentialSigner {
 }
 
 impl CredentialSigner {
-    pub fn load(credential: &Credential) -> Result<Self> {
-        let certificate = CertificateDer::from_pem_file(credential.cert())
-            .with_context(|| format!("reading the certificate {}", credential.cert().display()))?;
+    pub fn load(credential: &Credential) -> Result<Self, NetError> {
+        let certificate =
+            CertificateDer::from_pem_file(credential.cert()).map_err(|e| NetError::Pem {
+                path: credential.cert(),
+                what: "not a certificate",
+                source: e.into(),
+            })?;
         let pem = std::fs::read_to_string(credential.key())
-            .with_context(|| format!("reading the key {}", credential.key().display()))?;
-        let key = KeyPair::from_pem(&pem)
-            .with_context(|| format!("reading the key {}", credential.key().display()))?;
+            .map_err(NetError::file("reading the key", credential.key()))?;
+        let key = KeyPair::from_pem(&pem).map_err(|e| NetError::Pem {
+            path: credential.key(),
+            what: "not a private key",
+            source: e.into(),
+        })?;
         Ok(Self {
             certificate: certificate.to_vec(),
             key,
@@ -82,11 +89,14 @@ impl std::fmt::Debug for CaVerifier {
 }
 
 impl CaVerifier {
-    pub fn load(credential: &Credential) -> Result<Self> {
-        let ca = CertificateDer::from_pem_file(credential.ca())
-            .with_context(|| format!("reading the run's CA {}", credential.ca().display()))?;
-        webpki::anchor_from_trusted_cert(&ca)
-            .with_context(|| format!("{}: not a CA certificate", credential.ca().display()))?;
+    pub fn load(credential: &Credential) -> Result<Self, NetError> {
+        let not_ca = |e: Box<dyn std::error::Error + Send + Sync>| NetError::Pem {
+            path: credential.ca(),
+            what: "not the run's CA certificate",
+            source: e,
+        };
+        let ca = CertificateDer::from_pem_file(credential.ca()).map_err(|e| not_ca(e.into()))?;
+        webpki::anchor_from_trusted_cert(&ca).map_err(|e| not_ca(e.into()))?;
         Ok(Self { ca })
     }
 }
