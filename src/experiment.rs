@@ -32,7 +32,7 @@ use crate::net;
 use lalb_eval::EvalRecord;
 use lalb_experiment::plan::{Variant, ablation, chosen, grid};
 use lalb_experiment::report::Measured;
-use lalb_experiment::runs::{GivenBudget, given_budget, read_json, time_to_threshold, trained_to};
+use lalb_experiment::runs::{GivenBudget, given_budget, time_to_threshold, trained_to};
 use lalb_run::RunConfig;
 use lalb_run::RunDir;
 
@@ -557,11 +557,7 @@ fn run_one(
     }
     let progress = lalb_run::Progress::read(dir)?;
     let eval = EvalRecord::read(&eval_path)?;
-    let train_report = RunDir::report_path(dir);
-    let train = match train_report.exists() {
-        true => read_json(&train_report)?,
-        false => serde_json::Value::Null,
-    };
+    let train = lalb_run::RunRecord::read(dir)?.unwrap_or_default();
     Ok(Measured {
         env_steps: progress.env_steps,
         opt_steps: eval.opt_steps.unwrap_or(0),
@@ -573,7 +569,7 @@ fn run_one(
         success_rate: eval.success_rate,
         avg_steps: eval.avg_steps,
         max_steps: eval.max_steps.map(u64::from),
-        look_back_per_env_step: train["look_back_per_env_step"].as_f64(),
+        look_back_per_env_step: train.look_back_per_env_step,
     })
 }
 

@@ -17,7 +17,6 @@ use lalb_proto::keys::{self, Role};
 use lalb_proto::{Outcome, Shutdown};
 use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, Verdict};
 use prometheus::Registry;
-use serde::Serialize;
 
 use crate::net;
 use lalb_run::RunConfig;
@@ -175,119 +174,19 @@ pub fn run(args: TrainArgs) -> Result<()> {
     ))
 }
 
-/// A resumed learner trains with its checkpoint's config: refuses a run whose config.toml
-/// gives it other networks (algorithm, layers, inputs, sizes), which the checkpoint's weights
-/// cannot be, and says which other `[learner]` settings the checkpoint's values override.
-/// `config` names the config file in the messages, `who` the command.
+/// A resumed learner's checkpoint checked against the run's config
+/// (`RunDir::check_resumed_learner`); the settings it overrides are said on stderr by `who`.
 pub(crate) fn check_resumed_learner(
     dir: &Path,
     configured: &lalb_learner::LearnerConfig,
     config: &str,
     who: &str,
 ) -> Result<()> {
-    let path = RunDir::checkpoint_path(dir);
-    if !path.exists() {
-        return Ok(());
-    }
-    let saved = lalb_learner::checkpoint::checkpoint_config(&path)?;
-    let (saved, configured) = (
-        serde_json::to_value(&saved)?,
-        serde_json::to_value(configured)?,
-    );
-    // Every setting by its dotted key (`sac.initial_alpha`), where the two differ.
-    fn differences(
-        prefix: &str,
-        a: &serde_json::Value,
-        b: &serde_json::Value,
-        out: &mut Vec<(String, String, String)>,
-    ) {
-        match (a, b) {
-            (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
-                for (k, va) in a {
-                    let vb = b.get(k).unwrap_or(&serde_json::Value::Null);
-                    differences(&format!("{prefix}{k}."), va, vb, out);
-                }
-            }
-            _ if a != b => out.push((
-                prefix.trim_end_matches('.').to_owned(),
-                a.to_string(),
-                b.to_string(),
-            )),
-            _ => {}
-        }
-    }
-    let mut diffs = Vec::new();
-    differences("", &saved, &configured, &mut diffs);
-    let networks = [
-        "algorithm",
-        "hidden",
-        "network_input",
-        "obs_dim",
-        "action_dim",
-    ];
-    let said = |d: &[&(String, String, String)]| {
-        d.iter()
-            .map(|(k, s, c)| format!("learner.{k} = {s} in the checkpoint, {c} in {config}"))
-            .collect::<Vec<_>>()
-            .join("; ")
-    };
-    // The actors' exploration noise is read from config.toml, not from the checkpoint.
-    diffs.retain(|(k, _, _)| k != "td3.exploration_noise");
-    let (fatal, others): (Vec<_>, Vec<_>) = diffs
-        .iter()
-        .partition(|(k, _, _)| networks.contains(&k.as_str()));
-    if !fatal.is_empty() {
-        bail!(
-            "--resume {}: {}: the checkpoint {} holds other networks than the run's config \
-             describes; restore {config}'s [learner] or start a new run",
-            dir.display(),
-            said(&fatal),
-            path.display()
-        );
-    }
-    if !others.is_empty() {
-        eprintln!(
-            "{who}: the resumed learner keeps its checkpoint's settings: {}",
-            said(&others)
-        );
+    let overridden = RunDir::check_resumed_learner(dir, configured, config)?;
+    if !overridden.is_empty() {
+        eprintln!("{who}: the resumed learner keeps its checkpoint's settings: {overridden}");
     }
     Ok(())
-}
-
-/// The final report of a `lalb train` run (`report.json`).
-#[derive(Serialize)]
-struct Report {
-    stopped_by: &'static str,
-    /// The run's budgets: `[train] episodes` and `env_steps` (0: none).
-    episodes_budget: u64,
-    env_steps_budget: u64,
-    actors: usize,
-    episodes: u64,
-    env_steps: u64,
-    opt_steps: u64,
-    wall_s: f64,
-    env_steps_per_s: f64,
-    updates_per_s: f64,
-    learner_busy_ratio: f64,
-    success_rate_last_100: f64,
-    replay_transitions: u64,
-    /// Transitions the replay server stored over the run, by kind, and look-back relabels per
-    /// env step tried (0 with `look_back = "off"`: HER's look-ahead alone).
-    stored_original: u64,
-    stored_look_ahead: u64,
-    stored_look_back: u64,
-    look_back_per_env_step: f64,
-    /// Episodes the actors aimed near a goal their policy had failed to reach
-    /// (`train.failed_goal_share`), since this process started (a resumed run counts anew).
-    failed_goal_episodes: u64,
-    /// Policy episodes the demonstrator took over, stuck against an obstacle
-    /// (`train.collision_takeover_steps`), since this process started.
-    collision_takeovers: u64,
-    /// The policy's training env steps that took a uniform action instead
-    /// (`train.random_action_share`), since this process started.
-    random_actions: u64,
-    checkpoint: Option<PathBuf>,
-    replay_snapshot: Option<PathBuf>,
 }
 
 /// A seed for actor `actor` starting at episode `first_episode`: distinct streams for each
@@ -683,7 +582,7 @@ async fn embedded(
     let replay_report = replay_report.context("the replay server failed")?;
     let wall_s = start.elapsed().as_secs_f64();
     let env_steps: u64 = reports.iter().map(|r| r.env_steps).sum();
-    let report = Report {
+    let report = lalb_run::RunReport {
         stopped_by,
         episodes_budget: if unlimited { 0 } else { cfg.train.episodes },
         env_steps_budget: cfg.train.env_steps,
@@ -708,11 +607,6 @@ async fn embedded(
         checkpoint: learner_report.checkpoint,
         replay_snapshot: replay_report.snapshot,
     };
-    let json = serde_json::to_string_pretty(&report)?;
-    if let Some(dir) = &out {
-        let path = RunDir::report_path(dir);
-        std::fs::write(&path, &json).with_context(|| format!("writing {}", path.display()))?;
-    }
-    println!("{json}");
+    println!("{}", report.write(out.as_deref())?);
     Ok(())
 }

@@ -157,12 +157,6 @@ pub enum ExperimentError {
     VariantTwice { name: String },
     #[error("{}: no env_steps_budget; a report.json of lalb train has one", file.display())]
     NoBudget { file: PathBuf },
-    #[error("{} is not JSON: {source}", path.display())]
-    NotJson {
-        path: PathBuf,
-        #[source]
-        source: serde_json::Error,
-    },
     #[error("formatting the report: {0}")]
     Format(#[from] std::fmt::Error),
 }

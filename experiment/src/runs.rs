@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use lalb_run::{FileError, RunDir};
+use lalb_run::{FileError, RunDir, RunRecord};
 
 use crate::ExperimentError;
 
@@ -36,18 +36,17 @@ pub enum GivenBudget {
 /// The budget the run in `dir` was last given, `done` being what its metrics CSV holds.
 pub fn given_budget(dir: &Path, done: &lalb_run::Progress) -> Result<GivenBudget> {
     let file = RunDir::report_path(dir);
-    if !file.exists() {
+    let Some(r) = RunRecord::read(dir)? else {
         return Ok(GivenBudget::Recorded {
             budget: RunDir::load_config(dir)?.train.env_steps,
             file: RunDir::config_path(dir),
         });
-    }
-    let r = read_json(&file)?;
-    let Some(budget) = r["env_steps_budget"].as_u64() else {
+    };
+    let Some(budget) = r.env_steps_budget else {
         return Err(ExperimentError::NoBudget { file });
     };
     let went_on =
-        r["stopped_by"] == "budget" && r["episodes"].as_u64().is_some_and(|n| done.episodes > n);
+        r.stopped_by.as_deref() == Some("budget") && r.episodes.is_some_and(|n| done.episodes > n);
     Ok(match went_on {
         true => GivenBudget::WentOn {
             reported: budget,
@@ -92,15 +91,6 @@ pub fn time_to_threshold(dir: &Path, threshold: f64) -> Result<Option<f64>> {
         }
     }
     Ok(None)
-}
-
-/// A JSON file's value; an error names the file.
-pub fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).map_err(FileError::with("reading", path))?;
-    serde_json::from_str(&text).map_err(|source| ExperimentError::NotJson {
-        path: path.to_owned(),
-        source,
-    })
 }
 
 #[cfg(test)]

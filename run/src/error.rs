@@ -151,6 +151,24 @@ pub enum RunError {
         now: String,
         path: PathBuf,
     },
+    #[error("{}: not a report of lalb train: {source}", path.display())]
+    NotAReport {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A resumed learner's checkpoint holds other networks than the run's config describes.
+    #[error(
+        "--resume {}: {differences}: the checkpoint {} holds other networks than the run's \
+         config describes; restore {config}'s [learner] or start a new run",
+        dir.display(), checkpoint.display()
+    )]
+    OtherNetworks {
+        dir: PathBuf,
+        differences: String,
+        checkpoint: PathBuf,
+        config: String,
+    },
     #[error(transparent)]
     Checkpoint(#[from] lalb_learner::checkpoint::CheckpointError),
     #[error("writing the run config: {0}")]

@@ -230,6 +230,78 @@ impl RunDir {
         Ok(())
     }
 
+    /// A resumed learner trains with its checkpoint's config: refuses a run whose config.toml
+    /// gives it other networks (algorithm, layers, inputs, sizes), which the checkpoint's weights
+    /// cannot be, and says which other `[learner]` settings the checkpoint's values override.
+    /// `config` names the config file in the messages. Returns what the checkpoint overrides,
+    /// one sentence, empty where nothing.
+    pub fn check_resumed_learner(
+        dir: &Path,
+        configured: &lalb_learner::LearnerConfig,
+        config: &str,
+    ) -> Result<String> {
+        let path = Self::checkpoint_path(dir);
+        if !path.exists() {
+            return Ok(String::new());
+        }
+        let saved = lalb_learner::checkpoint::checkpoint_config(&path)?;
+        let as_json = |c: &lalb_learner::LearnerConfig| {
+            serde_json::to_value(c).expect("a learner config serialises")
+        };
+        let (saved, configured) = (as_json(&saved), as_json(configured));
+        // Every setting by its dotted key (`sac.initial_alpha`), where the two differ.
+        fn differences(
+            prefix: &str,
+            a: &serde_json::Value,
+            b: &serde_json::Value,
+            out: &mut Vec<(String, String, String)>,
+        ) {
+            match (a, b) {
+                (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
+                    for (k, va) in a {
+                        let vb = b.get(k).unwrap_or(&serde_json::Value::Null);
+                        differences(&format!("{prefix}{k}."), va, vb, out);
+                    }
+                }
+                _ if a != b => out.push((
+                    prefix.trim_end_matches('.').to_owned(),
+                    a.to_string(),
+                    b.to_string(),
+                )),
+                _ => {}
+            }
+        }
+        let mut diffs = Vec::new();
+        differences("", &saved, &configured, &mut diffs);
+        let networks = [
+            "algorithm",
+            "hidden",
+            "network_input",
+            "obs_dim",
+            "action_dim",
+        ];
+        let said = |d: &[&(String, String, String)]| {
+            d.iter()
+                .map(|(k, s, c)| format!("learner.{k} = {s} in the checkpoint, {c} in {config}"))
+                .collect::<Vec<_>>()
+                .join("; ")
+        };
+        // The actors' exploration noise is read from config.toml, not from the checkpoint.
+        diffs.retain(|(k, _, _)| k != "td3.exploration_noise");
+        let (fatal, others): (Vec<_>, Vec<_>) = diffs
+            .iter()
+            .partition(|(k, _, _)| networks.contains(&k.as_str()));
+        if !fatal.is_empty() {
+            return Err(RunError::OtherNetworks {
+                dir: dir.to_owned(),
+                differences: said(&fatal),
+                checkpoint: path,
+                config: config.to_owned(),
+            });
+        }
+        Ok(said(&others))
+    }
+
     /// Creates (or, resuming, reopens for appending) the run directory and writes the config
     /// and the layout's fingerprint.
     pub fn open(dir: &Path, cfg: &RunConfig, layout: &EnvLayout, resume: bool) -> Result<Self> {
