@@ -236,7 +236,7 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
                 policy_verifier,
                 ..cfg.actor_service(id, &layout, seed, 0, args.episodes)
             };
-            actor::run(session, config, metrics, shutdown).await
+            Ok(actor::run(session, config, metrics, shutdown).await?)
         },
     )
 }
@@ -284,7 +284,7 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
             }
             let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
             let config = cfg.replay_service(&layout, snapshot, args.resume);
-            replay::run(session, config, metrics, shutdown).await
+            Ok(replay::run(session, config, metrics, shutdown).await?)
         },
     )
 }
@@ -334,7 +334,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
                 policy_signer: signer(&exposure)?,
                 ..cfg.learner_service(checkpoint, args.resume, args.max_opt_steps)
             };
-            learner::run(session, config, metrics, shutdown).await
+            Ok(learner::run(session, config, metrics, shutdown).await?)
         },
     )
 }

@@ -576,7 +576,7 @@ async fn embedded(
         .map_err(|_| anyhow::anyhow!("the recorder panicked"))??;
     let _ = signal_tx.send(true);
     if let Some(e) = actor_error {
-        return Err(e.context("an actor failed"));
+        return Err(anyhow::Error::new(e).context("an actor failed"));
     }
     let learner_report = learner_report.context("the learner failed")?;
     let replay_report = replay_report.context("the replay server failed")?;

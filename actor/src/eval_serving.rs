@@ -13,7 +13,6 @@ use std::sync::Mutex;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
 use lalb_proto::{
     EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Policy, TargetEpisode, decode, encode,
 };
@@ -22,7 +21,7 @@ use zenoh::query::Query;
 
 use crate::evaluate::run_greedy;
 use crate::service::{ActorMetrics, ActorServiceConfig, NewestPolicy};
-use crate::sim::{Sim, SimConfig};
+use crate::sim::{Sim, SimConfig, SimError};
 
 /// What one evaluation request may ask of an actor, and how much of its time evaluation takes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -275,7 +274,7 @@ impl Evaluations {
         config: &ActorServiceConfig,
         shutdown: &lalb_proto::Shutdown,
         metrics: &ActorMetrics,
-    ) -> Result<u64> {
+    ) -> Result<u64, SimError> {
         let (mut run, slice) = (0, Instant::now());
         while !shutdown.is_set() && (self.credit > 0.0 || (idle && slice.elapsed() < IDLE_SLICE)) {
             let Some(mut r) = self
@@ -368,12 +367,11 @@ impl Evaluations {
                 max_env_steps: request.max_env_steps,
                 ..config.sim.clone()
             };
-            let sim = match Sim::new(sim_config, config.layout.clone())
-                .context("building the evaluation simulator")
-            {
+            let sim = match Sim::new(sim_config, config.layout.clone()) {
                 Ok(sim) => sim,
                 Err(e) => {
-                    refuse(&query, "sim", format!("{e:#}"), metrics);
+                    let message = format!("building the evaluation simulator: {e}");
+                    refuse(&query, "sim", message, metrics);
                     continue;
                 }
             };

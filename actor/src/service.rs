@@ -23,7 +23,6 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
@@ -41,8 +40,10 @@ pub use crate::eval_serving::EvalLimits;
 use crate::eval_serving::{
     ABANDON_REASONS, Askers, Evaluations, PendingEval, REFUSE_REASONS, accept_eval,
 };
-use crate::sim::{EnvLayout, SimConfig};
-use crate::training::{EpisodeIdentity, EpisodeRunner, FinishedEpisode, TrainConfig};
+use crate::sim::{EnvLayout, SimConfig, SimError};
+use crate::training::{
+    EpisodeIdentity, EpisodeRunner, FinishedEpisode, TrainConfig, TrainingError,
+};
 
 /// What one actor needs besides its Zenoh session.
 #[derive(Clone, Debug)]
@@ -598,13 +599,46 @@ fn admitted(
     }
 }
 
+/// What the actor role can fail at; each message says what it was doing.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    RunId(#[from] keys::KeyError),
+    /// A Zenoh declaration or query failed; `action` says which.
+    #[error("{action}: {source}")]
+    Zenoh {
+        action: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("building the simulator: {0}")]
+    Simulator(#[source] TrainingError),
+    /// A training episode failed in the simulator or drawing its goal.
+    #[error(transparent)]
+    Training(#[from] TrainingError),
+    /// An evaluation's episode failed in the simulator.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("starting the actor thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the actor thread panicked")]
+    Panicked,
+}
+
+impl ServiceError {
+    fn zenoh(action: impl Into<String>) -> impl FnOnce(zenoh::Error) -> Self {
+        let action = action.into();
+        move |source| Self::Zenoh { action, source }
+    }
+}
+
 /// Runs one actor until `shutdown` turns true or `max_episodes` are finished.
 pub async fn run(
     session: Session,
     config: ActorServiceConfig,
     metrics: Arc<ActorMetrics>,
     shutdown: Shutdown,
-) -> Result<ActorReport> {
+) -> Result<ActorReport, ServiceError> {
     keys::check_chunk("run id", &config.run_id)?;
     let run_id = config.run_id.clone();
     let newest = Arc::new(NewestPolicy::default());
@@ -623,7 +657,7 @@ pub async fn run(
                 inbox.accept(&sample.payload().to_bytes(), attachment.as_deref())
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the policy subscriber: {e}"))?
+            .map_err(ServiceError::zenoh("declaring the policy subscriber"))?
     };
     let _token = session
         .liveliness()
@@ -633,13 +667,13 @@ pub async fn run(
             &config.actor_id.to_string(),
         ))
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the liveliness token"))?;
     // A late joiner asks for the current weights instead of waiting for the next publication.
     let replies = session
         .get(keys::latest_policy(&run_id))
         .timeout(config.latest_policy_timeout)
         .await
-        .map_err(|e| anyhow::anyhow!("querying the latest policy: {e}"))?;
+        .map_err(ServiceError::zenoh("querying the latest policy"))?;
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result() {
             let attachment = sample.attachment().map(|a| a.to_bytes());
@@ -667,7 +701,9 @@ pub async fn run(
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber on {key}: {e}"))?
+            .map_err(ServiceError::zenoh(format!(
+                "declaring the liveliness subscriber on {key}"
+            )))?
     };
     let _eval_queryable = {
         let (run, metrics) = (run_id.clone(), metrics.clone());
@@ -686,7 +722,7 @@ pub async fn run(
                 )
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the evaluation queryable: {e}"))?
+            .map_err(ServiceError::zenoh("declaring the evaluation queryable"))?
     };
     let mut outbox = Outbox::new(keys::episodes(&run_id, config.actor_id));
     // Which start of this actor: its episode ids begin again at each one.
@@ -708,7 +744,7 @@ pub async fn run(
     let session_thread = session.clone();
     let thread = std::thread::Builder::new()
         .name(format!("actor-{}", config.actor_id))
-        .spawn(move || -> Result<ActorReport> {
+        .spawn(move || -> Result<ActorReport, ServiceError> {
             let mut runner = EpisodeRunner::new(
                 config.train.clone(),
                 config.sim.clone(),
@@ -721,7 +757,7 @@ pub async fn run(
                     incarnation,
                 },
             )
-            .context("building the simulator")?;
+            .map_err(ServiceError::Simulator)?;
             let mut report = ActorReport {
                 joined_with_policy_version,
                 ..ActorReport::default()
@@ -751,7 +787,7 @@ pub async fn run(
                     },
                 );
                 if let Some(e) = eval_failure {
-                    return Err(e);
+                    return Err(e.into());
                 }
                 if !go {
                     break;
@@ -835,10 +871,11 @@ pub async fn run(
             }
             Ok(report)
         })
-        .context("starting the actor thread")?;
+        .map_err(ServiceError::Thread)?;
     let report = tokio::task::spawn_blocking(move || thread.join())
-        .await?
-        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))??;
+        .await
+        .map_err(|_| ServiceError::Panicked)?
+        .map_err(|_| ServiceError::Panicked)??;
     tracing::info!(
         episodes = report.episodes,
         env_steps = report.env_steps,

@@ -12,7 +12,6 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{Batch, PolicySigner, PolicyWeights, SampleRequest, SampleWait, decode, encode};
@@ -192,6 +191,56 @@ impl LearnerMetrics {
     }
 }
 
+/// What the learner role can fail at; each message says what it was doing.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    RunId(#[from] keys::KeyError),
+    /// A setting the role cannot run with.
+    #[error("{0}")]
+    Setting(&'static str),
+    #[error(transparent)]
+    Setup(#[from] crate::SetupError),
+    #[error(transparent)]
+    Update(#[from] crate::UpdateError),
+    #[error("{action} {}: {source}", path.display())]
+    Checkpoint {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: crate::CheckpointError,
+    },
+    #[error("{action} {}: {source}", path.display())]
+    File {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {text:?} is not a learner incarnation (a whole number)", path.display())]
+    Incarnation { path: PathBuf, text: String },
+    /// A Zenoh declaration, publication or query failed; `action` says which.
+    #[error("{action}: {source}")]
+    Zenoh {
+        action: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("starting the learner thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the learner thread panicked")]
+    Panicked,
+}
+
+impl ServiceError {
+    fn zenoh(action: impl Into<String>) -> impl FnOnce(zenoh::Error) -> Self {
+        let action = action.into();
+        move |source| Self::Zenoh { action, source }
+    }
+}
+
+type Result<T, E = ServiceError> = std::result::Result<T, E>;
+
 /// What the learner did, returned when it stops.
 #[derive(Clone, Debug, Default)]
 pub struct LearnerReport {
@@ -206,7 +255,11 @@ fn save(learner: &Learner, path: &Option<PathBuf>, metrics: &LearnerMetrics) -> 
     if let Some(path) = path {
         let info = learner
             .save_checkpoint(path)
-            .with_context(|| format!("writing the checkpoint {}", path.display()))?;
+            .map_err(|source| ServiceError::Checkpoint {
+                action: "writing the checkpoint",
+                path: path.clone(),
+                source,
+            })?;
         metrics.checkpoints.inc();
         tracing::info!(
             opt_steps = info.opt_steps,
@@ -235,15 +288,21 @@ fn next_incarnation(checkpoint: Option<&Path>) -> Result<u64> {
     };
     let path = incarnation_path(checkpoint);
     let last = match std::fs::read_to_string(&path) {
-        Ok(text) => text.trim().parse::<u64>().with_context(|| {
-            format!(
-                "{}: {:?} is not a learner incarnation (a whole number)",
-                path.display(),
-                text.trim()
-            )
-        })?,
+        Ok(text) => text
+            .trim()
+            .parse::<u64>()
+            .map_err(|_| ServiceError::Incarnation {
+                path: path.clone(),
+                text: text.trim().to_owned(),
+            })?,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        Err(source) => {
+            return Err(ServiceError::File {
+                action: "reading",
+                path,
+                source,
+            });
+        }
     };
     let incarnation = now.max(last.saturating_add(1));
     let tmp = path.with_extension("incarnation.tmp");
@@ -256,7 +315,11 @@ fn next_incarnation(checkpoint: Option<&Path>) -> Result<u64> {
         f.sync_all()?;
         std::fs::rename(&tmp, &path)
     };
-    write().with_context(|| format!("writing {}", path.display()))?;
+    write().map_err(|source| ServiceError::File {
+        action: "writing",
+        path: path.clone(),
+        source,
+    })?;
     Ok(incarnation)
 }
 
@@ -266,15 +329,22 @@ fn next_incarnation(checkpoint: Option<&Path>) -> Result<u64> {
 pub fn open(config: &LearnerServiceConfig) -> Result<Learner> {
     keys::check_chunk("run id", &config.run_id)?;
     if config.publish_interval_opt_steps == 0 {
-        anyhow::bail!("publish_interval_opt_steps = 0: must be at least 1 optimiser step");
+        return Err(ServiceError::Setting(
+            "publish_interval_opt_steps = 0: must be at least 1 optimiser step",
+        ));
     }
     if config.sample_queries_in_flight == 0 {
-        anyhow::bail!("sample_queries_in_flight = 0: must be at least 1");
+        return Err(ServiceError::Setting(
+            "sample_queries_in_flight = 0: must be at least 1",
+        ));
     }
     match &config.checkpoint_path {
         Some(path) if config.resume && path.exists() => {
-            let l = Learner::load_checkpoint(path)
-                .with_context(|| format!("resuming from the checkpoint {}", path.display()))?;
+            let l = Learner::load_checkpoint(path).map_err(|source| ServiceError::Checkpoint {
+                action: "resuming from the checkpoint",
+                path: path.clone(),
+                source,
+            })?;
             tracing::info!(
                 opt_steps = l.opt_steps(),
                 "learner resumed from {}",
@@ -327,18 +397,18 @@ pub async fn serve(
                 }
             })
             .await
-            .map_err(|e| anyhow!("declaring the latest-policy queryable: {e}"))?
+            .map_err(ServiceError::zenoh("declaring the latest-policy queryable"))?
     };
     let publisher = session
         .declare_publisher(keys::policy(&run_id))
         .congestion_control(CongestionControl::Block)
         .await
-        .map_err(|e| anyhow!("declaring the policy publisher: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the policy publisher"))?;
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&run_id, Role::Learner, "0"))
         .await
-        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the liveliness token"))?;
     tracing::info!(
         run = run_id,
         opt_steps = learner.opt_steps(),
@@ -365,7 +435,9 @@ pub async fn serve(
                     .put(policy.message.clone())
                     .attachment(policy.signature.clone())
                     .wait()
-                    .map_err(|e| anyhow!("publishing policy version {version}: {e}"))?;
+                    .map_err(ServiceError::zenoh(format!(
+                        "publishing policy version {version}"
+                    )))?;
                 metrics.publications.inc();
                 metrics.policy_version.set(version as i64);
                 Ok(())
@@ -383,7 +455,7 @@ pub async fn serve(
                     .payload(request.clone())
                     .timeout(config.sample_timeout)
                     .wait()
-                    .map_err(|e| anyhow!("sending a sample query: {e}"))?;
+                    .map_err(ServiceError::zenoh("sending a sample query"))?;
                 Ok((Instant::now(), replies))
             };
             let mut pending = VecDeque::new();
@@ -485,10 +557,11 @@ pub async fn serve(
                 checkpoint: config.checkpoint_path.clone(),
             })
         })
-        .context("starting the learner thread")?;
+        .map_err(ServiceError::Thread)?;
     let report = tokio::task::spawn_blocking(move || thread.join())
-        .await?
-        .map_err(|_| anyhow!("the learner thread panicked"))??;
+        .await
+        .map_err(|_| ServiceError::Panicked)?
+        .map_err(|_| ServiceError::Panicked)??;
     tracing::info!(opt_steps = report.opt_steps, "learner stopped");
     Ok(report)
 }

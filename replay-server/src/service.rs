@@ -12,7 +12,6 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
 use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
@@ -483,6 +482,44 @@ fn answer(query: &Query, buffer: &Mutex<ReplayBuffer>, batch: &mut Batch, metric
     }
 }
 
+/// What the replay-server role can fail at; each message says what it was doing.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    RunId(#[from] keys::KeyError),
+    #[error(transparent)]
+    Setup(#[from] crate::SetupError),
+    #[error("{action} {}: {source}", path.display())]
+    Snapshot {
+        action: &'static str,
+        path: std::path::PathBuf,
+        /// Boxed: a snapshot's errors are large, and rare.
+        #[source]
+        source: Box<crate::SnapshotError>,
+    },
+    /// A Zenoh declaration failed; `action` says which.
+    #[error("{action}: {source}")]
+    Zenoh {
+        action: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("starting a replay-server thread: {0}")]
+    Thread(#[from] std::io::Error),
+    /// A blocking task (a snapshot's write, the threads' join) panicked.
+    #[error("a replay-server task failed: {0}")]
+    Task(#[from] tokio::task::JoinError),
+}
+
+impl ServiceError {
+    fn zenoh(action: impl Into<String>) -> impl FnOnce(zenoh::Error) -> Self {
+        let action = action.into();
+        move |source| Self::Zenoh { action, source }
+    }
+}
+
+type Result<T, E = ServiceError> = std::result::Result<T, E>;
+
 /// Checks the settings and makes the buffer to serve: restored from the snapshot where
 /// `resume` is set and the file exists, else empty. Writes nothing, so a caller can check
 /// every file of a resume before any is changed.
@@ -496,7 +533,11 @@ pub fn open(config: &ReplayServiceConfig) -> Result<ReplayBuffer> {
                 config.reward,
                 Some(&config.run.sim_digest),
             )
-            .with_context(|| format!("restoring the replay buffer from {}", path.display()))?;
+            .map_err(|source| ServiceError::Snapshot {
+                action: "restoring the replay buffer from",
+                path: path.clone(),
+                source: Box::new(source),
+            })?;
             if label.is_none() {
                 tracing::warn!(
                     sim_digest = config.run.sim_digest,
@@ -543,12 +584,12 @@ pub async fn serve(
     let episodes: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
         .declare_queryable(keys::all_episodes(&config.run.run_id))
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the episodes queryable: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the episodes queryable"))?;
     let queries: zenoh::query::Queryable<FifoChannelHandler<Query>> = session
         .declare_queryable(keys::sample(&config.run.run_id))
         .complete(true)
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the sample queryable: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the sample queryable"))?;
     // The insert side of the rate limiter: actors ask before each episode.
     let _admit = {
         let (buffer, metrics) = (buffer.clone(), metrics.clone());
@@ -575,14 +616,14 @@ pub async fn serve(
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the admit queryable: {e}"))?
+            .map_err(ServiceError::zenoh("declaring the admit queryable"))?
     };
     let (_actor_ids, _actor_tokens) = declare_actor_ids(&session, &config.run.run_id).await?;
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&config.run.run_id, Role::Replay, "0"))
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+        .map_err(ServiceError::zenoh("declaring the liveliness token"))?;
     tracing::info!(
         run = config.run.run_id,
         env = config.run.env_id,
@@ -715,7 +756,9 @@ async fn declare_actor_ids(
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber on {key}: {e}"))?
+            .map_err(ServiceError::zenoh(format!(
+                "declaring the liveliness subscriber on {key}"
+            )))?
     };
     let key = keys::actor_ids(run);
     let queryable = session
@@ -739,7 +782,9 @@ async fn declare_actor_ids(
             }
         })
         .await
-        .map_err(|e| anyhow::anyhow!("declaring the queryable {key}: {e}"))?;
+        .map_err(ServiceError::zenoh(format!(
+            "declaring the queryable {key}"
+        )))?;
     Ok((queryable, tokens))
 }
 
@@ -754,7 +799,11 @@ fn write_snapshot(
     let snapshot = buffer.lock().unwrap().snapshot().with_sim_digest(sim);
     let info = snapshot
         .write(path)
-        .with_context(|| format!("writing the replay snapshot {}", path.display()))?;
+        .map_err(|source| ServiceError::Snapshot {
+            action: "writing the replay snapshot",
+            path: path.to_owned(),
+            source: Box::new(source),
+        })?;
     metrics.snapshots.inc();
     tracing::info!(
         transitions = info.transitions,
