@@ -315,7 +315,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
                 Some(path) => path.display().to_string(),
                 None => "the default config".to_owned(),
             };
-            crate::train::check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
+            check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
         }
     }
     serve(
@@ -337,4 +337,19 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             Ok(learner::run(session, config, metrics, shutdown).await?)
         },
     )
+}
+
+/// A resumed learner's checkpoint checked against the run's config
+/// (`RunDir::check_resumed_learner`); the settings it overrides are said on stderr by `who`.
+pub(crate) fn check_resumed_learner(
+    dir: &Path,
+    configured: &lalb_learner::LearnerConfig,
+    config: &str,
+    who: &str,
+) -> Result<()> {
+    let overridden = RunDir::check_resumed_learner(dir, configured, config)?;
+    if !overridden.is_empty() {
+        eprintln!("{who}: the resumed learner keeps its checkpoint's settings: {overridden}");
+    }
+    Ok(())
 }

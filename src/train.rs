@@ -136,7 +136,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.service.validate()?;
     }
     if let Some(dir) = &args.resume {
-        check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
+        crate::roles::check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
     }
     let warmup = cfg.replay.warmup_episodes;
     if warmup >= cfg.train.episodes {
@@ -172,21 +172,6 @@ pub fn run(args: TrainArgs) -> Result<()> {
             insecure: args.insecure,
         },
     ))
-}
-
-/// A resumed learner's checkpoint checked against the run's config
-/// (`RunDir::check_resumed_learner`); the settings it overrides are said on stderr by `who`.
-pub(crate) fn check_resumed_learner(
-    dir: &Path,
-    configured: &lalb_learner::LearnerConfig,
-    config: &str,
-    who: &str,
-) -> Result<()> {
-    let overridden = RunDir::check_resumed_learner(dir, configured, config)?;
-    if !overridden.is_empty() {
-        eprintln!("{who}: the resumed learner keeps its checkpoint's settings: {overridden}");
-    }
-    Ok(())
 }
 
 /// A seed for actor `actor` starting at episode `first_episode`: distinct streams for each
