@@ -42,18 +42,17 @@ enum TargetsCommand {
 /// Reads a target set that must be usable in `layout`. Every problem is printed to stderr with
 /// its line or element; the error then says how many targets were bad, `then` appended.
 pub fn read_usable(path: &Path, layout: &EnvLayout, then: &str) -> Result<Vec<Goal>> {
-    match targets::read(path, layout) {
-        Ok(targets) => Ok(targets),
-        Err(e @ TargetSetError::Unusable { .. }) => {
-            if let TargetSetError::Unusable { problems, .. } = &e {
-                for p in problems {
-                    eprintln!("{}: {}: {}", path.display(), p.place, p.reason);
-                }
-            }
-            bail!("{e}{then}")
-        }
-        Err(e) => Err(e.into()),
+    let e = match targets::read(path, layout) {
+        Ok(targets) => return Ok(targets),
+        Err(e) => e,
+    };
+    let TargetSetError::Unusable { problems, .. } = &e else {
+        return Err(e.into());
+    };
+    for p in problems {
+        eprintln!("{}: {}: {}", path.display(), p.place, p.reason);
     }
+    bail!("{e}{then}")
 }
 
 pub fn run(args: TargetsArgs) -> Result<()> {
@@ -70,11 +69,8 @@ pub fn run(args: TargetsArgs) -> Result<()> {
             let layout = EnvLayout::load(&env)?;
             let drawn = targets::generate(&layout, count, seed)?;
             match targets::write(&out, &drawn) {
-                Err(TargetSetError::Exists { .. }) => bail!(
-                    "-o {}: the file exists and holds something else than this set; remove it \
-                     or write the set to another file (nothing was written)",
-                    out.display()
-                ),
+                // The library's refusal, named by the flag that gave the path.
+                Err(e @ TargetSetError::Exists { .. }) => bail!("-o {e}"),
                 written => written?,
             }
             eprintln!(
