@@ -25,17 +25,20 @@ COPY eval/Cargo.toml eval/
 COPY experiment/Cargo.toml experiment/
 COPY bench/Cargo.toml bench/
 COPY net/Cargo.toml net/
+COPY train/Cargo.toml train/
+COPY envelope/Cargo.toml envelope/
 # Patched dependencies (the root Cargo.toml's [patch.crates-io]) are dependencies: in this layer.
 COPY vendor/ vendor/
 # The dependency layer: every target the manifests name, as an empty file, then the build.
 RUN if [ "$LALB_BUILD" = source ]; then \
       for f in src/main.rs proto/src/lib.rs actor/src/lib.rs learner/src/lib.rs \
                replay-server/src/lib.rs figures/src/lib.rs run/src/lib.rs eval/src/lib.rs \
-               experiment/src/lib.rs bench/src/lib.rs net/src/lib.rs actor/benches/sim.rs \
+               experiment/src/lib.rs bench/src/lib.rs net/src/lib.rs train/src/lib.rs \
+               envelope/src/lib.rs actor/benches/sim.rs \
                learner/benches/learner.rs replay-server/benches/replay.rs; do mkdir -p "$(dirname "$f")"; echo 'fn main() {}' > "$f"; done \
       && cargo build --release --locked --bin lalb \
       && rm -rf src proto/src actor/src learner/src replay-server/src figures/src run/src \
-                eval/src experiment/src bench/src net/src */benches; \
+                eval/src experiment/src bench/src net/src train/src envelope/src */benches; \
     fi
 COPY . .
 # Sources copied keep their own times, older than the empty files' build: touched, so cargo

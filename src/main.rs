@@ -13,7 +13,6 @@ mod roles;
 mod sim_cmd;
 mod targets;
 mod train;
-mod train_sync;
 
 use std::process::ExitCode;
 
@@ -120,7 +119,7 @@ mod tests {
     #[test]
     fn a_cause_is_named_once() {
         // The envelope error spells out its io::Error, which is also its source.
-        let e = Err::<(), _>(lalb_proto::envelope::EnvelopeError::Io {
+        let e = Err::<(), _>(lalb_envelope::EnvelopeError::Io {
             path: "/x/learner.ckpt".into(),
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
         })

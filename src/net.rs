@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 pub use lalb_net::process::{serve_metrics, shutdown_on_signals};
+pub use lalb_net::zenoh_error;
 use lalb_net::{Exposure, Mode, NetRole, SessionOptions, security};
-pub use lalb_net::{open_local_session, zenoh_error};
 
 /// `--mode`: `lalb_net::Mode` as a flag's value.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

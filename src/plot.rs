@@ -3,11 +3,11 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 
-use lalb_figures::{Curve, Trajectory};
-use lalb_run::RunDir;
+use lalb_figures::{Curve, Trajectory, trailing_mean};
+use lalb_run::Returns;
 
 #[derive(Args)]
 pub struct PlotArgs {
@@ -55,83 +55,6 @@ enum PlotCommand {
     },
 }
 
-/// The episode returns of a run's metrics CSV, in episode order.
-pub fn read_returns(run: &Path) -> Result<Vec<f64>> {
-    let path = if run.is_dir() {
-        RunDir::csv_path(run)
-    } else {
-        run.to_owned()
-    };
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("reading the metrics CSV {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let Some(col) = header.iter().position(|h| *h == "return") else {
-        bail!("{}: no \"return\" column in its header", path.display());
-    };
-    // Demonstrations (the gait's episodes) are not the policy's: left out of its curve.
-    let demo_col = header.iter().position(|h| *h == "demonstration");
-    let mut returns = Vec::new();
-    let rows: Vec<&str> = lines.collect();
-    for (i, line) in rows.iter().enumerate() {
-        // A last row with fewer columns than the header was cut short by a killed run (a
-        // resume sets it aside too): not an episode.
-        if i + 1 == rows.len() && line.split(',').count() < header.len() {
-            eprintln!(
-                "lalb plot: {} line {}: fewer columns than its header (a row cut short), left out",
-                path.display(),
-                i + 2
-            );
-            continue;
-        }
-        if demo_col.is_some_and(|c| line.split(',').nth(c) == Some("1")) {
-            continue;
-        }
-        let Some(field) = line.split(',').nth(col) else {
-            bail!(
-                "{} line {}: missing the return column",
-                path.display(),
-                i + 2
-            );
-        };
-        let value = field.parse::<f64>().with_context(|| {
-            format!(
-                "{} line {}: return {field:?} is not a number",
-                path.display(),
-                i + 2
-            )
-        })?;
-        if !value.is_finite() {
-            bail!(
-                "{} line {}: return {field:?} is not a finite number",
-                path.display(),
-                i + 2
-            );
-        }
-        returns.push(value);
-    }
-    if returns.is_empty() {
-        bail!("{}: no episodes yet", path.display());
-    }
-    Ok(returns)
-}
-
-/// The mean of each value and the `window` before it, each summed afresh so that one huge
-/// value does not leave its rounding in the means after it.
-pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
-    (0..values.len())
-        .map(|i| {
-            let w = &values[i.saturating_sub(window)..=i];
-            let n = w.len() as f64;
-            match w.iter().sum::<f64>() {
-                sum if sum.is_finite() => sum / n,
-                // Finite values near f64::MAX overflow their sum, not their mean.
-                _ => w.iter().map(|v| v / n).sum(),
-            }
-        })
-        .collect()
-}
-
 pub fn run(args: PlotArgs) -> Result<()> {
     match args.command {
         PlotCommand::Curve { runs, out, window } => curve(&runs, &out, window),
@@ -156,7 +79,7 @@ fn episode(
     max_steps: u32,
     out: &Path,
 ) -> Result<()> {
-    use lalb_actor::sim::{EnvLayout, Sim, TargetSampler};
+    use lalb_actor::sim::{EnvLayout, TargetSampler};
     let layout = EnvLayout::load(env)?;
     let goal = target.unwrap_or(layout.target);
     if let Err(p) = TargetSampler::new(&layout).check(goal[0], goal[1]) {
@@ -165,23 +88,8 @@ fn episode(
     if max_steps == 0 {
         bail!("--max-steps 0: must be at least 1 env step");
     }
-    let mut path = Vec::new();
-    let r = if let ([checkpoint], 1) = (checkpoints, candidates) {
-        let (learner, mut sim_config, _) = lalb_eval::offline::load(checkpoint)?;
-        sim_config.max_env_steps = max_steps;
-        let mut policy =
-            lalb_proto::Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
-        let mut sim = Sim::new(sim_config, layout.clone())?;
-        lalb_actor::evaluate::run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?
-    } else {
-        let mut loaded = lalb_eval::offline::load_ensemble(checkpoints, false, candidates)?;
-        loaded.sim.max_env_steps = max_steps;
-        let mut sim = Sim::new(loaded.sim, layout.clone())?;
-        let ensemble = &mut loaded.ensemble;
-        ensemble.reset(seed);
-        let mut act = |_: &Sim, obs: &lalb_proto::Obs| ensemble.act(obs);
-        lalb_actor::evaluate::run_episode(&mut sim, &mut act, goal, seed, Some(&mut path))?
-    };
+    let (r, path) =
+        lalb_eval::offline::episode(checkpoints, candidates, &layout, goal, seed, max_steps)?;
     let title = format!(
         "Greedy episode to ({:.2}, {:.2}) on {}: {} after {} env steps",
         goal[0],
@@ -224,9 +132,16 @@ fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
                 || r.display().to_string(),
                 |n| n.to_string_lossy().into_owned(),
             );
+            let read = Returns::read(r)?;
+            if let Some(line) = read.cut_short {
+                eprintln!(
+                    "lalb plot: {} line {line}: fewer columns than its header (a row cut short), left out",
+                    r.display()
+                );
+            }
             Ok(Curve {
                 name,
-                means: trailing_mean(&read_returns(r)?, window),
+                means: trailing_mean(&read.returns, window),
             })
         })
         .collect::<Result<_>>()?;
@@ -237,27 +152,4 @@ fn curve(runs: &[PathBuf], out: &Path, window: usize) -> Result<()> {
         out.display()
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn trailing_mean_is_the_episode_and_the_window_before_it() {
-        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!(trailing_mean(&v, 2), vec![1.0, 1.5, 2.0, 3.0, 4.0]);
-        assert_eq!(trailing_mean(&v, 100), vec![1.0, 1.5, 2.0, 2.5, 3.0]);
-        assert_eq!(trailing_mean(&v, 0), v.to_vec());
-    }
-
-    #[test]
-    fn a_huge_return_leaves_no_rounding_in_the_means_after_it() {
-        let v = [1e20, -1341.0, -1341.0];
-        assert_eq!(trailing_mean(&v, 1)[2], -1341.0);
-        // Returns near f64::MAX: their sum overflows, their mean does not.
-        let huge = [1.7e308, 1.7e308, 5.0];
-        assert_eq!(trailing_mean(&huge, 100)[1], 1.7e308);
-        assert!(trailing_mean(&huge, 100).iter().all(|m| m.is_finite()));
-    }
 }

@@ -4,19 +4,20 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use lalb_actor::service::{self as actor, ActorMetrics};
 use lalb_actor::sim::EnvLayout;
 use lalb_learner::service::{self as learner, LearnerMetrics};
-use lalb_proto::{PolicySigner, PolicyVerifier};
+use lalb_proto::PolicyVerifier;
 use lalb_replay::service::{self as replay, ReplayMetrics};
 use prometheus::Registry;
+use tokio_util::sync::CancellationToken;
 
 use crate::net::{self, ZenohArgs};
-use lalb_net::policy_signature::{CaVerifier, CredentialSigner};
+use lalb_net::policy_signature::CaVerifier;
 use lalb_net::security::{self, Exposure, NetRole};
 use lalb_run::RunConfig;
 use lalb_run::RunDir;
@@ -72,51 +73,6 @@ fn parse_actor_id(value: &str) -> Result<ActorId, String> {
     })
 }
 
-/// Asks the replay server for an actor id (`keys::actor_ids`), once a second until it answers
-/// or `patience` has passed: the router may still be starting.
-async fn claim_actor_id(
-    session: &zenoh::Session,
-    run: &str,
-    patience: Duration,
-    shutdown: &lalb_proto::Shutdown,
-) -> Result<u32> {
-    let key = lalb_proto::keys::actor_ids(run);
-    let asker = session.zid().to_string();
-    let deadline = Instant::now() + patience;
-    let mut last = String::from("no replay server answered");
-    while Instant::now() < deadline && !shutdown.is_set() {
-        let replies = session
-            .get(&key)
-            .payload(asker.clone())
-            .timeout(Duration::from_secs(2))
-            .await
-            .map_err(|e| {
-                anyhow::anyhow!("asking {key} for an actor id: {}", net::zenoh_error(e))
-            })?;
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(sample) => {
-                    let text = sample.payload().try_to_string().unwrap_or_default();
-                    return text.parse().map_err(|_| {
-                        anyhow::anyhow!("{key} answered {text:?}, which is not an actor id")
-                    });
-                }
-                Err(e) => {
-                    last = format!(
-                        "the replay server refused: {}",
-                        e.payload().try_to_string().unwrap_or_default()
-                    )
-                }
-            }
-        }
-        tokio::time::sleep(Duration::from_secs(1)).await;
-    }
-    bail!(
-        "--id auto: no actor id from the replay server on {key} within {} s ({last}); start the replay server first, or give --id a number",
-        patience.as_secs_f64()
-    )
-}
-
 #[derive(Args)]
 pub struct ReplayArgs {
     #[command(flatten)]
@@ -152,7 +108,7 @@ pub struct LearnerArgs {
 /// returns.
 fn serve<F, Fut, T>(common: &CommonArgs, net_role: NetRole, cfg: RunConfig, role: F) -> Result<()>
 where
-    F: FnOnce(zenoh::Session, RunConfig, Registry, lalb_proto::Shutdown, Exposure) -> Fut,
+    F: FnOnce(zenoh::Session, RunConfig, Registry, CancellationToken, Exposure) -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
     T: std::fmt::Debug,
 {
@@ -162,7 +118,7 @@ where
         .enable_all()
         .build()?;
     runtime.block_on(async {
-        let (_tx, shutdown) = net::shutdown_on_signals();
+        let shutdown = net::shutdown_on_signals();
         // The session first: once /metrics answers, the process is on the network.
         let (session, exposure) =
             net::open_session(&common.zenoh, net_role, &cfg.service.run_id).await?;
@@ -222,9 +178,13 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
                 (ActorId::Auto, None) => {
                     let patience = args.common.zenoh.connect_timeout_s.unwrap_or(10.0);
                     let run = &cfg.service.run_id;
-                    let id =
-                        claim_actor_id(&session, run, Duration::from_secs_f64(patience), &shutdown)
-                            .await?;
+                    let id = actor::claim_actor_id(
+                        &session,
+                        run,
+                        Duration::from_secs_f64(patience),
+                        &shutdown,
+                    )
+                    .await?;
                     tracing::info!(id, "actor id from the replay server");
                     id
                 }
@@ -289,14 +249,6 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
     )
 }
 
-/// What signs the learner's policy messages: its credential, where it has one.
-pub fn signer(exposure: &Exposure) -> Result<Option<Arc<dyn PolicySigner>>> {
-    Ok(match exposure.credential() {
-        Some(c) => Some(Arc::new(CredentialSigner::load(c)?)),
-        None => None,
-    })
-}
-
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
     if args.max_opt_steps == Some(0) {
         bail!("--max-opt-steps 0: nothing to run (leave it out to run until SIGTERM)");
@@ -331,7 +283,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             }
             let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
             let config = learner::LearnerServiceConfig {
-                policy_signer: signer(&exposure)?,
+                policy_signer: lalb_net::policy_signature::signer(&exposure)?,
                 ..cfg.learner_service(checkpoint, args.resume, args.max_opt_steps)
             };
             Ok(learner::run(session, config, metrics, shutdown).await?)

@@ -96,14 +96,6 @@ struct Summary {
     env_step_s: f32,
 }
 
-pub fn outcome_name(o: Outcome) -> &'static str {
-    match o {
-        Outcome::Reached => "reached",
-        Outcome::OutOfBounds => "out_of_bounds",
-        Outcome::Truncated => "truncated",
-    }
-}
-
 pub fn run(args: SimArgs) -> Result<()> {
     if args.steps == 0 {
         bail!("--steps 0: an episode needs at least one env step");
@@ -144,7 +136,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         displacement_m: ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt(),
         final_xy: [end[0], end[1]],
         reached: r.outcome == Outcome::Reached,
-        outcome: outcome_name(r.outcome),
+        outcome: r.outcome.name(),
         episode_return: r.episode_return,
         env_steps_per_s: r.env_steps_per_s(),
         non_finite: r.non_finite_steps,

@@ -4,12 +4,13 @@
 
 mod common;
 use common::{
-    certs, default_sim_digest, free_port, metric, refused, scrape, small_config, spawn, temp_dir,
-    wait_until,
+    certs, copy_dir, default_sim_digest, free_port, metric, refused, scrape, small_config, spawn,
+    temp_dir, wait_until,
 };
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 #[test]
@@ -487,65 +488,136 @@ fn a_zenoh_config_file_sets_the_mode_unless_mode_is_given_and_a_bad_one_is_named
     assert!(!err.contains(".rs:"), "{err}");
 }
 
-#[test]
-fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
-    let dir = temp_dir("train");
-    let config = small_config(&dir, "embedded");
-    let out = dir.join("run");
-    let certs = certs(&dir, 0);
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
-    let mut train = spawn(
-        "train",
-        &dir,
-        &[
+/// The embedded run the tests below read: trained past its warm-up with an outsider actor of
+/// another config at its `--listen` endpoint, then stopped by SIGTERM. A test that writes into
+/// the run works on a copy ([`copy_of_stopped_run`]).
+struct StoppedRun {
+    config: PathBuf,
+    out: PathBuf,
+    log: String,
+    /// Its report.json.
+    report: serde_json::Value,
+    /// Rows of its metrics CSV.
+    rows: usize,
+}
+
+fn csv_rows(out: &Path) -> usize {
+    std::fs::read_to_string(out.join("metrics.csv"))
+        .map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
+fn stopped_run() -> &'static StoppedRun {
+    static RUN: OnceLock<StoppedRun> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = temp_dir("train");
+        let config = small_config(&dir, "embedded");
+        let out = dir.join("run");
+        let certs = certs(&dir, 0);
+        let endpoint = format!("tls/127.0.0.1:{}", free_port());
+        let mut train = spawn(
             "train",
-            "--config",
-            config.to_str().unwrap(),
-            "--episodes",
-            "100000",
-            "--out",
-            out.to_str().unwrap(),
-            "--listen",
-            &endpoint,
-            "--credentials",
-            certs.join("replay").to_str().unwrap(),
-        ],
-    );
-    let rows = || {
-        std::fs::read_to_string(out.join("metrics.csv"))
-            .map_or(0, |t| t.lines().count().saturating_sub(1))
-    };
-    // Past the warm-up, so the learner has updated and published.
-    wait_until(Duration::from_secs(240), &[&train], || rows() >= 8);
-    // An actor of another config (a weaker gravity) joins the run at its --listen endpoint:
-    // the replay server refuses its episodes, and the run's record counts none of them.
-    let moon = dir.join("moon.toml");
-    let small = std::fs::read_to_string(&config).unwrap();
-    std::fs::write(
-        &moon,
-        format!("{small}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
-    )
-    .unwrap();
-    let outsider = Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(["actor", "--config", moon.to_str().unwrap(), "--id", "7"])
-        .args(["--episodes", "3", "--connect", &endpoint, "--credentials"])
-        .arg(certs.join("actor"))
+            &dir,
+            &[
+                "train",
+                "--config",
+                config.to_str().unwrap(),
+                "--episodes",
+                "100000",
+                "--out",
+                out.to_str().unwrap(),
+                "--listen",
+                &endpoint,
+                "--credentials",
+                certs.join("replay").to_str().unwrap(),
+            ],
+        );
+        let rows = || csv_rows(&out);
+        // Past the warm-up, so the learner has updated and published.
+        wait_until(Duration::from_secs(240), &[&train], || rows() >= 8);
+        // An actor of another config (a weaker gravity) joins the run at its --listen endpoint:
+        // the replay server refuses its episodes, and the run's record counts none of them.
+        let moon = dir.join("moon.toml");
+        let small = std::fs::read_to_string(&config).unwrap();
+        std::fs::write(
+            &moon,
+            format!("{small}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
+        )
+        .unwrap();
+        let outsider = Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args(["actor", "--config", moon.to_str().unwrap(), "--id", "7"])
+            .args(["--episodes", "3", "--connect", &endpoint, "--credentials"])
+            .arg(certs.join("actor"))
+            .output()
+            .unwrap();
+        assert!(outsider.status.success(), "{outsider:?}");
+        let rows_then = rows();
+        wait_until(Duration::from_secs(60), &[&train], || {
+            rows() >= rows_then + 2
+        });
+        train.sigterm();
+        let status = train.wait(Duration::from_secs(60));
+        assert!(
+            status.success(),
+            "train exited with {status}:\n{}",
+            train.log()
+        );
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
+                .unwrap();
+        StoppedRun {
+            log: train.log(),
+            rows: rows(),
+            config,
+            out,
+            report,
+        }
+    })
+}
+
+/// The stopped run copied to a directory of the test's own.
+fn copy_of_stopped_run(name: &str) -> (PathBuf, PathBuf) {
+    let dir = temp_dir(name);
+    let out = dir.join("run");
+    copy_dir(&stopped_run().out, &out);
+    (dir, out)
+}
+
+/// What a refused command must leave as it was.
+const RUN_FILES: [&str; 6] = [
+    "metrics.csv",
+    "config.toml",
+    "checkpoints/learner.ckpt",
+    "checkpoints/learner.incarnation",
+    "replay.snapshot",
+    "report.json",
+];
+
+fn contents(out: &Path) -> Vec<Vec<u8>> {
+    RUN_FILES
+        .iter()
+        .map(|f| std::fs::read(out.join(f)).unwrap())
+        .collect()
+}
+
+/// `lalb train --resume OUT` fails, saying `wants`.
+fn refused_resume(out: &Path, wants: &str) {
+    let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
+        .args(["train", "--resume", out.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(outsider.status.success(), "{outsider:?}");
-    let rows_then = rows();
-    wait_until(Duration::from_secs(60), &[&train], || {
-        rows() >= rows_then + 2
-    });
-    train.sigterm();
-    let status = train.wait(Duration::from_secs(60));
-    assert!(
-        status.success(),
-        "train exited with {status}:\n{}",
-        train.log()
-    );
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains(wants), "{err}");
+}
+
+#[test]
+fn embedded_train_stopped_by_sigterm_leaves_its_run_directory_and_no_outsiders_rows() {
+    let StoppedRun {
+        out,
+        log,
+        report,
+        rows,
+        ..
+    } = stopped_run();
     assert_eq!(report["stopped_by"], "signal", "{report}");
     assert!(report["opt_steps"].as_u64().unwrap() > 0, "{report}");
     // train.failed_goal_share is off by default: no episode aimed near a failure.
@@ -553,10 +625,9 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
     assert!(out.join("checkpoints/learner.ckpt").is_file());
     assert!(out.join("replay.snapshot").is_file());
     assert!(out.join("config.toml").is_file());
-    let before = rows();
     assert_eq!(
         report["episodes"].as_u64().unwrap() as usize,
-        before,
+        *rows,
         "{report}"
     );
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
@@ -577,22 +648,16 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
         "the other config's episodes were recorded:\n{csv}"
     );
     assert!(
-        train.log().contains("episode of simulator settings"),
-        "no refusal logged:\n{}",
-        train.log()
+        log.contains("episode of simulator settings"),
+        "no refusal logged:\n{log}"
     );
-    // A new run into the run's directory, or a resume in another environment, is refused
-    // naming it, and leaves every file as it was.
-    let files = [
-        "metrics.csv",
-        "config.toml",
-        "checkpoints/learner.ckpt",
-        "checkpoints/learner.incarnation",
-        "replay.snapshot",
-        "report.json",
-    ];
-    let contents = || files.map(|f| std::fs::read(out.join(f)).unwrap());
-    let kept = contents();
+}
+
+#[test]
+fn a_new_run_into_a_run_directory_or_a_resume_in_another_environment_is_refused() {
+    let (dir, out) = copy_of_stopped_run("train-refused");
+    let config = &stopped_run().config;
+    let kept = contents(&out);
     for (args, wants) in [
         (
             vec![
@@ -624,58 +689,87 @@ fn embedded_train_writes_its_run_directory_stops_on_sigterm_and_resumes() {
             !o.status.success() && err.contains(wants),
             "{args:?}: {err}"
         );
-        assert!(contents() == kept, "{args:?} changed the run directory");
+        assert!(contents(&out) == kept, "{args:?} changed the run directory");
     }
-    // A config.toml edited to other networks than the checkpoint's is refused on resume.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_resume_under_a_config_of_other_networks_is_refused() {
+    let (dir, out) = copy_of_stopped_run("train-other-networks");
+    let kept = contents(&out);
     let config_text = std::fs::read_to_string(out.join("config.toml")).unwrap();
     assert!(config_text.contains("algorithm = \"sac\""), "{config_text}");
     let edited = config_text.replace("algorithm = \"sac\"", "algorithm = \"td3\"");
     std::fs::write(out.join("config.toml"), edited).unwrap();
-    let refused_resume = |wants: &str| {
-        let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args(["train", "--resume", out.to_str().unwrap()])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && err.contains(wants), "{err}");
-    };
-    refused_resume("learner.algorithm = \"sac\" in the checkpoint, \"td3\" in config.toml");
+    refused_resume(
+        &out,
+        "learner.algorithm = \"sac\" in the checkpoint, \"td3\" in config.toml",
+    );
     std::fs::write(out.join("config.toml"), &config_text).unwrap();
     assert!(
-        contents() == kept,
+        contents(&out) == kept,
         "the refused resume changed the run directory"
     );
-    // Without its metrics CSV the run has lost its count of episodes: refused, not restarted.
-    let (csv_path, away) = (out.join("metrics.csv"), out.join("metrics.csv.away"));
-    std::fs::rename(&csv_path, &away).unwrap();
-    refused_resume("metrics.csv is missing, but the replay snapshot holds");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_resume_without_its_metrics_csv_is_refused_not_restarted() {
+    let (dir, out) = copy_of_stopped_run("train-no-csv");
+    let csv_path = out.join("metrics.csv");
+    std::fs::remove_file(&csv_path).unwrap();
+    refused_resume(
+        &out,
+        "metrics.csv is missing, but the replay snapshot holds",
+    );
     assert!(!csv_path.exists(), "the refused resume wrote a metrics CSV");
-    std::fs::rename(&away, &csv_path).unwrap();
-    // The run records its layout's fingerprint: as if the layout had been edited since.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_resume_in_a_layout_edited_since_the_run_started_is_refused() {
+    let (dir, out) = copy_of_stopped_run("train-edited-layout");
+    let kept = contents(&out);
     let digest_path = out.join("env-digest");
     let digest = std::fs::read_to_string(&digest_path).unwrap();
     assert_eq!(digest.trim().len(), 16, "{digest}");
     std::fs::write(&digest_path, "0123456789abcdef\n").unwrap();
-    refused_resume("is not the layout the run started in (fingerprint 0123456789abcdef");
-    std::fs::write(&digest_path, &digest).unwrap();
+    refused_resume(
+        &out,
+        "is not the layout the run started in (fingerprint 0123456789abcdef",
+    );
     assert!(
-        contents() == kept,
+        contents(&out) == kept,
         "the refused resume changed the run directory"
     );
-    // A replay snapshot cut short (a full disk, a copy stopped half-way) is refused before
-    // anything is written: the checkpoint, the CSV and the learner's incarnation stay as
-    // they were.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_resume_from_a_snapshot_cut_short_is_refused_before_anything_is_written() {
+    let (dir, out) = copy_of_stopped_run("train-cut-snapshot");
+    // A full disk, a copy stopped half-way: the checkpoint, the CSV and the learner's
+    // incarnation stay as they were.
     let snapshot = out.join("replay.snapshot");
     let whole = std::fs::read(&snapshot).unwrap();
     std::fs::write(&snapshot, &whole[..whole.len() / 2]).unwrap();
-    let cut = contents();
-    refused_resume("restoring the replay buffer from");
+    let cut = contents(&out);
+    refused_resume(&out, "restoring the replay buffer from");
     assert!(
-        contents() == cut,
+        contents(&out) == cut,
         "the resume refused for its snapshot changed the run directory"
     );
-    std::fs::write(&snapshot, &whole).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
 
+#[test]
+fn a_resume_sets_aside_the_rows_its_snapshot_lacks_and_runs_their_episodes_again() {
+    let (dir, out) = copy_of_stopped_run("train-resumed");
+    let StoppedRun { report, rows, .. } = stopped_run();
+    let before = *rows;
+    let rows = || csv_rows(&out);
+    let config_text = std::fs::read_to_string(out.join("config.toml")).unwrap();
     // A run killed between snapshots has CSV rows whose episodes its snapshot lacks: two
     // such rows, copies of the last with more optimiser steps than the checkpoint's.
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();

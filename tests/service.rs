@@ -15,10 +15,11 @@ use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_actor::training::TrainConfig;
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
-use lalb_proto::{Shutdown, keys};
+use lalb_proto::keys;
 use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, RunEnv};
 use lalb_replay::{Pace, RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
+use tokio_util::sync::CancellationToken;
 
 async fn session(listen: &[String], connect: &[String]) -> zenoh::Session {
     let mut c = zenoh::Config::default();
@@ -146,7 +147,7 @@ async fn side_actor(
     deliveries: &Deliveries,
     config: ActorServiceConfig,
     metrics: std::sync::Arc<ActorMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> (actor::ActorReport, Watched) {
     let actor = config.actor_id;
     let report = actor::run(session.clone(), config, metrics, shutdown)
@@ -212,9 +213,14 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     };
     let snapshot: PathBuf = dir.join("replay.snapshot");
     let checkpoint: PathBuf = dir.join("learner.ckpt");
-    let (replay_tx, replay_rx) = Shutdown::new();
-    let (learner_tx, learner_rx) = Shutdown::new();
-    let (actor_tx, actor_rx) = Shutdown::new();
+    let replay_tx = CancellationToken::new();
+    let replay_rx = replay_tx.clone();
+    let learner_tx = CancellationToken::new();
+    let learner_rx = learner_tx.clone();
+    let actor_tx = CancellationToken::new();
+    let actor_rx = actor_tx.clone();
+    // A failed assertion stops the roles too.
+    let _stop_on_panic = [&replay_tx, &learner_tx, &actor_tx].map(|t| t.clone().drop_guard());
     let replay_service = |sim_digest: &str, resume: bool| ReplayServiceConfig {
         run: RunEnv {
             run_id: run.clone(),
@@ -320,7 +326,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 1, 2, 40)
         },
         ActorMetrics::register(&late_registry).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert!(late.joined_with_policy_version > 0, "{late:?}");
@@ -366,7 +372,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 6, 2, 40)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert_eq!(aimed.episodes, 2);
@@ -389,7 +395,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 2, 3, 20)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert_eq!(drawn.episodes, 1);
@@ -412,7 +418,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 3, 4, 30)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert_eq!(takeover.episodes, 4);
@@ -449,7 +455,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 4, 5, 5)
         },
         retry_metrics.clone(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert_eq!(
@@ -496,7 +502,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 5, 6, 60)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert!(rescue.collision_takeovers >= 1, "{rescue:?}");
@@ -529,7 +535,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 7, 7, 40)
         },
         random_metrics.clone(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     let mut policy_steps = 0;
@@ -565,7 +571,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             ..actor_config(&run, 8, 8, 10)
         },
         ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.subscribe().into(),
+        actor_tx.clone(),
     )
     .await;
     assert_eq!(moon.episodes, 1);
@@ -657,13 +663,13 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert!(answered < 2_000, "{answered} targets run for nobody");
 
     // Stop in order: actors (no partial episode is published), learner, replay.
-    actor_tx.send(true).unwrap();
+    actor_tx.cancel();
     let a = actor_task.await.unwrap().unwrap();
     assert!(a.episodes >= 3 && a.last_policy_version > 0, "{a:?}");
-    learner_tx.send(true).unwrap();
+    learner_tx.cancel();
     let l = learner_task.await.unwrap().unwrap();
     assert!(l.opt_steps >= 20, "{l:?}");
-    replay_tx.send(true).unwrap();
+    replay_tx.cancel();
     let r = replay_task.await.unwrap().unwrap();
     // Every episode the actor published was stored, none twice, the rogue's none; the side
     // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too, but for the two of the ringed layout: another
@@ -691,7 +697,7 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
     assert_eq!(restored.counters().episodes, r.episodes);
     assert_eq!(label.as_ref(), Some(&sim_digest));
     let written = std::fs::read(&snapshot).unwrap();
-    let (_resumed_tx, resumed_rx) = Shutdown::new();
+    let resumed_rx = CancellationToken::new();
     let err = replay::run(
         replay_session.clone(),
         replay_service(&moon_episode.sim_digest, true),

@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 use lalb_proto::{
     EvalReply, EvalRequest, EvalSettings, EvalTargetResult, Policy, TargetEpisode, decode, encode,
 };
+use tokio_util::sync::CancellationToken;
 use zenoh::Wait;
 use zenoh::query::Query;
 
@@ -272,11 +273,13 @@ impl Evaluations {
         askers: &Askers,
         newest: &NewestPolicy,
         config: &ActorServiceConfig,
-        shutdown: &lalb_proto::Shutdown,
+        shutdown: &CancellationToken,
         metrics: &ActorMetrics,
     ) -> Result<u64, SimError> {
         let (mut run, slice) = (0, Instant::now());
-        while !shutdown.is_set() && (self.credit > 0.0 || (idle && slice.elapsed() < IDLE_SLICE)) {
+        while !shutdown.is_cancelled()
+            && (self.credit > 0.0 || (idle && slice.elapsed() < IDLE_SLICE))
+        {
             let Some(mut r) = self
                 .running
                 .take()

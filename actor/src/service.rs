@@ -23,7 +23,6 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
     Episode, Outcome, Policy, PolicyId, PolicyVerifier, PolicyWeights, SampleWait, SignatureError,
@@ -32,6 +31,7 @@ use lalb_proto::{
 use prometheus::{
     Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
+use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
@@ -549,7 +549,7 @@ impl PolicyInbox {
 fn admitted(
     session: &Session,
     run: &str,
-    shutdown: &Shutdown,
+    shutdown: &CancellationToken,
     metrics: &ActorMetrics,
     mut meanwhile: impl FnMut(bool),
 ) -> bool {
@@ -557,7 +557,7 @@ fn admitted(
     loop {
         meanwhile(idle);
         idle = true;
-        if shutdown.is_set() {
+        if shutdown.is_cancelled() {
             return false;
         }
         let reply = session
@@ -623,6 +623,18 @@ pub enum ServiceError {
     Thread(#[source] std::io::Error),
     #[error("the actor thread panicked")]
     Panicked,
+    /// `lalb actor --id auto` got no id.
+    #[error(
+        "--id auto: no actor id from the replay server on {key} within {seconds} s ({last}); \
+         start the replay server first, or give --id a number"
+    )]
+    NoActorId {
+        key: String,
+        seconds: f64,
+        last: String,
+    },
+    #[error("{key} answered {text:?}, which is not an actor id")]
+    NotAnActorId { key: String, text: String },
 }
 
 impl ServiceError {
@@ -632,12 +644,57 @@ impl ServiceError {
     }
 }
 
-/// Runs one actor until `shutdown` turns true or `max_episodes` are finished.
+/// Asks the replay server for an actor id (`keys::actor_ids`), once a second until it answers
+/// or `patience` has passed: the router may still be starting.
+pub async fn claim_actor_id(
+    session: &Session,
+    run: &str,
+    patience: Duration,
+    shutdown: &CancellationToken,
+) -> Result<u32, ServiceError> {
+    let key = keys::actor_ids(run);
+    let asker = session.zid().to_string();
+    let deadline = Instant::now() + patience;
+    let mut last = String::from("no replay server answered");
+    while Instant::now() < deadline && !shutdown.is_cancelled() {
+        let replies = session
+            .get(&key)
+            .payload(asker.clone())
+            .timeout(Duration::from_secs(2))
+            .await
+            .map_err(ServiceError::zenoh(format!("asking {key} for an actor id")))?;
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(sample) => {
+                    let text = sample.payload().try_to_string().unwrap_or_default();
+                    return text.parse().map_err(|_| ServiceError::NotAnActorId {
+                        key: key.clone(),
+                        text: text.into_owned(),
+                    });
+                }
+                Err(e) => {
+                    last = format!(
+                        "the replay server refused: {}",
+                        e.payload().try_to_string().unwrap_or_default()
+                    )
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    }
+    Err(ServiceError::NoActorId {
+        key,
+        seconds: patience.as_secs_f64(),
+        last,
+    })
+}
+
+/// Runs one actor until `shutdown` is cancelled or `max_episodes` are finished.
 pub async fn run(
     session: Session,
     config: ActorServiceConfig,
     metrics: Arc<ActorMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<ActorReport, ServiceError> {
     keys::check_chunk("run id", &config.run_id)?;
     let run_id = config.run_id.clone();
@@ -765,7 +822,7 @@ pub async fn run(
             let mut episode_id = config.first_episode_id;
             let mut evaluations = Evaluations::new(eval_requests, &config.eval);
             'episodes: while config.max_episodes.is_none_or(|n| report.episodes < n) {
-                if shutdown.is_set() {
+                if shutdown.is_cancelled() {
                     break;
                 }
                 let mut eval_failure = None;
@@ -804,7 +861,7 @@ pub async fn run(
                     metrics.failed_goal_episodes.inc();
                 }
                 loop {
-                    if shutdown.is_set() {
+                    if shutdown.is_cancelled() {
                         report.dropped += 1;
                         metrics
                             .episodes_dropped

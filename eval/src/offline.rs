@@ -7,13 +7,14 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use lalb_actor::controller::{Controller, ControllerKind};
-use lalb_actor::evaluate::{Ensemble, Member, run_episode, run_greedy};
+use lalb_actor::evaluate::{GreedyEpisode, run_episode, run_greedy};
 use lalb_actor::sim::{EnvLayout, Sim, SimConfig};
 use lalb_learner::Learner;
-use lalb_proto::{ACTION_DIM, Critics, Goal, OBS_DIM, Obs, Policy, TargetEpisode};
+use lalb_proto::{ACTION_DIM, Goal, OBS_DIM, Obs, Policy, TargetEpisode};
 use lalb_run::{RunConfig, RunDir};
 
 use crate::EvalError;
+use crate::critics::{Critics, Ensemble, Member};
 use crate::report::{EnsembleReport, EvalReport, TargetResult, summarise};
 
 /// What every offline evaluation is given: the set and how each target runs.
@@ -162,6 +163,36 @@ pub struct LoadedEnsemble {
 /// The most candidate actions a checkpoint proposes per env step (`--candidates`): 1024
 /// already makes an evaluation episode three orders of magnitude slower than greedy.
 pub const MAX_CANDIDATES: usize = 1024;
+
+/// One greedy episode to `goal` from a reset with `seed`, by one checkpoint's policy or, with
+/// several checkpoints or `candidates` above 1, by their ensemble; with the body centre after
+/// the reset and after every env step (`lalb plot episode`).
+pub fn episode(
+    checkpoints: &[PathBuf],
+    candidates: usize,
+    layout: &EnvLayout,
+    goal: Goal,
+    seed: u64,
+    max_steps: u32,
+) -> Result<(GreedyEpisode, Vec<[f32; 3]>), EvalError> {
+    let mut path = Vec::new();
+    let episode = if let ([checkpoint], 1) = (checkpoints, candidates) {
+        let (learner, mut sim_config, _) = load(checkpoint)?;
+        sim_config.max_env_steps = max_steps;
+        let mut policy = Policy::new(learner.export_policy("plot", learner.opt_steps()))?;
+        let mut sim = Sim::new(sim_config, layout.clone())?;
+        run_greedy(&mut sim, &mut policy, goal, seed, Some(&mut path))?
+    } else {
+        let mut loaded = load_ensemble(checkpoints, false, candidates)?;
+        loaded.sim.max_env_steps = max_steps;
+        let mut sim = Sim::new(loaded.sim, layout.clone())?;
+        let ensemble = &mut loaded.ensemble;
+        ensemble.reset(seed);
+        let mut act = |_: &Sim, obs: &Obs| ensemble.act(obs);
+        run_episode(&mut sim, &mut act, goal, seed, Some(&mut path))?
+    };
+    Ok((episode, path))
+}
 
 /// Loads several checkpoints (or one, to draw candidates) as an ensemble whose critics choose
 /// each action. The members must agree on the simulator, the discount and the reward scale,

@@ -33,6 +33,22 @@ pub struct Curve {
     pub means: Vec<f64>,
 }
 
+/// The mean of each value and the `window` before it, each summed afresh so that one huge
+/// value does not leave its rounding in the means after it.
+pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
+    (0..values.len())
+        .map(|i| {
+            let w = &values[i.saturating_sub(window)..=i];
+            let n = w.len() as f64;
+            match w.iter().sum::<f64>() {
+                sum if sum.is_finite() => sum / n,
+                // Finite values near f64::MAX overflow their sum, not their mean.
+                _ => w.iter().map(|v| v / n).sum(),
+            }
+        })
+        .collect()
+}
+
 /// One path over the arena: the body centre's positions, its goal and how it ended.
 pub struct Trajectory<'a> {
     pub path: &'a [[f32; 3]],
@@ -493,5 +509,23 @@ mod tests {
             "{text}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn trailing_mean_is_the_episode_and_the_window_before_it() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(trailing_mean(&v, 2), vec![1.0, 1.5, 2.0, 3.0, 4.0]);
+        assert_eq!(trailing_mean(&v, 100), vec![1.0, 1.5, 2.0, 2.5, 3.0]);
+        assert_eq!(trailing_mean(&v, 0), v.to_vec());
+    }
+
+    #[test]
+    fn a_huge_return_leaves_no_rounding_in_the_means_after_it() {
+        let v = [1e20, -1341.0, -1341.0];
+        assert_eq!(trailing_mean(&v, 1)[2], -1341.0);
+        // Returns near f64::MAX: their sum overflows, their mean does not.
+        let huge = [1.7e308, 1.7e308, 5.0];
+        assert_eq!(trailing_mean(&huge, 100)[1], 1.7e308);
+        assert!(trailing_mean(&huge, 100).iter().all(|m| m.is_finite()));
     }
 }

@@ -1,7 +1,7 @@
 //! Checkpoints: everything a learner needs to continue exactly — networks, target networks,
 //! optimiser states, the temperature, the noise generator, the counters and the config.
 //!
-//! The file is a `lalb_proto::envelope` (magic `LALBCKPT`, version, CRC-32, written
+//! The file is a `lalb_envelope` (magic `LALBCKPT`, version, CRC-32, written
 //! atomically) around: header length (u64), a bincode header (config, counters, generator
 //! state, section lengths), then the sections, each a burn record (burnpack bytes).
 
@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
+use lalb_envelope::{self as envelope, EnvelopeError, FileKind};
 use lalb_proto::Algorithm;
-use lalb_proto::envelope::{self, EnvelopeError, FileKind};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 

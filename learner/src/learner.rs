@@ -4,7 +4,9 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 pub use lalb_proto::policy::fill_standard_normals;
-use lalb_proto::{Algorithm, Batch, BatchError, CriticNet, CriticWeights, Dense, PolicyWeights};
+use lalb_proto::{Algorithm, Batch, BatchError, Dense, PolicyWeights};
+
+use crate::critics::{CriticNet, CriticWeights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -510,7 +512,7 @@ impl Learner {
     }
 
     /// The online twin critics' weights, for evaluation that lets them choose among candidate
-    /// actions (`lalb_proto::Critics`).
+    /// actions (`lalb_eval::critics::Critics`).
     pub fn export_critics(&self) -> CriticWeights {
         let net = |c: &Critic| CriticNet {
             hidden: c.hidden.iter().map(dense).collect(),

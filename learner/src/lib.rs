@@ -7,6 +7,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod critics;
 pub mod learner;
 pub mod nets;
 pub mod service;
@@ -18,6 +19,7 @@ pub const X86_V4_KERNELS: bool = cfg!(feature = "x86-v4");
 
 pub use checkpoint::{CHECKPOINT_VERSION, CheckpointError, CheckpointInfo};
 pub use config::{Backend, ConfigError, LearnerConfig, SacConfig, Td3Config};
+pub use critics::{CriticNet, CriticWeights};
 pub use learner::{
     Learner, SetupError, UpdateError, UpdateStats, fill_standard_normals, matmul_gflop_per_s,
     standard_normals,

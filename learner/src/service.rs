@@ -12,12 +12,12 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{Batch, PolicySigner, PolicyWeights, SampleRequest, SampleWait, decode, encode};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
+use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
@@ -356,13 +356,13 @@ pub fn open(config: &LearnerServiceConfig) -> Result<Learner> {
     }
 }
 
-/// Runs the learner until `shutdown` turns true or `max_opt_steps` are taken; writes a final
+/// Runs the learner until `shutdown` is cancelled or `max_opt_steps` are taken; writes a final
 /// checkpoint (if a path is set) and returns.
 pub async fn run(
     session: Session,
     config: LearnerServiceConfig,
     metrics: Arc<LearnerMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<LearnerReport> {
     let learner = open(&config)?;
     serve(session, config, learner, metrics, shutdown).await
@@ -374,7 +374,7 @@ pub async fn serve(
     config: LearnerServiceConfig,
     learner: Learner,
     metrics: Arc<LearnerMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<LearnerReport> {
     let incarnation = next_incarnation(config.checkpoint_path.as_deref())?;
     metrics.incarnation.set(incarnation as i64);
@@ -466,13 +466,14 @@ pub async fn serve(
             let mut told_no_replay = false;
             let mut last_wait_logged = Instant::now() - Duration::from_secs(60);
             let checkpoint_every = Duration::from_secs_f64(config.checkpoint_interval_s.max(0.0));
-            while !shutdown.is_set() && config.max_opt_steps.is_none_or(|n| learner.opt_steps() < n)
+            while !shutdown.is_cancelled()
+                && config.max_opt_steps.is_none_or(|n| learner.opt_steps() < n)
             {
                 let (sent, replies) = pending.pop_front().expect("queries are in flight");
                 let reply = loop {
                     match replies.recv_timeout(Duration::from_millis(50)) {
                         Ok(Some(r)) => break Some(r),
-                        Ok(None) if shutdown.is_set() => break None,
+                        Ok(None) if shutdown.is_cancelled() => break None,
                         Ok(None) => {}
                         Err(_) => break None, // no reply before the timeout, or no replay server
                     }
@@ -530,7 +531,7 @@ pub async fn serve(
                         // The limiter opens as actors store env steps: a few ms each.
                         std::thread::sleep(Duration::from_millis(2));
                     }
-                    None if shutdown.is_set() => break,
+                    None if shutdown.is_cancelled() => break,
                     None => {
                         if !told_no_replay {
                             tracing::warn!("no replay server answered a sample query; retrying");

@@ -391,7 +391,7 @@ fn make_private_dir(dir: &Path) -> Result<()> {
 /// (`envelope::commit`), so an interrupted run leaves the old file or the new one, never half
 /// of one.
 fn write_file(path: &Path, bytes: &[u8], mode: u32) -> Result<()> {
-    lalb_proto::envelope::commit(path, |tmp| {
+    lalb_envelope::commit(path, |tmp| {
         let mut options = std::fs::OpenOptions::new();
         options.write(true).create_new(true);
         #[cfg(unix)]

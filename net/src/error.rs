@@ -87,7 +87,7 @@ pub enum NetError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Write(#[from] lalb_proto::envelope::EnvelopeError),
+    Write(#[from] lalb_envelope::EnvelopeError),
     #[error("writing a credential file: {0}")]
     Toml(#[from] toml::ser::Error),
     /// A session with credentials whose settings would bypass them.

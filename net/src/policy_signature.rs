@@ -14,7 +14,7 @@ use rustls_pki_types::{CertificateDer, UnixTime};
 use webpki::{EndEntityCert, KeyUsage};
 
 use crate::NetError;
-use crate::security::Credential;
+use crate::security::{Credential, Exposure};
 
 /// Whose signature an actor takes: the learner's, and the replay credential's, which is
 /// `lalb train --listen`'s, where the learner runs inside the router.
@@ -26,6 +26,14 @@ static ALGORITHMS: &[&dyn rustls_pki_types::SignatureVerificationAlgorithm] = &[
     webpki::ring::ECDSA_P384_SHA384,
     webpki::ring::ED25519,
 ];
+
+/// The signer of the policies a session publishes: its credential's, where it has one.
+pub fn signer(exposure: &Exposure) -> Result<Option<std::sync::Arc<dyn PolicySigner>>, NetError> {
+    Ok(match exposure.credential() {
+        Some(c) => Some(std::sync::Arc::new(CredentialSigner::load(c)?)),
+        None => None,
+    })
+}
 
 /// Signs with a credential's key; the attachment carries its certificate.
 pub struct CredentialSigner {

@@ -3,18 +3,18 @@
 
 use std::net::SocketAddr;
 
-use lalb_proto::{Shutdown, ShutdownSender};
 use prometheus::{Encoder, Registry, TextEncoder};
 use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
 
 use crate::NetError;
 
-/// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` turns true.
+/// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` is cancelled.
 /// Returns the bound address (port 0 picks a free one).
 pub async fn serve_metrics(
     addr: &str,
     registry: Registry,
-    mut shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<SocketAddr, NetError> {
     let socket: SocketAddr = addr.parse().map_err(|_| {
         let reason = match addr.rsplit_once(':').map(|(_, port)| port.parse::<u64>()) {
@@ -45,7 +45,7 @@ pub async fn serve_metrics(
             )
         });
     tokio::spawn(async move {
-        let stopped = async move { shutdown.wait().await };
+        let stopped = async move { shutdown.cancelled().await };
         if let Err(e) = axum::serve(listener, app)
             .with_graceful_shutdown(stopped)
             .await
@@ -77,16 +77,16 @@ fn metrics_text(registry: &Registry) -> axum::response::Response {
     }
 }
 
-/// A shutdown signal: turns true on Ctrl-C or SIGTERM (or when the sender is used directly).
-pub fn shutdown_on_signals() -> (ShutdownSender, Shutdown) {
-    let (tx, rx) = Shutdown::new();
-    let signal_tx = tx.clone();
+/// A shutdown signal: cancelled on Ctrl-C or SIGTERM (or when cancelled directly).
+pub fn shutdown_on_signals() -> CancellationToken {
+    let token = CancellationToken::new();
+    let signal = token.clone();
     tokio::spawn(async move {
         let name = wait_for_signal().await;
         tracing::info!("{name}: shutting down");
-        let _ = signal_tx.send(true);
+        signal.cancel();
     });
-    (tx, rx)
+    token
 }
 
 async fn wait_for_signal() -> &'static str {

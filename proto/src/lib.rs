@@ -6,9 +6,7 @@
 
 pub mod batch;
 pub mod codec;
-pub mod critic;
 pub mod digest;
-pub mod envelope;
 pub mod episode;
 pub mod eval;
 pub mod features;
@@ -17,13 +15,11 @@ pub mod layout;
 pub mod policy;
 pub mod reward;
 pub mod sample;
-pub mod shutdown;
 pub mod signature;
 pub mod text;
 
 pub use batch::{Batch, BatchError};
 pub use codec::{DecodeError, FORMAT_VERSION, Message, MessageKind, decode, encode, peek_version};
-pub use critic::{CriticNet, CriticWeights, Critics};
 pub use episode::{Episode, EpisodeError, Outcome};
 pub use eval::{
     EvalError, EvalReply, EvalRequest, EvalSettings, EvalTarget, EvalTargetResult, TargetEpisode,
@@ -37,5 +33,4 @@ pub use reward::{
     GoalFreeTerms, GoalReward, GoalTerms, Relabelled, RewardParams, StepFlags, goal_reward, relabel,
 };
 pub use sample::{SampleError, SampleRequest, SampleWait};
-pub use shutdown::{Shutdown, ShutdownSender};
 pub use signature::{PolicySigner, PolicyVerifier, SignatureError};

@@ -113,7 +113,9 @@ pub enum PolicyError {
 }
 
 impl Dense {
-    pub(crate) fn check(&self, layer: String, expected_inputs: u32) -> Result<(), PolicyError> {
+    /// Checks that the layer reads `expected_inputs` values, its shapes agree and every value is
+    /// finite; `layer` names it in the error.
+    pub fn check(&self, layer: String, expected_inputs: u32) -> Result<(), PolicyError> {
         if self.inputs != expected_inputs {
             return Err(PolicyError::Chain {
                 layer,
@@ -154,7 +156,7 @@ impl Dense {
 
     /// y = x · W + b, accumulated row by row of W (an axpy per input, which vectorises).
     #[inline]
-    pub(crate) fn forward(&self, x: &[f32], y: &mut [f32]) {
+    pub fn forward(&self, x: &[f32], y: &mut [f32]) {
         let o = self.outputs as usize;
         y[..o].copy_from_slice(&self.bias);
         for (xi, row) in x.iter().zip(self.weights.chunks_exact(o)) {
@@ -254,7 +256,7 @@ impl PolicyWeights {
 
 /// Runs the first `width` values of `a` through ReLU `layers`, leaving the result in `a` (`b` is
 /// scratch); returns its width. Both buffers must hold the widest layer.
-pub(crate) fn relu_layers(
+pub fn relu_layers(
     layers: &[Dense],
     a: &mut Vec<f32>,
     b: &mut Vec<f32>,

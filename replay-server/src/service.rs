@@ -12,7 +12,6 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lalb_proto::Shutdown;
 use lalb_proto::keys::{self, Role};
 use lalb_proto::{
     Batch, DecodeError, Episode, RewardParams, SampleRequest, SampleWait, decode, encode,
@@ -20,6 +19,7 @@ use lalb_proto::{
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
+use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
@@ -559,13 +559,13 @@ pub fn open(config: &ReplayServiceConfig) -> Result<ReplayBuffer> {
     })
 }
 
-/// Runs the replay server until `shutdown` turns true; then stores the episodes already
+/// Runs the replay server until `shutdown` is cancelled; then stores the episodes already
 /// received, writes a final snapshot (if a path is set) and returns.
 pub async fn run(
     session: Session,
     config: ReplayServiceConfig,
     metrics: Arc<ReplayMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<ReplayReport> {
     let buffer = open(&config)?;
     serve(session, config, buffer, metrics, shutdown).await
@@ -577,7 +577,7 @@ pub async fn serve(
     config: ReplayServiceConfig,
     buffer: ReplayBuffer,
     metrics: Arc<ReplayMetrics>,
-    shutdown: Shutdown,
+    shutdown: CancellationToken,
 ) -> Result<ReplayReport> {
     metrics.restored(&buffer);
     let buffer = Arc::new(Mutex::new(buffer));
@@ -647,7 +647,7 @@ pub async fn serve(
                         Ok(Some(q)) => {
                             ingest_one(&q, (&run, tap.as_ref()), &buffer, &metrics, &mut rejections)
                         }
-                        Ok(None) if shutdown.is_set() => break,
+                        Ok(None) if shutdown.is_cancelled() => break,
                         Ok(None) => {}
                         Err(_) => break,
                     }
@@ -667,7 +667,7 @@ pub async fn serve(
                 loop {
                     match queries.recv_timeout(POLL) {
                         Ok(Some(q)) => answer(&q, &buffer, &mut batch, &metrics),
-                        Ok(None) if shutdown.is_set() => break,
+                        Ok(None) if shutdown.is_cancelled() => break,
                         Ok(None) => {}
                         Err(_) => break,
                     }
@@ -676,12 +676,12 @@ pub async fn serve(
     };
 
     // Periodic snapshots, until shutdown.
-    let mut shutdown_wait = shutdown.clone();
+    let shutdown_wait = shutdown.clone();
     if config.snapshot_path.is_some() && config.snapshot_interval_s > 0.0 {
         let interval = Duration::from_secs_f64(config.snapshot_interval_s);
         loop {
             tokio::select! {
-                _ = shutdown_wait.wait() => break,
+                _ = shutdown_wait.cancelled() => break,
                 _ = tokio::time::sleep(interval) => {
                     let (buffer, path, metrics) =
                         (buffer.clone(), config.snapshot_path.clone().unwrap(), metrics.clone());
@@ -694,7 +694,7 @@ pub async fn serve(
             }
         }
     } else {
-        shutdown_wait.wait().await;
+        shutdown_wait.cancelled().await;
     }
     tokio::task::spawn_blocking(move || {
         ingest.join().ok();

@@ -5,7 +5,7 @@
 //! goes on ingesting and sampling. A chunk the buffer writes while a snapshot holds it is copied
 //! once (copy on write), so the stall is a pointer copy, not the write.
 //!
-//! The file is a `lalb_proto::envelope` (magic `LALBRPLY`, version, CRC-32, written atomically)
+//! The file is a `lalb_envelope` (magic `LALBRPLY`, version, CRC-32, written atomically)
 //! around, little-endian: header length (u64), header (bincode), the slot chunks and the row
 //! chunks as raw arrays, and in indexed mode the index's entry order. Version 2's header ends
 //! with the fingerprint of the simulator settings the stored episodes ran under (or none),
@@ -17,7 +17,7 @@ use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use lalb_proto::envelope::{self, EnvelopeError, FileKind};
+use lalb_envelope::{self as envelope, EnvelopeError, FileKind};
 
 use lalb_proto::episode::MAX_EPISODE_STEPS;
 use lalb_proto::{ACTION_DIM, GOAL_DIM, OBS_DIM, RewardParams, StepFlags};

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use lalb_proto::envelope::EnvelopeError;
+use lalb_envelope::EnvelopeError;
 use lalb_proto::{Batch, RewardParams};
 use lalb_replay::synthetic;
 use lalb_replay::{LookBackMode, ReplayBuffer, ReplayConfig, SnapshotError, StoredTransition};

@@ -131,6 +131,16 @@ pub enum RunError {
     /// A metrics CSV line (counted from 1) that is not a row of this build's columns.
     #[error("{} line {line}: expected the columns {}", path.display(), crate::CSV_HEADER)]
     CsvColumns { path: PathBuf, line: usize },
+    #[error("{}: no \"return\" column in its header", path.display())]
+    NoReturns { path: PathBuf },
+    #[error("{} line {line}: return {field:?} is not a finite number", path.display())]
+    Return {
+        path: PathBuf,
+        line: usize,
+        field: String,
+    },
+    #[error("{}: no episodes yet", path.display())]
+    NoEpisodes { path: PathBuf },
     #[error("{} line {line}: {field:?} is not a number", path.display())]
     CsvNumber {
         path: PathBuf,

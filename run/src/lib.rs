@@ -12,4 +12,4 @@ pub mod run_dir;
 pub use config::{RunConfig, ServiceConfig, TrainConfig};
 pub use error::{ConfigError, FileError, RunError};
 pub use report::{RunRecord, RunReport};
-pub use run_dir::{CSV_HEADER, EpisodeRow, Progress, RunDir};
+pub use run_dir::{CSV_HEADER, EpisodeRow, Progress, Returns, RunDir};

@@ -417,6 +417,65 @@ impl Progress {
     }
 }
 
+/// The returns of a run's policy episodes, in order, from its metrics CSV (the demonstrations
+/// left out: they are not the policy's).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Returns {
+    pub returns: Vec<f64>,
+    /// The line (counted from 1) of a last row cut short by a killed run, left out: a resume
+    /// sets it aside too.
+    pub cut_short: Option<usize>,
+}
+
+impl Returns {
+    /// Reads `run`: a run directory, or a metrics CSV itself.
+    pub fn read(run: &Path) -> Result<Returns> {
+        let path = if run.is_dir() {
+            RunDir::csv_path(run)
+        } else {
+            run.to_owned()
+        };
+        let text = std::fs::read_to_string(&path)
+            .map_err(FileError::with("reading the metrics CSV", &path))?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let Some(col) = header.iter().position(|h| *h == "return") else {
+            return Err(RunError::NoReturns { path });
+        };
+        let demo_col = header.iter().position(|h| *h == "demonstration");
+        let rows: Vec<&str> = lines.collect();
+        let mut read = Returns {
+            returns: Vec::new(),
+            cut_short: None,
+        };
+        for (i, line) in rows.iter().enumerate() {
+            let number = i + 2;
+            if i + 1 == rows.len() && line.split(',').count() < header.len() {
+                read.cut_short = Some(number);
+                continue;
+            }
+            if demo_col.is_some_and(|c| line.split(',').nth(c) == Some("1")) {
+                continue;
+            }
+            let field = line.split(',').nth(col).unwrap_or("");
+            match field.parse::<f64>() {
+                Ok(value) if value.is_finite() => read.returns.push(value),
+                _ => {
+                    return Err(RunError::Return {
+                        path,
+                        line: number,
+                        field: field.to_owned(),
+                    });
+                }
+            }
+        }
+        if read.returns.is_empty() {
+            return Err(RunError::NoEpisodes { path });
+        }
+        Ok(read)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

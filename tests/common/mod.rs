@@ -195,3 +195,17 @@ pub fn wait_until(limit: Duration, procs: &[&Proc], mut done: impl FnMut() -> bo
         std::thread::sleep(Duration::from_millis(250));
     }
 }
+
+/// Copies the directory `from` with everything in it to `to`.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}

@@ -1,33 +1,57 @@
-//! `lalb train --sync`: the paper's Algorithm 1 step by step on one thread, from the same core
-//! pieces as the service (the actors' episode runner, replay buffer, learner): env step, one
-//! optimiser step per env step once the buffer allows it, relabelling after each episode. Every
-//! `[train]` option the actors take applies. Deterministic for a seed.
+//! The paper's Algorithm 1 step by step on one thread, from the same core pieces as the service
+//! (the actors' episode runner, the replay buffer, the learner): env step, one optimiser step per
+//! env step once the buffer allows it, relabelling after each episode. Every `[train]` option the
+//! actors take applies. Deterministic for a seed.
 
+use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Result;
 use lalb_actor::sim::EnvLayout;
 use lalb_actor::training::{EpisodeIdentity, EpisodeRunner, FinishedEpisode};
 use lalb_learner::Learner;
 use lalb_proto::{Batch, Outcome, Policy};
 use lalb_replay::ReplayBuffer;
+use lalb_replay::config::RateLimiterConfig;
+use lalb_run::{EpisodeRow, RunConfig, RunDir};
 
-use lalb_run::RunConfig;
-use lalb_run::{EpisodeRow, RunDir};
+use crate::TrainError;
+
+/// One finished episode of a synchronous run, as its caller shows it.
+#[derive(Clone, Copy, Debug)]
+pub struct SyncEpisode {
+    pub episode: u64,
+    pub episode_return: f64,
+    pub steps: usize,
+    pub outcome: Outcome,
+    /// Env steps and optimiser steps so far.
+    pub env_steps: u64,
+    pub opt_steps: u64,
+    /// Share of the last `recent` episodes that reached their goal.
+    pub success_rate: f64,
+    pub recent: usize,
+    pub env_steps_per_s: f64,
+}
 
 /// Runs `cfg.train.episodes` episodes of Algorithm 1 on `layout` (fewer if `cfg.train.env_steps`
 /// runs out first: the episode in progress then is dropped, as the actors drop theirs), writing
-/// the run directory `out` if given.
-pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()> {
-    if cfg.replay.rate_limiter != lalb_replay::config::RateLimiterConfig::default() {
-        anyhow::bail!(
+/// the run directory `out` if given and telling `on_episode` of each episode.
+pub fn run(
+    cfg: &RunConfig,
+    layout: &EnvLayout,
+    out: Option<&Path>,
+    on_episode: &mut dyn FnMut(&SyncEpisode),
+) -> Result<(), TrainError> {
+    if cfg.replay.rate_limiter != RateLimiterConfig::default() {
+        return Err(TrainError::Sync(format!(
             "replay.rate_limiter = {:?}: --sync takes one optimiser step per env step once warmed up (Algorithm 1), so the service's rate limiter does not apply; leave [replay.rate_limiter] out",
             cfg.replay.rate_limiter
-        );
+        )));
     }
     if cfg.train.episodes == 0 {
-        anyhow::bail!("--episodes 0 (train.episodes): nothing to run; nothing was written");
+        return Err(TrainError::Sync(
+            "--episodes 0 (train.episodes): nothing to run; nothing was written".into(),
+        ));
     }
     let mut run_dir = out
         .map(|dir| RunDir::open(dir, cfg, layout, false))
@@ -51,7 +75,7 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
     let mut policy: Option<Policy> = None;
     let mut policy_version = 0;
     let mut refreshed_at = 0;
-    let (mut env_steps, mut successes) = (0u64, std::collections::VecDeque::new());
+    let (mut env_steps, mut successes) = (0u64, VecDeque::new());
     let budget = cfg.train.env_steps;
     let start = Instant::now();
 
@@ -111,17 +135,17 @@ pub fn run(cfg: &RunConfig, layout: &EnvLayout, out: Option<&Path>) -> Result<()
                 demonstration: e.demonstration,
             })?;
         }
-        let rate = successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64;
-        eprintln!(
-            "episode {episode_id}: return {episode_return:.0}, {} steps, {}; \
-             {env_steps} env steps, {} optimiser steps, success {:.0} % over the last {}, {:.0} env steps/s",
-            e.steps(),
-            e.outcome.name(),
-            learner.opt_steps(),
-            rate * 100.0,
-            successes.len(),
-            env_steps as f64 / start.elapsed().as_secs_f64()
-        );
+        on_episode(&SyncEpisode {
+            episode: episode_id,
+            episode_return,
+            steps: e.steps(),
+            outcome: e.outcome,
+            env_steps,
+            opt_steps: learner.opt_steps(),
+            success_rate: successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64,
+            recent: successes.len(),
+            env_steps_per_s: env_steps as f64 / start.elapsed().as_secs_f64(),
+        });
     }
     if let Some(dir) = &run_dir {
         learner.save_checkpoint(&RunDir::checkpoint_path(&dir.dir))?;
