@@ -108,10 +108,9 @@ fn labelled(text: &str, name: &str, labels: &[(&str, &str)]) -> f64 {
 }
 
 #[test]
-fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
-    let dir = temp_dir("security-certs");
+fn lalb_certs_makes_a_private_credential_for_each_role() {
+    let dir = temp_dir("security-certs-made");
     let certs = certs(&dir, 2);
-    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -133,7 +132,15 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
     }
     let replay = std::fs::read_to_string(certs.join("replay/credential.toml")).unwrap();
     assert!(replay.contains("actor_credentials = 2"), "{replay}");
-    // Again: everything kept; more actors: only theirs made, and the router admits them.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lalb_certs_again_keeps_every_credential_and_makes_only_the_new_actors() {
+    let dir = temp_dir("security-certs-again");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
+    // More actors: only theirs made, and the router admits them.
     let cert = std::fs::read(certs.join("learner/cert.pem")).unwrap();
     let o = lalb(&["certs", "--out", &path(""), "--actors", "3"]);
     assert!(o.status.success(), "{o:?}");
@@ -142,15 +149,29 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
     assert_eq!(std::fs::read(certs.join("learner/cert.pem")).unwrap(), cert);
     let replay = std::fs::read_to_string(certs.join("replay/credential.toml")).unwrap();
     assert!(replay.contains("actor_credentials = 3"), "{replay}");
-    // --renew: new certificates and keys, the same CA.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lalb_certs_renew_makes_new_certificates_and_keys_under_the_same_ca() {
+    let dir = temp_dir("security-certs-renew");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
+    let cert = std::fs::read(certs.join("learner/cert.pem")).unwrap();
     let ca = std::fs::read(certs.join("ca.crt")).unwrap();
     let o = lalb(&["certs", "--out", &path(""), "--renew"]);
     assert!(o.status.success(), "{o:?}");
     assert_ne!(std::fs::read(certs.join("learner/cert.pem")).unwrap(), cert);
     assert_eq!(std::fs::read(certs.join("ca.crt")).unwrap(), ca);
     assert_eq!(std::fs::read(certs.join("learner/ca.crt")).unwrap(), ca);
+    let _ = std::fs::remove_dir_all(&dir);
+}
 
-    // Bad input is named.
+#[test]
+fn lalb_certs_names_bad_input() {
+    let dir = temp_dir("security-certs-bad");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
     refused(
         &lalb(&["certs", "--out", &path(""), "--actors", "20000"]),
         &["--actors 20000"],
@@ -163,9 +184,13 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
         &lalb(&["certs", "--out", &path(""), "--router-host", "a b"]),
         &["--router-host \"a b\""],
     );
-    let tls = format!("tls/127.0.0.1:{}", free_port());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_role_goes_on_the_network_without_credentials_unless_insecure() {
+    let dir = temp_dir("security-no-credentials");
     let tcp = format!("tcp/127.0.0.1:{}", free_port());
-    // No credentials, no network, unless --insecure.
     refused(
         &lalb(&[
             "actor",
@@ -191,7 +216,16 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
         &lalb(&["train", "--listen", &tcp, "--episodes", "1"]),
         &[&tcp, "without credentials"],
     );
-    // Each role its own credential, TLS endpoints only, the role's own mode.
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn each_role_takes_its_own_credential_tls_endpoints_only_and_its_own_mode() {
+    let dir = temp_dir("security-own-credential");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
+    let tls = format!("tls/127.0.0.1:{}", free_port());
+    let tcp = format!("tcp/127.0.0.1:{}", free_port());
     refused(
         &lalb(&[
             "learner",
@@ -260,6 +294,16 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
         ]),
         &["--insecure", "--credentials"],
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[cfg(unix)]
+#[test]
+fn a_credential_others_may_change_or_read_is_refused() {
+    let dir = temp_dir("security-permissions");
+    let certs = certs(&dir, 2);
+    let path = |p: &str| certs.join(p).to_str().unwrap().to_owned();
+    let tls = format!("tls/127.0.0.1:{}", free_port());
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -309,8 +353,13 @@ fn credentials_are_made_kept_renewed_and_checked_before_a_role_starts() {
         );
         refused(&o, &["key.pem", "may be read by others", "chmod 600"]);
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
 
-    // --insecure runs, says so in the log, and shows it in /metrics.
+#[test]
+fn an_insecure_role_says_so_in_its_log_and_its_metrics() {
+    let dir = temp_dir("security-insecure");
+    let tcp = format!("tcp/127.0.0.1:{}", free_port());
     let metrics = free_port();
     let at = format!("127.0.0.1:{metrics}");
     let insecure = spawn(

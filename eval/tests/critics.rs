@@ -2,21 +2,11 @@
 //! as burn's critics do.
 
 use lalb_eval::critics::Critics;
-use lalb_learner::synthetic::batch;
-use lalb_learner::{Learner, LearnerConfig};
+use lalb_learner::Learner;
+use lalb_learner::synthetic::{batch, small_config as config};
 use lalb_proto::{ACTION_DIM, Algorithm, OBS_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// The robot's shapes with small hidden layers and batches, so the test is quick.
-fn config(algorithm: Algorithm) -> LearnerConfig {
-    LearnerConfig {
-        algorithm,
-        hidden: vec![64, 32],
-        batch_size: 32,
-        ..Default::default()
-    }
-}
 
 #[test]
 fn exported_critics_rate_actions_as_the_learners_critics_do() {

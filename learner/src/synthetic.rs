@@ -1,8 +1,20 @@
 //! Random minibatches of the robot's shapes, for benchmarks and tests of the update.
 
 use lalb_proto::layout::S3;
-use lalb_proto::{ACTION_DIM, Batch, OBS_DIM};
+use lalb_proto::{ACTION_DIM, Algorithm, Batch, OBS_DIM};
 use rand::Rng;
+
+use crate::LearnerConfig;
+
+/// The robot's shapes with small hidden layers and batches, so that tests are quick.
+pub fn small_config(algorithm: Algorithm) -> LearnerConfig {
+    LearnerConfig {
+        algorithm,
+        hidden: vec![64, 32],
+        batch_size: 32,
+        ..Default::default()
+    }
+}
 
 /// `n` observations: joint extensions (s3) uniform in the robot's [0, 0.1] m stroke, every
 /// other value uniform in [-1, 1].

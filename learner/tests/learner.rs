@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use lalb_envelope::EnvelopeError;
 use lalb_learner::checkpoint::{CheckpointError, checkpoint_opt_steps};
-use lalb_learner::synthetic::batch;
+use lalb_learner::synthetic::{batch, small_config as config};
 use lalb_learner::{Backend, Learner, LearnerConfig, UpdateError};
 use lalb_proto::{ACTION_DIM, Algorithm, OBS_DIM, Policy};
 use rand::{Rng, SeedableRng};
@@ -37,16 +37,6 @@ fn max_difference(a: &lalb_proto::PolicyWeights, b: &lalb_proto::PolicyWeights) 
         .zip(flat(b))
         .map(|(x, y)| (x - y).abs())
         .fold(0.0, f32::max)
-}
-
-/// The robot's shapes with small hidden layers and batches, so the tests are quick.
-fn config(algorithm: Algorithm) -> LearnerConfig {
-    LearnerConfig {
-        algorithm,
-        hidden: vec![64, 32],
-        batch_size: 32,
-        ..Default::default()
-    }
 }
 
 #[test]
