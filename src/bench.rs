@@ -2,7 +2,7 @@
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
-use lalb_actor::sim::EnvLayout;
+use lalb_actor::sim::{EnvLayout, SimConfig};
 use serde::Serialize;
 
 #[derive(Args)]
@@ -65,7 +65,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.target {
         BenchTarget::Sim { env, steps, config } => {
             let layout = EnvLayout::load(&env)?;
-            let cfg = crate::sim_cmd::load_sim_config(config.as_deref())?;
+            let cfg = config
+                .as_deref()
+                .map(SimConfig::load)
+                .transpose()?
+                .unwrap_or_default();
             print(&lalb_bench::sim::measure(&cfg, &layout, steps)?, json)
         }
         BenchTarget::Replay { capacity, episodes } => {

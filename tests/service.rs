@@ -1,6 +1,6 @@
 //! The three roles in one test process, each on its own Zenoh session, talking over loopback
-//! TCP; and a rogue sender delivering garbage and messages of another format version on the
-//! episodes key.
+//! TCP, with a rogue session beside them. Each test starts a run of its own ([`Roles::start`]),
+//! trained until its actor runs a published policy, and checks one behaviour.
 
 mod common;
 use common::free_port;
@@ -8,6 +8,8 @@ use common::free_port;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
+use tokio::task::JoinHandle;
+use tokio_util::sync::DropGuard;
 
 use lalb_actor::controller::Demonstrator;
 use lalb_actor::service::{self as actor, ActorMetrics, ActorServiceConfig};
@@ -15,8 +17,10 @@ use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_actor::training::TrainConfig;
 use lalb_learner::LearnerConfig;
 use lalb_learner::service::{self as learner, LearnerMetrics, LearnerServiceConfig};
-use lalb_proto::keys;
-use lalb_replay::service::{self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, RunEnv};
+use lalb_proto::{RewardParams, keys};
+use lalb_replay::service::{
+    self as replay, Delivery, ReplayMetrics, ReplayServiceConfig, RunEnv, Verdict,
+};
 use lalb_replay::{Pace, RateLimiterConfig, ReplayConfig};
 use prometheus::Registry;
 use tokio_util::sync::CancellationToken;
@@ -117,6 +121,11 @@ struct Watched {
 
 /// The next episode the watched actor delivered, within 10 s.
 async fn next_episode(w: &mut Watched, whose: &str) -> lalb_proto::Episode {
+    next_delivery(w, whose).await.0
+}
+
+/// The next episode the watched actor delivered and what the replay server did with it.
+async fn next_delivery(w: &mut Watched, whose: &str) -> (lalb_proto::Episode, Verdict) {
     let start = Instant::now();
     loop {
         let found = w
@@ -127,7 +136,7 @@ async fn next_episode(w: &mut Watched, whose: &str) -> lalb_proto::Episode {
             .iter()
             .filter(|d| d.episode.actor_id == w.actor)
             .nth(w.read)
-            .map(|d| (*d.episode).clone());
+            .map(|d| ((*d.episode).clone(), d.verdict));
         if let Some(e) = found {
             w.read += 1;
             return e;
@@ -140,153 +149,255 @@ async fn next_episode(w: &mut Watched, whose: &str) -> lalb_proto::Episode {
     }
 }
 
-/// Runs one more actor with `config` on `session` until its `max_episodes`: its report, and
-/// its deliveries to read.
-async fn side_actor(
-    session: &zenoh::Session,
-    deliveries: &Deliveries,
-    config: ActorServiceConfig,
-    metrics: std::sync::Arc<ActorMetrics>,
-    shutdown: CancellationToken,
-) -> (actor::ActorReport, Watched) {
-    let actor = config.actor_id;
-    let report = actor::run(session.clone(), config, metrics, shutdown)
-        .await
-        .unwrap();
-    let watched = Watched {
-        deliveries: deliveries.clone(),
-        actor,
-        read: 0,
-    };
-    (report, watched)
-}
+const LIMIT: Duration = Duration::from_secs(60);
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_test_writer()
-        .try_init();
-    let run = format!("inproc-{}", std::process::id());
-    let dir = std::env::temp_dir().join(format!("lalb-service-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let hub = format!("tcp/127.0.0.1:{}", free_port());
-    let local = vec!["tcp/127.0.0.1:0".to_string()];
-    let replay_session = session(std::slice::from_ref(&hub), &[]).await;
-    let learner_session = session(&local, std::slice::from_ref(&hub)).await;
-    let actor_session = session(&local, std::slice::from_ref(&hub)).await;
-    let rogue_session = session(&local, std::slice::from_ref(&hub)).await;
-
-    let registry = Registry::new();
-    let (rm, lm, am) = (
-        ReplayMetrics::register(&registry).unwrap(),
-        LearnerMetrics::register(&registry).unwrap(),
-        ActorMetrics::register(&registry).unwrap(),
-    );
-    let sim = SimConfig {
-        max_env_steps: 40,
-        ..SimConfig::default()
-    };
-    let reward = sim.reward;
-    let sim_digest = sim.digest();
-    let replay_config = ReplayConfig {
-        capacity: 20_000,
-        warmup_episodes: 2,
-        // 16 sampled transitions per env step from 17 on, 1,600 ahead.
-        rate_limiter: RateLimiterConfig {
-            lead_episodes: 2.5,
-            max_env_steps_ahead: None,
-            ..RateLimiterConfig::default()
-        },
-        pace: Pace {
-            batch_size: 16,
-            episode_steps: 40,
-        },
-        ..ReplayConfig::default()
-    };
-    let learner_config = LearnerConfig {
-        hidden: vec![16, 16],
-        batch_size: 16,
-        threads: 1,
-        ..LearnerConfig::default()
-    };
-    let snapshot: PathBuf = dir.join("replay.snapshot");
-    let checkpoint: PathBuf = dir.join("learner.ckpt");
-    let replay_tx = CancellationToken::new();
-    let replay_rx = replay_tx.clone();
-    let learner_tx = CancellationToken::new();
-    let learner_rx = learner_tx.clone();
-    let actor_tx = CancellationToken::new();
-    let actor_rx = actor_tx.clone();
-    // A failed assertion stops the roles too.
-    let _stop_on_panic = [&replay_tx, &learner_tx, &actor_tx].map(|t| t.clone().drop_guard());
-    let replay_service = |sim_digest: &str, resume: bool| ReplayServiceConfig {
+/// The replay server of `run` on the training layout under simulator settings `sim_digest`,
+/// snapshotting to `snapshot`.
+fn replay_service(
+    run: &str,
+    replay: ReplayConfig,
+    reward: RewardParams,
+    snapshot: &std::path::Path,
+    sim_digest: &str,
+    resume: bool,
+) -> ReplayServiceConfig {
+    ReplayServiceConfig {
         run: RunEnv {
-            run_id: run.clone(),
+            run_id: run.to_owned(),
             env_id: "train".into(),
             env_digest: EnvLayout::load("train").unwrap().digest(),
             sim_digest: sim_digest.to_owned(),
         },
-        replay: replay_config,
+        replay,
         reward,
-        snapshot_path: Some(snapshot.clone()),
+        snapshot_path: Some(snapshot.to_owned()),
         snapshot_interval_s: 0.0,
         resume,
         tap: None,
-    };
-    let deliveries = Deliveries::default();
-    let replay_task = tokio::spawn(replay::run(
-        replay_session.clone(),
-        ReplayServiceConfig {
-            tap: Some(deliveries.tap()),
-            ..replay_service(&sim_digest, false)
-        },
-        rm.clone(),
-        replay_rx,
-    ));
-    let learner_task = tokio::spawn(learner::run(
-        learner_session.clone(),
-        LearnerServiceConfig {
-            run_id: run.clone(),
-            learner: learner_config,
-            publish_interval_opt_steps: 10,
-            sample_queries_in_flight: 2,
-            sample_timeout: Duration::from_secs(5),
-            checkpoint_path: Some(checkpoint.clone()),
-            checkpoint_interval_s: 600.0,
-            resume: false,
-            max_opt_steps: None,
-            policy_signer: None,
-        },
-        lm.clone(),
-        learner_rx,
-    ));
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let actor_task = tokio::spawn(actor::run(
-        actor_session.clone(),
-        ActorServiceConfig {
-            sim,
-            latest_policy_timeout: Duration::from_millis(500),
-            ..actor_config(&run, 0, 1, 0)
-        },
-        am.clone(),
-        actor_rx,
-    ));
+    }
+}
 
-    let limit = Duration::from_secs(60);
-    until(limit, "episodes stored and updates taken", || {
-        rm.episodes_stored.get() >= 3 && lm.updates.get() >= 20
-    })
-    .await;
-    until(limit, "the actor runs a published policy", || {
-        am.policy_version.get() > 0
-    })
-    .await;
-    let first_version = am.policy_version.get();
+/// A run's three roles on their own sessions, training: the replay server (the hub of the
+/// loopback sessions), the learner and one actor; a rogue session beside them.
+struct Roles {
+    run: String,
+    dir: PathBuf,
+    replay_session: zenoh::Session,
+    rogue_session: zenoh::Session,
+    rm: Arc<ReplayMetrics>,
+    lm: Arc<LearnerMetrics>,
+    am: Arc<ActorMetrics>,
+    deliveries: Deliveries,
+    sim_digest: String,
+    replay_config: ReplayConfig,
+    reward: RewardParams,
+    snapshot: PathBuf,
+    checkpoint: PathBuf,
+    replay_tx: CancellationToken,
+    learner_tx: CancellationToken,
+    actor_tx: CancellationToken,
+    replay_task: JoinHandle<Result<replay::ReplayReport, replay::ServiceError>>,
+    learner_task: JoinHandle<Result<learner::LearnerReport, learner::ServiceError>>,
+    actor_task: JoinHandle<Result<actor::ActorReport, actor::ServiceError>>,
+    /// A failed assertion stops the roles too.
+    _stop_on_drop: [DropGuard; 3],
+}
 
-    // A rogue sender: garbage, a message of another format version, an empty payload.
-    let rogue = keys::episodes(&run, 99);
+impl Roles {
+    /// Starts run `name`'s roles and waits until episodes are stored, the learner has taken
+    /// optimiser steps and the actor runs a published policy.
+    async fn start(name: &str) -> Roles {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+            .with_test_writer()
+            .try_init();
+        let run = format!("inproc-{}-{name}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("lalb-service-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let hub = format!("tcp/127.0.0.1:{}", free_port());
+        let local = vec!["tcp/127.0.0.1:0".to_string()];
+        let replay_session = session(std::slice::from_ref(&hub), &[]).await;
+        let learner_session = session(&local, std::slice::from_ref(&hub)).await;
+        let actor_session = session(&local, std::slice::from_ref(&hub)).await;
+        let rogue_session = session(&local, std::slice::from_ref(&hub)).await;
+
+        let registry = Registry::new();
+        let (rm, lm, am) = (
+            ReplayMetrics::register(&registry).unwrap(),
+            LearnerMetrics::register(&registry).unwrap(),
+            ActorMetrics::register(&registry).unwrap(),
+        );
+        let sim = SimConfig {
+            max_env_steps: 40,
+            ..SimConfig::default()
+        };
+        let replay_config = ReplayConfig {
+            capacity: 20_000,
+            warmup_episodes: 2,
+            // 16 sampled transitions per env step from 17 on, 1,600 ahead.
+            rate_limiter: RateLimiterConfig {
+                lead_episodes: 2.5,
+                max_env_steps_ahead: None,
+                ..RateLimiterConfig::default()
+            },
+            pace: Pace {
+                batch_size: 16,
+                episode_steps: 40,
+            },
+            ..ReplayConfig::default()
+        };
+        let learner_config = LearnerConfig {
+            hidden: vec![16, 16],
+            batch_size: 16,
+            threads: 1,
+            ..LearnerConfig::default()
+        };
+        let (replay_tx, learner_tx, actor_tx) = (
+            CancellationToken::new(),
+            CancellationToken::new(),
+            CancellationToken::new(),
+        );
+        let deliveries = Deliveries::default();
+        let snapshot = dir.join("replay.snapshot");
+        let checkpoint = dir.join("learner.ckpt");
+        let replay_task = tokio::spawn(replay::run(
+            replay_session.clone(),
+            ReplayServiceConfig {
+                tap: Some(deliveries.tap()),
+                ..replay_service(
+                    &run,
+                    replay_config,
+                    sim.reward,
+                    &snapshot,
+                    &sim.digest(),
+                    false,
+                )
+            },
+            rm.clone(),
+            replay_tx.clone(),
+        ));
+        let learner_task = tokio::spawn(learner::run(
+            learner_session,
+            LearnerServiceConfig {
+                run_id: run.clone(),
+                learner: learner_config,
+                publish_interval_opt_steps: 10,
+                sample_queries_in_flight: 2,
+                sample_timeout: Duration::from_secs(5),
+                checkpoint_path: Some(checkpoint.clone()),
+                checkpoint_interval_s: 600.0,
+                resume: false,
+                max_opt_steps: None,
+                policy_signer: None,
+            },
+            lm.clone(),
+            learner_tx.clone(),
+        ));
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let actor_task = tokio::spawn(actor::run(
+            actor_session,
+            ActorServiceConfig {
+                sim: sim.clone(),
+                latest_policy_timeout: Duration::from_millis(500),
+                ..actor_config(&run, 0, 1, 0)
+            },
+            am.clone(),
+            actor_tx.clone(),
+        ));
+        let roles = Roles {
+            sim_digest: sim.digest(),
+            reward: sim.reward,
+            _stop_on_drop: [&replay_tx, &learner_tx, &actor_tx].map(|t| t.clone().drop_guard()),
+            snapshot,
+            checkpoint,
+            replay_task,
+            learner_task,
+            actor_task,
+            run,
+            dir,
+            replay_session,
+            rogue_session,
+            rm,
+            lm,
+            am,
+            deliveries,
+            replay_config,
+            replay_tx,
+            learner_tx,
+            actor_tx,
+        };
+        let (rm, lm, am) = (&roles.rm, &roles.lm, &roles.am);
+        until(LIMIT, "episodes stored and updates taken", || {
+            rm.episodes_stored.get() >= 3 && lm.updates.get() >= 20
+        })
+        .await;
+        until(LIMIT, "the actor runs a published policy", || {
+            am.policy_version.get() > 0
+        })
+        .await;
+        roles
+    }
+
+    /// Messages the replay server refused for `reason`.
+    fn rejected(&self, reason: &str) -> u64 {
+        self.rm.rejected.with_label_values(&[reason]).get()
+    }
+
+    /// The episodes key of actor 99, which no actor of the run holds.
+    fn rogue_key(&self) -> String {
+        keys::episodes(&self.run, 99)
+    }
+
+    /// Runs a side actor of `config` on the rogue session until its `max_episodes`.
+    async fn side(&self, config: ActorServiceConfig) -> (actor::ActorReport, Watched) {
+        self.side_with(config, ActorMetrics::register(&Registry::new()).unwrap())
+            .await
+    }
+
+    async fn side_with(
+        &self,
+        config: ActorServiceConfig,
+        metrics: Arc<ActorMetrics>,
+    ) -> (actor::ActorReport, Watched) {
+        let actor = config.actor_id;
+        let report = actor::run(
+            self.rogue_session.clone(),
+            config,
+            metrics,
+            self.actor_tx.clone(),
+        )
+        .await
+        .unwrap();
+        let watched = Watched {
+            deliveries: self.deliveries.clone(),
+            actor,
+            read: 0,
+        };
+        (report, watched)
+    }
+
+    /// One demonstration toward a drawn target, by a side actor of id 1: an episode to forge.
+    async fn an_episode(&self) -> lalb_proto::Episode {
+        let (_, mut w) = self
+            .side(ActorServiceConfig {
+                train: TrainConfig {
+                    demonstration_share: 1.0,
+                    ..planned_demonstrations()
+                },
+                max_episodes: Some(1),
+                ..actor_config(&self.run, 1, 2, 40)
+            })
+            .await;
+        next_episode(&mut w, "the demonstrating actor").await
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_replay_server_refuses_garbage_and_other_format_versions_and_training_goes_on() {
+    let r = Roles::start("garbage").await;
+    let first_version = r.am.policy_version.get();
+    // Garbage, a message of another format version, an empty payload.
     let mut other_version = vec![0u8; 64];
     other_version[0] = 77;
     let mut garbage = lalb_proto::FORMAT_VERSION.to_le_bytes().to_vec();
@@ -294,50 +405,52 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         1, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff,
     ]);
     for payload in [garbage, other_version, vec![]] {
-        refused_delivery(&rogue_session, &rogue, payload).await;
+        refused_delivery(&r.rogue_session, &r.rogue_key(), payload).await;
     }
-    let rejected = |reason: &str| rm.rejected.with_label_values(&[reason]).get();
-    until(limit, "the rogue messages are counted", || {
-        rejected("version") >= 1 && rejected("truncated") >= 1 && rejected("malformed") >= 1
+    until(LIMIT, "the rogue messages are counted", || {
+        r.rejected("version") >= 1 && r.rejected("truncated") >= 1 && r.rejected("malformed") >= 1
     })
     .await;
-    // The replay server keeps serving: more episodes, more updates, a newer policy.
-    let (episodes, updates) = (rm.episodes_stored.get(), lm.updates.get());
-    until(limit, "training goes on after the garbage", || {
-        rm.episodes_stored.get() > episodes
-            && lm.updates.get() > updates
-            && am.policy_version.get() > first_version
+    // More episodes, more updates, a newer policy.
+    let (episodes, updates) = (r.rm.episodes_stored.get(), r.lm.updates.get());
+    until(LIMIT, "training goes on after the garbage", || {
+        r.rm.episodes_stored.get() > episodes
+            && r.lm.updates.get() > updates
+            && r.am.policy_version.get() > first_version
     })
     .await;
-    assert!(rm.transitions.get() > 0);
+    assert!(r.rm.transitions.get() > 0);
+    assert!(r.lm.sample_latency_seconds.get_sample_count() > 0);
+}
 
-    // A late-joining actor gets the current weights at once, not at the next publication. It
-    // runs gait demonstrations only: toward a drawn target, marked as no policy's actions.
-    let late_registry = Registry::new();
-    let (late, mut late_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_joining_actor_gets_the_current_weights_at_once() {
+    let r = Roles::start("late").await;
+    // It runs gait demonstrations only: toward a drawn target, marked as no policy's actions.
+    let (late, mut episodes) = r
+        .side(ActorServiceConfig {
             train: TrainConfig {
                 demonstration_share: 1.0,
                 ..planned_demonstrations()
             },
             max_episodes: Some(1),
-            ..actor_config(&run, 1, 2, 40)
-        },
-        ActorMetrics::register(&late_registry).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+            ..actor_config(&r.run, 1, 2, 40)
+        })
+        .await;
     assert!(late.joined_with_policy_version > 0, "{late:?}");
     assert_eq!(late.episodes, 1);
-    let demo = next_episode(&mut late_episodes, "the late actor").await;
+    let (demo, verdict) = next_delivery(&mut episodes, "the late actor").await;
+    assert_eq!(verdict, Verdict::Stored);
     assert_eq!(demo.policy_version, 0);
     assert_ne!(demo.goal, EnvLayout::load("train").unwrap().target);
-    // An episode of another layout, or of an edited copy of the run's under its name, is
-    // refused and counted, not stored.
-    // Delivered on actor 99's key, so they name actor 99; one that names another actor than
-    // its key is refused as such.
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn episodes_of_another_layout_or_of_another_actor_than_their_key_are_refused() {
+    let r = Roles::start("layouts").await;
+    let demo = r.an_episode().await;
+    // Delivered on actor 99's key, so the first two name actor 99: another layout, an edited
+    // copy of the run's under its name; the third names actor 1.
     let mut planks = lalb_proto::Episode {
         actor_id: 99,
         ..demo.clone()
@@ -348,83 +461,97 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         ..demo.clone()
     };
     edited.env_digest = "0123456789abcdef".into();
-    for episode in [planks, edited, demo.clone()] {
-        refused_delivery(&rogue_session, &rogue, lalb_proto::encode(&episode)).await;
+    let stored = r.rm.episodes_stored.get();
+    for episode in [planks, edited, demo] {
+        refused_delivery(
+            &r.rogue_session,
+            &r.rogue_key(),
+            lalb_proto::encode(&episode),
+        )
+        .await;
     }
-    until(limit, "the other layouts' episodes are counted", || {
-        rejected("env") >= 2 && rejected("sender") >= 1
+    until(LIMIT, "the other layouts' episodes are counted", || {
+        r.rejected("env") >= 2 && r.rejected("sender") >= 1
     })
     .await;
-    assert!(lm.sample_latency_seconds.get_sample_count() > 0);
+    assert_eq!((r.rejected("env"), r.rejected("sender")), (2, 1));
+    let ours: Vec<_> = r
+        .deliveries
+        .0
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|d| d.episode.actor_id == 99)
+        .map(|d| d.verdict)
+        .collect();
+    assert!(ours.iter().all(|v| *v != Verdict::Stored), "{ours:?}");
+    assert!(r.rm.episodes_stored.get() >= stored);
+}
 
-    // Demonstrations toward the training target (train.drawn_goal_demonstrations = 0), with
-    // the late actor's seed, whose demonstration aimed at a drawn target.
-    let (aimed, mut aimed_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demonstrations_aim_at_the_training_target_when_none_is_to_be_drawn() {
+    let r = Roles::start("aimed").await;
+    // train.drawn_goal_demonstrations = 0, with the seed whose demonstration aims at a drawn
+    // target otherwise (the late actor's).
+    let (aimed, mut episodes) = r
+        .side(ActorServiceConfig {
             train: TrainConfig {
                 demonstration_share: 1.0,
                 drawn_goal_demonstrations: 0.0,
                 ..planned_demonstrations()
             },
             max_episodes: Some(2),
-            ..actor_config(&run, 6, 2, 40)
-        },
-        ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+            ..actor_config(&r.run, 6, 2, 40)
+        })
+        .await;
     assert_eq!(aimed.episodes, 2);
     for _ in 0..2 {
-        let e = next_episode(&mut aimed_episodes, "the training-target demonstrator").await;
+        let (e, verdict) = next_delivery(&mut episodes, "the training-target demonstrator").await;
+        assert_eq!(verdict, Verdict::Stored);
         assert!(e.demonstration && e.policy_version == 0, "{e:?}");
         assert_eq!(e.goal, EnvLayout::load("train").unwrap().target);
     }
+}
 
-    // An actor whose policy episodes all aim at drawn targets (train.random_goal_share).
-    let (drawn, mut drawn_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_random_goal_share_of_1_aims_every_policy_episode_at_a_drawn_target() {
+    let r = Roles::start("drawn").await;
+    let (drawn, mut episodes) = r
+        .side(ActorServiceConfig {
             train: TrainConfig {
                 random_goal_share: 1.0,
                 ..planned_demonstrations()
             },
             max_episodes: Some(1),
-            ..actor_config(&run, 2, 3, 20)
-        },
-        ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+            ..actor_config(&r.run, 2, 3, 20)
+        })
+        .await;
     assert_eq!(drawn.episodes, 1);
-    let e = next_episode(&mut drawn_episodes, "the drawn-goal actor").await;
+    let (e, verdict) = next_delivery(&mut episodes, "the drawn-goal actor").await;
+    assert_eq!(verdict, Verdict::Stored);
     assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
     assert_ne!(e.goal, EnvLayout::load("train").unwrap().target);
+}
 
-    // An actor whose demonstrations the demonstrator takes over from the policy after 0 to 10
-    // env steps (train.demonstration_takeover_steps).
-    let (takeover, mut takeover_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_demonstrator_takes_demonstrations_over_from_the_policy_after_0_to_10_env_steps() {
+    let r = Roles::start("takeover").await;
+    let (takeover, mut episodes) = r
+        .side(ActorServiceConfig {
             train: TrainConfig {
                 demonstration_share: 1.0,
                 demonstration_takeover_steps: 10,
                 ..planned_demonstrations()
             },
             max_episodes: Some(4),
-            ..actor_config(&run, 3, 4, 30)
-        },
-        ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+            ..actor_config(&r.run, 3, 4, 30)
+        })
+        .await;
     assert_eq!(takeover.episodes, 4);
     let mut taken_over = 0;
     for _ in 0..4 {
-        let e = next_episode(&mut takeover_episodes, "the takeover actor").await;
+        let (e, verdict) = next_delivery(&mut episodes, "the takeover actor").await;
+        assert_eq!(verdict, Verdict::Stored);
         // Taken over at step 1-10 with the policy's actions before it, or driven from the reset;
         // not a demonstration only if it ended before the takeover.
         if !e.demonstration {
@@ -436,39 +563,40 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         taken_over += usize::from(e.demonstration_from > 0);
     }
     assert!(taken_over > 0, "no demonstration of seed 4 was taken over");
+}
 
-    // An actor that aims every drawn goal near one its policy failed to reach
-    // (train.failed_goal_share): in 5 env steps it reaches none, so its first goal is
-    // uniform and remembered, and the next three lie within the radius of it.
-    let retry_metrics = ActorMetrics::register(&Registry::new()).unwrap();
-    let (retry, mut retry_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
-            train: TrainConfig {
-                random_goal_share: 1.0,
-                failed_goal_share: 1.0,
-                failed_goal_radius_m: 0.3,
-                ..planned_demonstrations()
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn drawn_goals_are_aimed_near_a_goal_the_policy_failed_to_reach() {
+    let r = Roles::start("retry").await;
+    // train.failed_goal_share: in 5 env steps it reaches none, so its first goal is uniform
+    // and remembered, and the next three lie within the radius of it.
+    let metrics = ActorMetrics::register(&Registry::new()).unwrap();
+    let (retry, mut episodes) = r
+        .side_with(
+            ActorServiceConfig {
+                train: TrainConfig {
+                    random_goal_share: 1.0,
+                    failed_goal_share: 1.0,
+                    failed_goal_radius_m: 0.3,
+                    ..planned_demonstrations()
+                },
+                max_episodes: Some(4),
+                ..actor_config(&r.run, 4, 5, 5)
             },
-            max_episodes: Some(4),
-            ..actor_config(&run, 4, 5, 5)
-        },
-        retry_metrics.clone(),
-        actor_tx.clone(),
-    )
-    .await;
+            metrics.clone(),
+        )
+        .await;
     assert_eq!(
         (retry.episodes, retry.failed_goal_episodes),
         (4, 3),
         "{retry:?}"
     );
-    assert_eq!(retry_metrics.failed_goal_episodes.get(), 3);
-    assert_eq!(retry_metrics.failed_goals_held.get(), 1);
-    let first = next_episode(&mut retry_episodes, "the failed-goal actor").await;
+    assert_eq!(metrics.failed_goal_episodes.get(), 3);
+    assert_eq!(metrics.failed_goals_held.get(), 1);
+    let first = next_episode(&mut episodes, "the failed-goal actor").await;
     assert_ne!(first.outcome, lalb_proto::Outcome::Reached);
     for _ in 0..3 {
-        let e = next_episode(&mut retry_episodes, "the failed-goal actor").await;
+        let e = next_episode(&mut episodes, "the failed-goal actor").await;
         let d = ((e.goal[0] - first.goal[0]).powi(2) + (e.goal[1] - first.goal[1]).powi(2)).sqrt();
         assert!(
             d <= 0.3 + 1e-5,
@@ -478,20 +606,21 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         );
         assert_ne!(e.goal, first.goal);
     }
+}
 
-    // An actor whose policy is taken over by the demonstrator at its first env step touching
-    // an obstacle (train.collision_takeover_steps), the five stones ringed round the start so
-    // that any way it rolls meets one. The replay server refuses its episodes (its layout is
-    // not the run's); they are read here as published.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_demonstrator_takes_over_a_policy_at_its_first_touch_of_an_obstacle() {
+    let r = Roles::start("rescue").await;
+    // train.collision_takeover_steps, the five stones ringed round the start so that any way
+    // it rolls meets one. The replay server refuses its episodes (its layout is not the
+    // run's); they are read here as published.
     let mut ringed = EnvLayout::load("train").unwrap();
     for (i, stone) in ringed.stones.iter_mut().enumerate() {
         let a = i as f32 * std::f32::consts::TAU / 5.0;
         stone.centre = [0.55 * a.cos(), 0.55 * a.sin()];
     }
-    let (rescue, mut rescue_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
+    let (rescue, mut episodes) = r
+        .side(ActorServiceConfig {
             train: TrainConfig {
                 random_goal_share: 1.0,
                 collision_takeover_steps: 1,
@@ -499,16 +628,14 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             },
             layout: ringed,
             max_episodes: Some(2),
-            ..actor_config(&run, 5, 6, 60)
-        },
-        ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+            ..actor_config(&r.run, 5, 6, 60)
+        })
+        .await;
     assert!(rescue.collision_takeovers >= 1, "{rescue:?}");
     let mut rescued = 0;
     for _ in 0..2 {
-        let e = next_episode(&mut rescue_episodes, "the rescuing actor").await;
+        let (e, verdict) = next_delivery(&mut episodes, "the rescuing actor").await;
+        assert_eq!(verdict, Verdict::Refused("env"));
         assert!(e.policy_version > 0, "{e:?}");
         if e.demonstration {
             // The policy's steps up to and including the first touch, the demonstrator's after.
@@ -518,83 +645,91 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         }
     }
     assert_eq!(rescued, rescue.collision_takeovers);
+}
 
-    // An actor whose policy gives way to a uniform action at half its env steps
-    // (train.random_action_share), counted in its report and its metric.
-    let random_metrics = ActorMetrics::register(&Registry::new()).unwrap();
-    let (random, mut random_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
-            train: TrainConfig {
-                random_goal_share: 1.0,
-                random_action_share: 0.5,
-                ..planned_demonstrations()
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_random_action_share_gives_half_the_policys_env_steps_to_uniform_actions() {
+    let r = Roles::start("random").await;
+    let metrics = ActorMetrics::register(&Registry::new()).unwrap();
+    let (random, mut episodes) = r
+        .side_with(
+            ActorServiceConfig {
+                train: TrainConfig {
+                    random_goal_share: 1.0,
+                    random_action_share: 0.5,
+                    ..planned_demonstrations()
+                },
+                max_episodes: Some(2),
+                ..actor_config(&r.run, 7, 7, 40)
             },
-            max_episodes: Some(2),
-            ..actor_config(&run, 7, 7, 40)
-        },
-        random_metrics.clone(),
-        actor_tx.clone(),
-    )
-    .await;
+            metrics.clone(),
+        )
+        .await;
     let mut policy_steps = 0;
     for _ in 0..2 {
-        let e = next_episode(&mut random_episodes, "the random-action actor").await;
+        let e = next_episode(&mut episodes, "the random-action actor").await;
         assert!(e.policy_version > 0 && !e.demonstration, "{e:?}");
         policy_steps += e.steps() as u64;
     }
-    assert_eq!(random_metrics.random_actions.get(), random.random_actions);
+    assert_eq!(metrics.random_actions.get(), random.random_actions);
     assert!(
         random.random_actions > 0 && random.random_actions < policy_steps,
         "{} random actions in {policy_steps} policy env steps",
         random.random_actions
     );
+}
 
-    // An actor started with another config file's simulator settings, here a weaker gravity:
-    // its episodes are refused by the fingerprint of the settings (an episode of a wider
-    // success radius, whose rewards the server would relabel under its own, as well), while
-    // the side actors above, of other step limits, were stored.
-    let (moon, mut moon_episodes) = side_actor(
-        &rogue_session,
-        &deliveries,
-        ActorServiceConfig {
-            sim: SimConfig {
-                physics: lalb_actor::sim::PhysicsConfig {
-                    gravity_m_per_s2: 1.62,
-                    ..Default::default()
-                },
-                max_env_steps: 10,
-                ..SimConfig::default()
-            },
-            max_episodes: Some(1),
-            ..actor_config(&run, 8, 8, 10)
+/// Simulator settings of a weaker gravity, as another config file's.
+fn moon() -> SimConfig {
+    SimConfig {
+        physics: lalb_actor::sim::PhysicsConfig {
+            gravity_m_per_s2: 1.62,
+            ..Default::default()
         },
-        ActorMetrics::register(&Registry::new()).unwrap(),
-        actor_tx.clone(),
-    )
-    .await;
+        max_env_steps: 10,
+        ..SimConfig::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn episodes_of_other_simulator_settings_are_refused_by_their_fingerprint() {
+    let r = Roles::start("settings").await;
+    // An actor started with a weaker gravity.
+    let (moon, mut episodes) = r
+        .side(ActorServiceConfig {
+            sim: moon(),
+            max_episodes: Some(1),
+            ..actor_config(&r.run, 8, 8, 10)
+        })
+        .await;
     assert_eq!(moon.episodes, 1);
-    let moon_episode = next_episode(&mut moon_episodes, "the weaker-gravity actor").await;
-    assert_ne!(moon_episode.sim_digest, sim_digest);
+    let (moon_episode, verdict) = next_delivery(&mut episodes, "the weaker-gravity actor").await;
+    assert_eq!(verdict, Verdict::Refused("sim"));
+    assert_ne!(moon_episode.sim_digest, r.sim_digest);
+    // An episode of a wider success radius, whose rewards the server would relabel under its
+    // own.
     let mut wider = lalb_proto::Episode {
         actor_id: 99,
-        ..demo.clone()
+        ..r.an_episode().await
     };
     let mut wider_sim = SimConfig::default();
     wider_sim.reward.success_radius_m = 0.5;
     wider.sim_digest = wider_sim.digest();
-    refused_delivery(&rogue_session, &rogue, lalb_proto::encode(&wider)).await;
-    until(limit, "the other settings' episodes are counted", || {
-        rejected("sim") >= 2
+    refused_delivery(&r.rogue_session, &r.rogue_key(), lalb_proto::encode(&wider)).await;
+    until(LIMIT, "the other settings' episodes are counted", || {
+        r.rejected("sim") >= 2
     })
     .await;
+}
 
-    // Evaluation requests from a session that holds no asker token: over the actor's limits,
-    // refused by the setting's name; within them, accepted, then dropped as its asker is never
-    // seen (a client that died before its token was declared, or never declared one).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn evaluation_requests_over_the_limits_are_refused_and_those_of_an_unseen_asker_dropped() {
+    let r = Roles::start("eval").await;
+    // From a session that holds no asker token: over the actor's limits, refused by the
+    // setting's name; within them, accepted, then dropped as its asker is never seen (a client
+    // that died before its token was declared, or never declared one).
     let request = |targets: u32, max_env_steps: u32| lalb_proto::EvalRequest {
-        run_id: run.clone(),
+        run_id: r.run.clone(),
         env_id: "train".into(),
         env_digest: EnvLayout::load("train").unwrap().digest(),
         settings: None,
@@ -609,19 +744,19 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             })
             .collect(),
     };
-    let ask = |r: lalb_proto::EvalRequest| {
-        let rogue = rogue_session.clone();
+    let ask = |q: lalb_proto::EvalRequest| {
+        let rogue = r.rogue_session.clone();
         async move {
             rogue
-                .get(keys::eval(&r.run_id, 0))
-                .payload(lalb_proto::encode(&r))
+                .get(keys::eval(&q.run_id, 0))
+                .payload(lalb_proto::encode(&q))
                 .timeout(Duration::from_secs(20))
                 .await
                 .unwrap()
         }
     };
     let limits = actor::EvalLimits::default();
-    for (r, says) in [
+    for (q, says) in [
         (
             request(limits.max_targets + 1, 10),
             "service.eval_max_targets = 10000",
@@ -631,20 +766,22 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
             "service.eval_max_env_steps = 2000",
         ),
     ] {
-        let reply = ask(r).await.recv_async().await.unwrap();
+        let reply = ask(q).await.recv_async().await.unwrap();
         let err = reply.result().expect_err("refused");
         let text = String::from_utf8_lossy(&err.payload().to_bytes()).into_owned();
         assert!(text.contains(says), "{text}");
     }
-    let over = am.eval_requests_refused.with_label_values(&["over_limit"]);
+    let over =
+        r.am.eval_requests_refused
+            .with_label_values(&["over_limit"]);
     assert_eq!(over.get(), 2);
     let abandoned = |reason: &str| {
-        am.eval_requests_abandoned
+        r.am.eval_requests_abandoned
             .with_label_values(&[reason])
             .get()
     };
     let replies = ask(request(2_000, 10)).await;
-    until(limit, "the unseen asker's request is dropped", || {
+    until(LIMIT, "the unseen asker's request is dropped", || {
         abandoned("asker_unseen") == 1
     })
     .await;
@@ -661,60 +798,72 @@ async fn roles_over_loopback_train_survive_garbage_and_stop_in_order() {
         }
     }
     assert!(answered < 2_000, "{answered} targets run for nobody");
+}
 
-    // Stop in order: actors (no partial episode is published), learner, replay.
-    actor_tx.cancel();
-    let a = actor_task.await.unwrap().unwrap();
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_roles_stop_in_order_with_every_episode_stored_once_and_a_labelled_snapshot() {
+    let r = Roles::start("stop").await;
+    // Actors first (no partial episode is published), then the learner, then the replay server.
+    r.actor_tx.cancel();
+    let a = r.actor_task.await.unwrap().unwrap();
     assert!(a.episodes >= 3 && a.last_policy_version > 0, "{a:?}");
-    learner_tx.cancel();
-    let l = learner_task.await.unwrap().unwrap();
+    r.learner_tx.cancel();
+    let l = r.learner_task.await.unwrap().unwrap();
     assert!(l.opt_steps >= 20, "{l:?}");
-    replay_tx.cancel();
-    let r = replay_task.await.unwrap().unwrap();
-    // Every episode the actor published was stored, none twice, the rogue's none; the side
-    // actors' 1 + 2 + 1 + 4 + 4 + 2 + 2 too, but for the two of the ringed layout: another
-    // layout under the run's layout's name, refused by its fingerprint, as the rogue's two;
-    // the weaker-gravity actor's one is refused by its settings', as the rogue's wider one.
-    assert_eq!(
-        r.episodes,
-        a.episodes + 14,
-        "{r:?} vs {a:?} and fourteen side-actor episodes"
+    r.replay_tx.cancel();
+    let replayed = r.replay_task.await.unwrap().unwrap();
+    // Every episode the actor published was stored, none twice.
+    assert_eq!(replayed.episodes, a.episodes, "{replayed:?} vs {a:?}");
+    let verdicts: Vec<Verdict> = r
+        .deliveries
+        .0
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|d| d.verdict)
+        .collect();
+    assert!(
+        verdicts.iter().all(|v| *v == Verdict::Stored),
+        "{verdicts:?}"
     );
-    assert_eq!(
-        (rejected("env"), rejected("sim"), rejected("sender")),
-        (4, 2, 1)
-    );
-    assert!(checkpoint.is_file() && snapshot.is_file());
+    assert!(r.checkpoint.is_file() && r.snapshot.is_file());
     // The snapshot is labelled with the run's simulator settings: it restores under them, and
     // the replay server resumed under the weaker gravity's refuses it, leaving it as it was.
     let (restored, label) = lalb_replay::ReplayBuffer::restore_labelled(
-        &snapshot,
-        replay_config,
-        reward,
-        Some(&sim_digest),
+        &r.snapshot,
+        r.replay_config,
+        r.reward,
+        Some(&r.sim_digest),
     )
     .unwrap();
-    assert_eq!(restored.counters().episodes, r.episodes);
-    assert_eq!(label.as_ref(), Some(&sim_digest));
-    let written = std::fs::read(&snapshot).unwrap();
-    let resumed_rx = CancellationToken::new();
+    assert_eq!(restored.counters().episodes, replayed.episodes);
+    assert_eq!(label.as_ref(), Some(&r.sim_digest));
+    let written = std::fs::read(&r.snapshot).unwrap();
+    let moon_digest = moon().digest();
     let err = replay::run(
-        replay_session.clone(),
-        replay_service(&moon_episode.sim_digest, true),
-        rm.clone(),
-        resumed_rx,
+        r.replay_session.clone(),
+        replay_service(
+            &r.run,
+            r.replay_config,
+            r.reward,
+            &r.snapshot,
+            &moon_digest,
+            true,
+        ),
+        r.rm.clone(),
+        CancellationToken::new(),
     )
     .await
     .expect_err("a snapshot of other simulator settings is refused");
     let text = format!("{err:#}");
     assert!(
         text.contains("simulator settings' fingerprint")
-            && text.contains(&sim_digest)
-            && text.contains(&moon_episode.sim_digest),
+            && text.contains(&r.sim_digest)
+            && text.contains(&moon_digest),
         "{text}"
     );
-    assert_eq!(std::fs::read(&snapshot).unwrap(), written);
-    let resumed = lalb_learner::Learner::load_checkpoint(&checkpoint).unwrap();
+    assert_eq!(std::fs::read(&r.snapshot).unwrap(), written);
+    let resumed = lalb_learner::Learner::load_checkpoint(&r.checkpoint).unwrap();
     assert_eq!(resumed.opt_steps(), l.opt_steps);
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&r.dir);
 }

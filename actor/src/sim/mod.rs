@@ -118,6 +118,11 @@ pub enum SimError {
     EpisodeOver(&'static str),
     #[error("config {origin}: {message}")]
     File { origin: String, message: String },
+    #[error("reading config {}: {source}", path.display())]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
     #[error("config {field} = {value}: {reason}")]
     Config {
         field: String,
@@ -211,6 +216,27 @@ impl SimConfig {
             sim_digest: self.digest(),
             start_yaw_jitter_deg: self.start_yaw_jitter_deg,
         }
+    }
+
+    /// Reads the config file at `path` ([`SimConfig::from_toml`]); a bad value is named with
+    /// the file.
+    pub fn load(path: &std::path::Path) -> Result<Self, SimError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let origin = path.display().to_string();
+        Self::from_toml(&text, &origin).map_err(|e| match e {
+            SimError::Config {
+                field,
+                value,
+                reason,
+            } => SimError::File {
+                origin,
+                message: format!("{field} = {value}: {reason}"),
+            },
+            e => e,
+        })
     }
 
     /// Reads a config file (TOML, the layout of `configs/sim.toml`; absent fields keep their
