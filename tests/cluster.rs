@@ -4,8 +4,8 @@
 
 mod common;
 use common::{
-    certs, copy_dir, default_sim_digest, free_port, metric, refused, scrape, small_config, spawn,
-    temp_dir, wait_until,
+    Proc, certs, copy_dir, default_sim_digest, free_port, metric, refused, scrape, sigterm_all,
+    small_config, spawn, temp_dir, wait_until,
 };
 
 use std::path::{Path, PathBuf};
@@ -13,143 +13,188 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-#[test]
-fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
-    let dir = temp_dir("cluster");
-    let config = small_config(&dir, &format!("cluster-{}", std::process::id()));
-    // The cluster runs a layout file, which `eval --cluster` must give the actors as it is.
-    let arena = dir.join("arena.toml");
-    std::fs::write(&arena, "name = \"arena\"\nextends = \"train\"\n").unwrap();
-    let text = std::fs::read_to_string(&config).unwrap();
-    let with_env = format!("[train]\nenv = {:?}\n", arena.to_str().unwrap());
-    std::fs::write(&config, text.replacen("[train]\n", &with_env, 1)).unwrap();
-    let config = config.to_str().unwrap();
-    let zport = free_port();
-    // As deployed: every role holds its credential of the run's CA, the router enforces the
-    // run's access control.
-    let certs = certs(&dir, 3);
-    let cred = |name: &str| certs.join(name).to_str().unwrap().to_owned();
-    let router = format!("tls/127.0.0.1:{zport}");
-    let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
-    let run_dir = dir.join("run");
-    let run_dir_s = run_dir.to_str().unwrap();
-    let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
-    let (m0, m1, m2, m3, m4) = (m(0), m(1), m(2), m(3), m(4));
-    let replay = spawn(
-        "replay",
-        &dir,
-        &[
+/// A run as deployed, one process per role on loopback: the replay server as the router of
+/// mutual-TLS clients under the run's access control, the learner and two actors, every role
+/// with its credential of the run's CA and its metrics endpoint. The run trains in a layout
+/// file, which `eval --cluster` must give the actors as it is.
+struct Processes {
+    dir: PathBuf,
+    config: String,
+    arena: PathBuf,
+    certs: PathBuf,
+    router: String,
+    run_id: String,
+    /// Metrics ports: replay, learner, actor 0, actor 1, and one for another actor.
+    ports: Vec<u16>,
+    run_dir: PathBuf,
+    replay: Proc,
+    learner: Proc,
+    actor0: Proc,
+    actor1: Proc,
+}
+
+impl Processes {
+    /// Starts run `name`'s processes and waits until the buffer grows, the learner updates and
+    /// both actors run published policies, and again after that.
+    fn start(name: &str) -> Processes {
+        let dir = temp_dir(&format!("cluster-{name}"));
+        let run_id = format!("cluster-{}-{name}", std::process::id());
+        let config = small_config(&dir, &run_id);
+        let arena = dir.join("arena.toml");
+        std::fs::write(&arena, "name = \"arena\"\nextends = \"train\"\n").unwrap();
+        let text = std::fs::read_to_string(&config).unwrap();
+        let with_env = format!("[train]\nenv = {:?}\n", arena.to_str().unwrap());
+        std::fs::write(&config, text.replacen("[train]\n", &with_env, 1)).unwrap();
+        let config = config.to_str().unwrap().to_owned();
+        let certs = certs(&dir, 3);
+        let router = format!("tls/127.0.0.1:{}", free_port());
+        let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
+        let run_dir = dir.join("run");
+        let replay = spawn(
             "replay",
-            "--config",
+            &dir,
+            &[
+                "replay",
+                "--config",
+                &config,
+                "--mode",
+                "router",
+                "--listen",
+                &router,
+                "--credentials",
+                certs.join("replay").to_str().unwrap(),
+                "--metrics",
+                &format!("127.0.0.1:{}", ports[0]),
+                "--run-dir",
+                run_dir.to_str().unwrap(),
+            ],
+        );
+        wait_until(Duration::from_secs(60), &[&replay], || {
+            scrape(ports[0]).is_some()
+        });
+        let client = |name: &str, role: &str, credential: &str, port: u16, extra: &[&str]| {
+            client(
+                &dir,
+                name,
+                role,
+                &config,
+                &router,
+                &certs.join(credential),
+                port,
+                extra,
+            )
+        };
+        let learner = client(
+            "learner",
+            "learner",
+            "learner",
+            ports[1],
+            &["--run-dir", run_dir.to_str().unwrap()],
+        );
+        let actor0 = client("actor0", "actor", "actor-0", ports[2], &["--id", "0"]);
+        let actor1 = client("actor1", "actor", "actor-1", ports[3], &["--id", "1"]);
+        let p = Processes {
+            dir,
             config,
-            "--mode",
-            "router",
-            "--listen",
-            &router,
-            "--credentials",
-            &cred("replay"),
-            "--metrics",
-            &m0,
-            "--run-dir",
-            run_dir_s,
-        ],
-    );
-    wait_until(Duration::from_secs(60), &[&replay], || {
-        scrape(ports[0]).is_some()
-    });
-    let client = |role: &str, credential: &str, metrics: &str, extra: &[&str]| {
-        let credential = cred(credential);
-        let mut args = vec![
-            role,
-            "--config",
-            config,
-            "--mode",
-            "client",
-            "--connect",
-            &router,
-            "--credentials",
-            &credential,
-            "--metrics",
-            metrics,
-        ];
-        args.extend_from_slice(extra);
-        args.iter().map(|s| s.to_string()).collect::<Vec<_>>()
-    };
-    let largs = client("learner", "learner", &m1, &["--run-dir", run_dir_s]);
-    let learner = spawn(
-        "learner",
-        &dir,
-        &largs.iter().map(String::as_str).collect::<Vec<_>>(),
-    );
-    let a0args = client("actor", "actor-0", &m2, &["--id", "0"]);
-    let actor0 = spawn(
-        "actor0",
-        &dir,
-        &a0args.iter().map(String::as_str).collect::<Vec<_>>(),
-    );
-    let a1args = client("actor", "actor-1", &m3, &["--id", "1"]);
-    let actor1 = spawn(
-        "actor1",
-        &dir,
-        &a1args.iter().map(String::as_str).collect::<Vec<_>>(),
-    );
-    let all = [&replay, &learner, &actor0, &actor1];
+            arena,
+            certs,
+            router,
+            run_id,
+            ports,
+            run_dir,
+            replay,
+            learner,
+            actor0,
+            actor1,
+        };
+        let all = p.all();
+        wait_until(Duration::from_secs(240), &all, || {
+            p.get(0, "lalb_replay_transitions") > 0.0
+                && p.get(1, "lalb_learner_updates_total") >= 30.0
+                && p.get(2, "lalb_actor_policy_version") > 0.0
+                && p.get(3, "lalb_actor_policy_version") > 0.0
+        });
+        let (t0, v0, v1) = (
+            p.get(0, "lalb_replay_transitions"),
+            p.get(2, "lalb_actor_policy_version"),
+            p.get(3, "lalb_actor_policy_version"),
+        );
+        wait_until(Duration::from_secs(240), &all, || {
+            p.get(0, "lalb_replay_transitions") > t0
+                && p.get(2, "lalb_actor_policy_version") > v0
+                && p.get(3, "lalb_actor_policy_version") > v1
+        });
+        p
+    }
 
-    // The buffer grows, the learner updates, both actors run published policies.
-    let get = |i: usize, name: &str| scrape(ports[i]).map_or(0.0, |t| metric(&t, name));
-    wait_until(Duration::from_secs(240), &all, || {
-        get(0, "lalb_replay_transitions") > 0.0
-            && get(1, "lalb_learner_updates_total") >= 30.0
-            && get(2, "lalb_actor_policy_version") > 0.0
-            && get(3, "lalb_actor_policy_version") > 0.0
-    });
-    let (t0, v0, v1) = (
-        get(0, "lalb_replay_transitions"),
-        get(2, "lalb_actor_policy_version"),
-        get(3, "lalb_actor_policy_version"),
-    );
-    wait_until(Duration::from_secs(240), &all, || {
-        get(0, "lalb_replay_transitions") > t0
-            && get(2, "lalb_actor_policy_version") > v0
-            && get(3, "lalb_actor_policy_version") > v1
-    });
-    let text = scrape(ports[0]).unwrap();
-    assert!(metric(&text, "lalb_replay_samples_total") > 0.0, "{text}");
+    fn all(&self) -> [&Proc; 4] {
+        [&self.replay, &self.learner, &self.actor0, &self.actor1]
+    }
 
-    // A target set injected into the running cluster: both actors run a share with their
-    // current policy and every target is answered.
-    let run_id = format!("cluster-{}", std::process::id());
-    let eval_credential = &cred("eval");
-    let eval_args = |run: &str, targets: &Path, extra: &[&str]| {
+    /// A metric of process `i` (by [`Processes::ports`]), 0 while it does not answer.
+    fn get(&self, i: usize, name: &str) -> f64 {
+        scrape(self.ports[i]).map_or(0.0, |t| metric(&t, name))
+    }
+
+    /// `lalb eval --cluster` of `targets` in run `run` with the evaluation credential, in the
+    /// run's layout file unless `extra` gives an --env.
+    fn eval_args(&self, run: &str, targets: &Path, extra: &[&str]) -> Vec<String> {
+        let credential = self.certs.join("eval");
         let mut args = vec![
             "eval",
             "--cluster",
             "--mode",
             "client",
             "--connect",
-            &router,
+            &self.router,
             "--credentials",
-            eval_credential,
+            credential.to_str().unwrap(),
             "--run-id",
             run,
             "--targets",
             targets.to_str().unwrap(),
         ];
         if !extra.contains(&"--env") {
-            args.extend(["--env", arena.to_str().unwrap()]);
+            args.extend(["--env", self.arena.to_str().unwrap()]);
         }
         args.extend_from_slice(extra);
-        args.into_iter().map(str::to_owned).collect::<Vec<_>>()
-    };
-    let eval_run = |run: &str, targets: &Path, extra: &[&str]| {
+        args.into_iter().map(str::to_owned).collect()
+    }
+
+    fn eval_in(&self, run: &str, targets: &Path, extra: &[&str]) -> std::process::Output {
         Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args(eval_args(run, targets, extra))
+            .args(self.eval_args(run, targets, extra))
             .output()
             .unwrap()
-    };
-    let eval = |targets: &Path, extra: &[&str]| eval_run(&run_id, targets, extra);
-    let set = |n: usize| {
-        let path = dir.join(format!("t{n}.csv"));
+    }
+
+    /// `lalb eval --cluster` of `targets` in this run.
+    fn eval(&self, targets: &Path, extra: &[&str]) -> std::process::Output {
+        self.eval_in(&self.run_id, targets, extra)
+    }
+
+    /// `lalb eval --cluster` of `targets` with `config` giving the run id and the environment.
+    fn eval_with_config(&self, targets: &Path, config: &str) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_lalb"))
+            .args([
+                "eval",
+                "--cluster",
+                "--mode",
+                "client",
+                "--connect",
+                &self.router,
+                "--credentials",
+                self.certs.join("eval").to_str().unwrap(),
+            ])
+            .args(["--targets", targets.to_str().unwrap(), "--max-steps", "10"])
+            .args(["--config", config, "--json"])
+            .output()
+            .unwrap()
+    }
+
+    /// `n` targets drawn with seed 4, in a file of the run's directory.
+    fn set(&self, n: usize) -> PathBuf {
+        let path = self.dir.join(format!("t{n}.csv"));
         let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
             .args([
                 "targets",
@@ -164,10 +209,71 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         path
-    };
-    let (t8, t60) = (set(8), set(60));
-    let eval_dir = dir.join("eval");
-    let o = eval(
+    }
+}
+
+/// A client role of the run: `role` with `credential`, its metrics on `port`.
+#[allow(clippy::too_many_arguments)]
+fn client(
+    dir: &Path,
+    name: &str,
+    role: &str,
+    config: &str,
+    router: &str,
+    credential: &Path,
+    port: u16,
+    extra: &[&str],
+) -> Proc {
+    let metrics = format!("127.0.0.1:{port}");
+    let mut args = vec![
+        role,
+        "--config",
+        config,
+        "--mode",
+        "client",
+        "--connect",
+        router,
+        "--credentials",
+        credential.to_str().unwrap(),
+        "--metrics",
+        &metrics,
+    ];
+    args.extend_from_slice(extra);
+    spawn(name, dir, &args)
+}
+
+#[test]
+fn the_roles_as_processes_train_under_credentials_and_stop_on_sigterm() {
+    let p = Processes::start("sigterm");
+    let text = scrape(p.ports[0]).unwrap();
+    assert!(metric(&text, "lalb_replay_samples_total") > 0.0, "{text}");
+    assert!(
+        text.contains("lalb_replay_transitions_stored_total{kind=\"look_ahead\"}"),
+        "{text}"
+    );
+    // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.
+    let Processes {
+        dir,
+        run_dir,
+        replay,
+        learner,
+        actor0,
+        actor1,
+        ..
+    } = p;
+    sigterm_all(&mut [actor0, actor1, learner, replay]);
+    assert!(run_dir.join("checkpoints/learner.ckpt").is_file());
+    assert!(run_dir.join("replay.snapshot").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_target_set_injected_into_the_running_cluster_is_answered_by_both_actors() {
+    let p = Processes::start("eval");
+    // Both actors run a share with their current policy and every target is answered.
+    let t8 = p.set(8);
+    let eval_dir = p.dir.join("eval");
+    let o = p.eval(
         &t8,
         &[
             "--max-steps",
@@ -206,48 +312,53 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     let reached = rows.iter().filter(|r| r.contains(",reached,")).count();
     assert_eq!(report["reached"], reached, "{report}");
 
-    // A set whose asker is killed mid-way (no goodbye: its liveliness token goes with its
-    // session) is dropped by both actors at their next target, not run on for nobody until
-    // its timeout of 300 s. (Before any set left unfinished, so nothing else is dropped.)
-    let t400 = set(400);
-    let targets_run = |i: usize| get(i, "lalb_actor_eval_targets_total");
+    let _ = std::fs::remove_dir_all(&p.dir);
+}
+
+#[test]
+fn a_set_whose_asker_is_killed_is_dropped_by_the_actors_while_training_goes_on() {
+    let p = Processes::start("asker");
+    // Its liveliness token goes with its session, with no goodbye: both actors drop the set at
+    // their next target, not run it on for nobody until its timeout of 300 s.
+    let t400 = p.set(400);
+    let targets_run = |i: usize| p.get(i, "lalb_actor_eval_targets_total");
     let gone = |i: usize| {
-        get(
+        p.get(
             i,
             "lalb_actor_eval_requests_abandoned_total{reason=\"asker_gone\"}",
         )
     };
     let before = [targets_run(2), targets_run(3)];
     assert_eq!([gone(2), gone(3)], [0.0, 0.0]);
-    let asker_args = eval_args(&run_id, &t400, &["--timeout-s", "300"]);
+    let asker_args = p.eval_args(&p.run_id, &t400, &["--timeout-s", "300"]);
     let mut asker = spawn(
         "asker",
-        &dir,
+        &p.dir,
         &asker_args.iter().map(String::as_str).collect::<Vec<_>>(),
     );
     wait_until(Duration::from_secs(120), &[&asker], || {
         asker.log().contains("sending 400 targets")
     });
-    wait_until(Duration::from_secs(120), &all, || {
+    wait_until(Duration::from_secs(120), &p.all(), || {
         targets_run(2) > before[0] && targets_run(3) > before[1]
     });
     // Training goes on while the actors evaluate (service.eval_share): their episodes and the
     // learner's optimiser steps keep rising, and so does the evaluation.
     let progress = || {
         [
-            get(2, "lalb_actor_episodes_total") + get(3, "lalb_actor_episodes_total"),
-            get(1, "lalb_learner_updates_total"),
+            p.get(2, "lalb_actor_episodes_total") + p.get(3, "lalb_actor_episodes_total"),
+            p.get(1, "lalb_learner_updates_total"),
             targets_run(2) + targets_run(3),
         ]
     };
     let during = progress();
-    wait_until(Duration::from_secs(60), &all, || {
+    wait_until(Duration::from_secs(60), &p.all(), || {
         let now = progress();
         (0..3).all(|i| now[i] > during[i])
     });
     asker.child.kill().unwrap();
     asker.wait(Duration::from_secs(10));
-    wait_until(Duration::from_secs(30), &all, || {
+    wait_until(Duration::from_secs(30), &p.all(), || {
         gone(2) >= 1.0 && gone(3) >= 1.0
     });
     // Dropped, not run on: nothing more is run once both have given it up.
@@ -260,9 +371,15 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     );
     assert!(ran[0] - before[0] + ran[1] - before[1] < 400.0, "{ran:?}");
 
-    // A set the actors cannot finish within the timeout is reported as incomplete, never as
-    // complete: the row covers only the answered targets and the exit code says it failed.
-    let o = eval(&t60, &["--max-steps", "40", "--timeout-s", "0.3", "--json"]);
+    let _ = std::fs::remove_dir_all(&p.dir);
+}
+
+#[test]
+fn a_set_the_actors_cannot_finish_within_its_timeout_is_reported_incomplete() {
+    let p = Processes::start("timeout");
+    // The row covers only the answered targets and the exit code says it failed.
+    let t60 = p.set(60);
+    let o = p.eval(&t60, &["--max-steps", "40", "--timeout-s", "0.3", "--json"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     // On a loaded machine no target may be answered in 0.3 s: that is an error of its own.
@@ -274,86 +391,77 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
         assert_eq!(report["complete"], false, "{report}");
         assert!(report["answered"].as_u64().unwrap() < 60, "{report}");
     }
+    let _ = std::fs::remove_dir_all(&p.dir);
+}
+
+#[test]
+fn a_cluster_evaluation_over_the_limits_or_of_another_layout_or_run_is_refused_by_name() {
+    let p = Processes::start("refused");
+    let t8 = p.set(8);
     // A request over the actors' limits is refused by the setting's name.
-    let o = eval(&t8, &["--max-steps", "5000"]);
+    let o = p.eval(&t8, &["--max-steps", "5000"]);
     refused(&o, &["service.eval_max_env_steps = 2000"]);
     // Another environment is refused by the actors, by name; another run has no actors.
-    let o = eval(&t8, &["--env", "planks", "--max-steps", "10"]);
+    let o = p.eval(&t8, &["--env", "planks", "--max-steps", "10"]);
     refused(&o, &["\"planks\""]);
     // A layout of the actors' name that is not theirs (a file edited on one machine) is
     // refused by its fingerprint.
-    let edited = dir.join("edited").join("arena.toml");
+    let edited = p.dir.join("edited").join("arena.toml");
     std::fs::create_dir_all(edited.parent().unwrap()).unwrap();
     std::fs::write(
         &edited,
         "name = \"arena\"\nextends = \"train\"\ntarget = [-1.0, 3.4]\n",
     )
     .unwrap();
-    let o = eval(
+    let o = p.eval(
         &t8,
         &["--env", edited.to_str().unwrap(), "--max-steps", "10"],
     );
     refused(&o, &["the same name, another layout"]);
     let start = Instant::now();
-    let o = eval_run("nobody", &t8, &["--discover-timeout-s", "1"]);
+    let o = p.eval_in("nobody", &t8, &["--discover-timeout-s", "1"]);
     refused(&o, &["no actors of run \"nobody\""]);
     assert!(
         start.elapsed() < Duration::from_secs(20),
         "{:?}",
         start.elapsed()
     );
-    assert!(
-        text.contains("lalb_replay_transitions_stored_total{kind=\"look_ahead\"}"),
-        "{text}"
-    );
+    let _ = std::fs::remove_dir_all(&p.dir);
+}
 
-    // An actor of other simulator settings (its config's gravity is the Moon's) joins. Its
-    // results and the others' would be one row of two tasks: a set for the actors' own
-    // settings is refused, naming them; with the run's --config it refuses its share and the
-    // two actors of the run's settings run every target.
-    let moon = dir.join("moon.toml");
-    let moon_text = std::fs::read_to_string(config).unwrap();
+#[test]
+fn an_actor_of_other_simulator_settings_is_left_out_of_a_cluster_evaluation() {
+    let p = Processes::start("settings");
+    let t8 = p.set(8);
+    let moon = p.dir.join("moon.toml");
+    let moon_text = std::fs::read_to_string(&p.config).unwrap();
     std::fs::write(
         &moon,
         format!("{moon_text}[sim.physics]\ngravity_m_per_s2 = 1.62\n"),
     )
     .unwrap();
-    let mut a2args = client("actor", "actor-2", &m4, &["--id", "2"]);
-    a2args[2] = moon.to_str().unwrap().to_owned();
-    let actor2 = spawn(
+    let actor2 = client(
+        &p.dir,
         "actor2",
-        &dir,
-        &a2args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "actor",
+        moon.to_str().unwrap(),
+        &p.router,
+        &p.certs.join("actor-2"),
+        p.ports[4],
+        &["--id", "2"],
     );
     wait_until(
         Duration::from_secs(120),
-        &[&replay, &learner, &actor0, &actor1, &actor2],
-        || get(4, "lalb_actor_policy_version") > 0.0,
+        &[&p.replay, &p.learner, &p.actor0, &p.actor1, &actor2],
+        || p.get(4, "lalb_actor_policy_version") > 0.0,
     );
-    let o = eval(&t8, &["--max-steps", "10"]);
+    let o = p.eval(&t8, &["--max-steps", "10"]);
     refused(
         &o,
         &["different simulator settings", "actor 2 under ", "--config"],
     );
     // --config gives the run id and the environment as well (the layout file).
-    let eval_config = |config: &str| {
-        Command::new(env!("CARGO_BIN_EXE_lalb"))
-            .args([
-                "eval",
-                "--cluster",
-                "--mode",
-                "client",
-                "--connect",
-                &router,
-                "--credentials",
-                eval_credential,
-            ])
-            .args(["--targets", t8.to_str().unwrap(), "--max-steps", "10"])
-            .args(["--config", config, "--json"])
-            .output()
-            .unwrap()
-    };
-    let o = eval_config(config);
+    let o = p.eval_with_config(&t8, &p.config);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(report["env"], "arena", "{report}");
@@ -372,34 +480,18 @@ fn replay_learner_and_two_actors_as_processes_train_and_stop_on_sigterm() {
     );
     // A config of another start-heading jitter (which the fingerprint leaves out) is run by
     // none of them, each refusal saying why.
-    let fixed = dir.join("fixed-heading.toml");
+    let fixed = p.dir.join("fixed-heading.toml");
     std::fs::write(
         &fixed,
-        std::fs::read_to_string(config)
+        std::fs::read_to_string(&p.config)
             .unwrap()
             .replace("[sim]\n", "[sim]\nstart_yaw_jitter_deg = 0.0\n"),
     )
     .unwrap();
-    let o = eval_config(fixed.to_str().unwrap());
+    let o = p.eval_with_config(&t8, fixed.to_str().unwrap());
     refused(&o, &["no target of", "actor 0 refused", "within ±0°"]);
 
-    // SIGTERM stops every process with exit code 0, leaving a checkpoint and a snapshot.
-    let mut procs = [actor0, actor1, actor2, learner, replay];
-    for p in &procs {
-        p.sigterm();
-    }
-    for p in &mut procs {
-        let status = p.wait(Duration::from_secs(60));
-        assert!(
-            status.success(),
-            "{} exited with {status}:\n{}",
-            p.name,
-            p.log()
-        );
-    }
-    assert!(run_dir.join("checkpoints/learner.ckpt").is_file());
-    assert!(run_dir.join("replay.snapshot").is_file());
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&p.dir);
 }
 
 #[test]

@@ -3,7 +3,9 @@
 //! train` killed before its first checkpoint and snapshot.
 
 mod common;
-use common::{Proc, certs, free_port, metric, scrape, small_config, spawn, temp_dir, wait_until};
+use common::{
+    Proc, certs, free_port, metric, scrape, sigterm_all, small_config, spawn, temp_dir, wait_until,
+};
 
 use std::path::Path;
 use std::process::Command;
@@ -173,19 +175,7 @@ fn a_resumed_learner_s_policies_replace_those_of_its_earlier_start() {
         "the stale publication is not logged:\n{}",
         actor.log()
     );
-    let mut all = [actor, third, fourth, replay];
-    for p in &all {
-        p.sigterm();
-    }
-    for p in &mut all {
-        let status = p.wait(Duration::from_secs(60));
-        assert!(
-            status.success(),
-            "{} exited with {status}:\n{}",
-            p.name,
-            p.log()
-        );
-    }
+    sigterm_all(&mut [actor, third, fourth, replay]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

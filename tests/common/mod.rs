@@ -172,6 +172,22 @@ impl Drop for Proc {
     }
 }
 
+/// Sends SIGTERM to every process, then waits for each to exit with code 0.
+pub fn sigterm_all(procs: &mut [Proc]) {
+    for p in procs.iter() {
+        p.sigterm();
+    }
+    for p in procs.iter_mut() {
+        let status = p.wait(Duration::from_secs(60));
+        assert!(
+            status.success(),
+            "{} exited with {status}:\n{}",
+            p.name,
+            p.log()
+        );
+    }
+}
+
 /// Asserts that a command failed and that its error says each of `says`.
 pub fn refused(o: &std::process::Output, says: &[&str]) {
     let err = String::from_utf8_lossy(&o.stderr);
