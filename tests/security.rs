@@ -5,7 +5,8 @@
 
 mod common;
 use common::{
-    certs, free_port, lalb, metric, refused, scrape, small_config, spawn, temp_dir, wait_until,
+    Proc, certs, free_port, lalb, metric, refused, scrape, small_config, spawn, temp_dir,
+    wait_until,
 };
 
 use std::path::{Path, PathBuf};
@@ -387,146 +388,281 @@ fn an_insecure_role_says_so_in_its_log_and_its_metrics() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
-    let python = python();
-    let dir = temp_dir("security-cluster");
-    let run = format!("secure-{}", std::process::id());
-    let config = small_config(&dir, &run);
-    let config = config.to_str().unwrap();
-    let credentials = certs(&dir, 2);
-    let cred = |name: &str| credentials.join(name);
-    let router = format!("tls/127.0.0.1:{}", free_port());
-    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
-    let m = |i: usize| format!("127.0.0.1:{}", ports[i]);
-    let role = |name: &str, role: &str, credential: &str, metrics: &str, extra: &[&str]| {
-        let credential = cred(credential);
-        let mut args = vec![role, "--config", config, "--credentials"];
-        args.push(credential.to_str().unwrap());
-        args.extend(["--metrics", metrics]);
-        args.extend(extra);
-        spawn(name, &dir, &args)
-    };
-    let replay = role("replay", "replay", "replay", &m(0), &["--listen", &router]);
-    wait_until(Duration::from_secs(60), &[&replay], || {
-        scrape(ports[0]).is_some()
-    });
-    let learner = role(
-        "learner",
-        "learner",
-        "learner",
-        &m(1),
-        &["--connect", &router],
-    );
-    // Two actors, each with its own credential: the credential is the id, with no --id as
-    // with `--id auto`.
-    let actor0 = role(
-        "actor0",
-        "actor",
-        "actor-0",
-        &m(2),
-        &["--connect", &router, "--id", "auto"],
-    );
-    let actor1 = role("actor1", "actor", "actor-1", &m(3), &["--connect", &router]);
-    let all = [&replay, &learner, &actor0, &actor1];
-    let get = |i: usize, name: &str| scrape(ports[i]).map_or(0.0, |t| metric(&t, name));
-    wait_until(Duration::from_secs(240), &all, || {
-        get(1, "lalb_learner_updates_total") >= 30.0
-            && get(2, "lalb_actor_policy_version") > 0.0
-            && get(3, "lalb_actor_policy_version") > 0.0
-    });
-    // The access control lets the run's own roles do all they do.
-    let legit = scrape(ports[0]).unwrap();
-    assert_eq!(
-        labelled(&legit, "lalb_access_denied_total", &[]),
-        0.0,
-        "{legit}"
-    );
-    for i in [2, 3] {
-        assert_eq!(get(i, "lalb_actor_policies_rejected_total"), 0.0);
+/// A secure run of the real binaries on loopback: the replay server as the TLS router, the
+/// learner, and two actors each with its own credential (the credential is the id: actor 0
+/// with `--id auto`, actor 1 with no --id), trained until both actors run published policies.
+struct Secured {
+    dir: PathBuf,
+    run: String,
+    config: String,
+    credentials: PathBuf,
+    router: String,
+    /// Metrics ports: replay, learner, actor 0, actor 1.
+    ports: Vec<u16>,
+    replay: Proc,
+    learner: Proc,
+    actor0: Proc,
+    actor1: Proc,
+    /// Updates, stored episodes and actor 0's policy version when the attacks began.
+    before: [f64; 3],
+}
+
+impl Secured {
+    fn start(name: &str) -> Secured {
+        let dir = temp_dir(&format!("security-{name}"));
+        let run = format!("secure-{}-{name}", std::process::id());
+        let config = small_config(&dir, &run).to_str().unwrap().to_owned();
+        let credentials = certs(&dir, 2);
+        let router = format!("tls/127.0.0.1:{}", free_port());
+        let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+        let role = |name: &str, role: &str, credential: &str, port: u16, extra: &[&str]| {
+            let credential = credentials.join(credential);
+            let metrics = format!("127.0.0.1:{port}");
+            let mut args = vec![role, "--config", &config, "--credentials"];
+            args.push(credential.to_str().unwrap());
+            args.extend(["--metrics", &metrics]);
+            args.extend(extra);
+            spawn(name, &dir, &args)
+        };
+        let replay = role(
+            "replay",
+            "replay",
+            "replay",
+            ports[0],
+            &["--listen", &router],
+        );
+        wait_until(Duration::from_secs(60), &[&replay], || {
+            scrape(ports[0]).is_some()
+        });
+        let learner = role(
+            "learner",
+            "learner",
+            "learner",
+            ports[1],
+            &["--connect", &router],
+        );
+        let actor0 = role(
+            "actor0",
+            "actor",
+            "actor-0",
+            ports[2],
+            &["--connect", &router, "--id", "auto"],
+        );
+        let actor1 = role(
+            "actor1",
+            "actor",
+            "actor-1",
+            ports[3],
+            &["--connect", &router],
+        );
+        let mut s = Secured {
+            dir,
+            run,
+            config,
+            credentials,
+            router,
+            ports,
+            replay,
+            learner,
+            actor0,
+            actor1,
+            before: [0.0; 3],
+        };
+        wait_until(Duration::from_secs(240), &s.all(), || {
+            s.get(1, "lalb_learner_updates_total") >= 30.0
+                && s.get(2, "lalb_actor_policy_version") > 0.0
+                && s.get(3, "lalb_actor_policy_version") > 0.0
+        });
+        s.before = [
+            s.get(1, "lalb_learner_updates_total"),
+            s.get(0, "lalb_replay_episodes_stored_total"),
+            s.get(2, "lalb_actor_policy_version"),
+        ];
+        s
     }
-    let before = |i: usize, name: &str| get(i, name);
-    let (updates0, stored0, version0) = (
-        before(1, "lalb_learner_updates_total"),
-        before(0, "lalb_replay_episodes_stored_total"),
-        before(2, "lalb_actor_policy_version"),
-    );
-    let denied = |message: &str, key: &str| {
-        scrape(ports[0]).map_or(0.0, |t| {
+
+    fn all(&self) -> [&Proc; 4] {
+        [&self.replay, &self.learner, &self.actor0, &self.actor1]
+    }
+
+    fn get(&self, i: usize, name: &str) -> f64 {
+        scrape(self.ports[i]).map_or(0.0, |t| metric(&t, name))
+    }
+
+    fn cred(&self, name: &str) -> PathBuf {
+        self.credentials.join(name)
+    }
+
+    /// Runs attack `what` of attacker.py on the router with credential `name`.
+    fn attack(&self, what: &str, name: &str) -> serde_json::Value {
+        attack(
+            &python(),
+            what,
+            &self.router,
+            &self.run,
+            Some(&self.cred(name)),
+        )
+    }
+
+    /// Messages the router's access control denied, by message and key.
+    fn denied(&self, message: &str, key: &str) -> f64 {
+        scrape(self.ports[0]).map_or(0.0, |t| {
             labelled(
                 &t,
                 "lalb_access_denied_total",
                 &[("message", message), ("key", key)],
             )
         })
-    };
+    }
 
-    // Nobody without a credential of the run's CA gets a session: no certificate, plain
-    // TCP to the TLS port, a certificate of another CA.
+    /// Training went on through the attack: more updates, more stored episodes, a newer
+    /// policy at actor 0; and the replay server logged the refusals.
+    fn trains_on(&self) {
+        let [updates, stored, version] = self.before;
+        wait_until(Duration::from_secs(120), &self.all(), || {
+            self.get(1, "lalb_learner_updates_total") > updates + 30.0
+                && self.get(0, "lalb_replay_episodes_stored_total") > stored
+                && self.get(2, "lalb_actor_policy_version") > version
+        });
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[test]
+fn the_access_control_denies_the_runs_own_roles_nothing() {
+    let s = Secured::start("own-roles");
+    let legit = scrape(s.ports[0]).unwrap();
+    assert_eq!(
+        labelled(&legit, "lalb_access_denied_total", &[]),
+        0.0,
+        "{legit}"
+    );
+    for i in [2, 3] {
+        assert_eq!(s.get(i, "lalb_actor_policies_rejected_total"), 0.0);
+    }
+    s.trains_on();
+}
+
+#[test]
+fn nobody_without_a_credential_of_the_runs_ca_gets_a_session() {
+    let s = Secured::start("outsiders");
+    // No certificate, plain TCP to the TLS port, a certificate of another CA.
     let other = certs(&temp_dir("security-other-ca"), 0);
     for (how, endpoint, credential) in [
-        ("no certificate", router.clone(), None),
-        ("plain TCP", router.replace("tls/", "tcp/"), None),
-        ("another CA", router.clone(), Some(other.join("actor"))),
+        ("no certificate", s.router.clone(), None),
+        ("plain TCP", s.router.replace("tls/", "tcp/"), None),
+        ("another CA", s.router.clone(), Some(other.join("actor"))),
     ] {
-        let seen = attack(&python, "connect", &endpoint, &run, credential.as_deref());
+        let seen = attack(
+            &python(),
+            "connect",
+            &endpoint,
+            &s.run,
+            credential.as_deref(),
+        );
         assert_eq!(seen["connected"], false, "{how}: {seen}");
     }
+    s.trains_on();
+}
 
-    // An actor's credential cannot publish a policy nor answer for the latest one.
-    let seen = attack(&python, "policy", &router, &run, Some(&cred("actor-0")));
+#[test]
+fn an_actor_credential_cannot_publish_a_policy_nor_answer_for_the_latest_one() {
+    let s = Secured::start("policy");
+    let seen = s.attack("policy", "actor-0");
     assert_eq!(seen["connected"], true, "{seen}");
-    wait_until(Duration::from_secs(10), &all, || {
-        denied("put", "policy") >= 20.0
+    wait_until(Duration::from_secs(10), &s.all(), || {
+        s.denied("put", "policy") >= 20.0
     });
-    assert!(denied("declare_queryable", "policy/latest") >= 1.0);
+    assert!(s.denied("declare_queryable", "policy/latest") >= 1.0);
     // No forged weights reached an actor (each would have been counted as malformed).
     for i in [2, 3] {
-        assert_eq!(get(i, "lalb_actor_policies_rejected_total"), 0.0);
+        assert_eq!(s.get(i, "lalb_actor_policies_rejected_total"), 0.0);
     }
+    let log = s.replay.log();
+    assert!(log.contains("access control refused"), "{log}");
+    // One warning per sender, message and key, however many were refused.
+    let warnings = log.matches("refused put on lalb/").count();
+    assert_eq!(warnings, 1, "{log}");
+    s.trains_on();
+}
 
-    // The learner's credential cannot deliver episodes, as any actor.
-    let seen = attack(&python, "episodes", &router, &run, Some(&cred("learner")));
+#[test]
+fn the_learner_credential_cannot_deliver_episodes_as_any_actor() {
+    let s = Secured::start("learner-episodes");
+    let seen = s.attack("episodes", "learner");
     assert_none_delivered(&seen);
-    assert!(denied("query", "episodes") >= 50.0);
-    // An actor's cannot deliver as another actor id; what it delivers as its own is checked
-    // by the replay server (made-up bytes: refused, counted, nothing stored).
-    let seen = attack(&python, "episodes", &router, &run, Some(&cred("actor-0")));
+    assert!(s.denied("query", "episodes") >= 50.0);
+    assert_eq!(s.get(0, "lalb_replay_rejected_messages_total"), 0.0);
+    s.trains_on();
+}
+
+#[test]
+fn an_actor_credential_delivers_as_its_own_actor_only_and_what_it_delivers_is_checked() {
+    let s = Secured::start("actor-episodes");
+    // Not as another actor id; as its own, made-up bytes: refused, counted, nothing stored.
+    let seen = s.attack("episodes", "actor-0");
     assert_eq!(seen["as_1"]["ok"], 0, "{seen}");
     assert_eq!(
         (&seen["as_0"]["ok"], &seen["as_0"]["err"]),
         (&0.into(), &25.into()),
         "{seen}"
     );
-    // Beside per-actor credentials the shared one, which could act as any actor, is not
-    // admitted.
-    let seen = attack(&python, "episodes", &router, &run, Some(&cred("actor")));
-    assert_none_delivered(&seen);
-    assert_eq!(denied("session", "other"), 1.0);
+    // Only actor 0's deliveries on its own key reached the replay server's code.
+    wait_until(Duration::from_secs(10), &s.all(), || {
+        s.get(0, "lalb_replay_rejected_messages_total") >= 25.0
+    });
+    assert_eq!(s.get(0, "lalb_replay_rejected_messages_total"), 25.0);
+    s.trains_on();
+}
 
-    // Only the learner may sample minibatches.
-    let seen = attack(&python, "sample", &router, &run, Some(&cred("actor-1")));
+#[test]
+fn the_shared_actor_credential_is_not_admitted_beside_per_actor_ones() {
+    let s = Secured::start("shared-actor");
+    // It could act as any actor.
+    let seen = s.attack("episodes", "actor");
+    assert_none_delivered(&seen);
+    assert_eq!(s.denied("session", "other"), 1.0);
+    s.trains_on();
+}
+
+#[test]
+fn only_the_learner_may_sample_minibatches() {
+    let s = Secured::start("sample");
+    let seen = s.attack("sample", "actor-1");
     assert_eq!(
         (&seen["sample"]["ok"], &seen["sample"]["bytes"]),
         (&0.into(), &0.into()),
         "{seen}"
     );
-    assert!(denied("query", "sample") >= 20.0);
+    assert!(s.denied("query", "sample") >= 20.0);
+    s.trains_on();
+}
 
-    // Only the evaluation credential may ask actors for evaluations.
-    let seen = attack(&python, "eval", &router, &run, Some(&cred("learner")));
+#[test]
+fn only_the_evaluation_credential_may_ask_actors_for_evaluations() {
+    let s = Secured::start("eval");
+    let seen = s.attack("eval", "learner");
     assert_eq!(seen["eval"]["ok"], 0, "{seen}");
-    assert!(denied("query", "eval") >= 5.0);
+    assert!(s.denied("query", "eval") >= 5.0);
+    s.trains_on();
+}
 
-    // Nobody sees the run's traffic under lalb/**.
-    let seen = attack(&python, "snoop", &router, &run, Some(&cred("eval")));
+#[test]
+fn nobody_sees_the_runs_traffic() {
+    let s = Secured::start("snoop");
+    let seen = s.attack("snoop", "eval");
     assert_eq!(seen["samples"], 0, "{seen}");
     assert_eq!(seen["tokens"], serde_json::json!([]), "{seen}");
-    assert!(denied("declare_subscriber", "other") >= 1.0);
+    assert!(s.denied("declare_subscriber", "other") >= 1.0);
+    s.trains_on();
+}
 
-    // A fake actor (a liveliness token and an evaluation queryable of actor 99) gets no share
-    // of an evaluation: every target is answered by the run's two actors.
-    let targets = dir.join("t6.csv");
+#[test]
+fn a_fake_actor_gets_no_share_of_an_evaluation() {
+    let s = Secured::start("fake-actor");
+    // A liveliness token and an evaluation queryable of actor 99: every target is answered by
+    // the run's two actors.
+    let targets = s.dir.join("t6.csv");
     let o = lalb(
         &[
             "targets", "generate", "--env", "train", "--count", "6", "--seed", "2", "-o",
@@ -537,27 +673,29 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         .collect::<Vec<_>>(),
     );
     assert!(o.status.success(), "{o:?}");
-    let fake = {
-        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/security/attacker.py");
-        Command::new(&python)
-            .args([script, "fake-actor", &router, &run])
-            .arg(cred("actor-0"))
-            .arg("12")
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap()
-    };
-    wait_until(Duration::from_secs(10), &all, || {
-        denied("liveliness_token", "alive") >= 1.0
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/security/attacker.py");
+    let mut fake = Command::new(python())
+        .args([script, "fake-actor", &s.router, &s.run])
+        .arg(s.cred("actor-0"))
+        .arg("12")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_until(Duration::from_secs(10), &s.all(), || {
+        s.denied("liveliness_token", "alive") >= 1.0
     });
     let o = Command::new(env!("CARGO_BIN_EXE_lalb"))
-        .args(["eval", "--cluster", "--connect", &router, "--credentials"])
-        .arg(cred("eval"))
-        .args(["--config", config, "--targets", targets.to_str().unwrap()])
+        .args(["eval", "--cluster", "--connect", &s.router, "--credentials"])
+        .arg(s.cred("eval"))
+        .args([
+            "--config",
+            &s.config,
+            "--targets",
+            targets.to_str().unwrap(),
+        ])
         .args(["--max-steps", "10", "--json"])
         .output()
         .unwrap();
-    let mut fake = fake;
     let _ = fake.wait();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -567,14 +705,19 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         (&true.into(), &6.into()),
         "{report}"
     );
-    assert!(denied("declare_queryable", "eval") >= 1.0);
+    assert!(s.denied("declare_queryable", "eval") >= 1.0);
+    s.trains_on();
+}
 
-    // Our own binary with a credential edited to claim another role: the router goes by the
-    // certificate, and the learner's may not deliver episodes or take the actors' admission.
-    let forged = dir.join("forged-actor");
+#[test]
+fn a_credential_edited_to_claim_another_role_is_judged_by_its_certificate() {
+    let s = Secured::start("impostor");
+    // Our own binary with the learner's certificate and a credential.toml saying actor: the
+    // learner's may not deliver episodes or take the actors' admission.
+    let forged = s.dir.join("forged-actor");
     std::fs::create_dir_all(&forged).unwrap();
     for f in ["ca.crt", "cert.pem", "key.pem"] {
-        std::fs::copy(cred("learner").join(f), forged.join(f)).unwrap();
+        std::fs::copy(s.cred("learner").join(f), forged.join(f)).unwrap();
     }
     #[cfg(unix)]
     {
@@ -585,22 +728,22 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         )
         .unwrap();
     }
-    let info = std::fs::read_to_string(cred("learner").join("credential.toml")).unwrap();
+    let info = std::fs::read_to_string(s.cred("learner").join("credential.toml")).unwrap();
     std::fs::write(
         forged.join("credential.toml"),
         info.replace("role = \"learner\"", "role = \"actor\""),
     )
     .unwrap();
-    let admits = denied("query", "admit");
+    let admits = s.denied("query", "admit");
     let impostor = spawn(
         "impostor",
-        &dir,
+        &s.dir,
         &[
             "actor",
             "--config",
-            config,
+            &s.config,
             "--connect",
-            &router,
+            &s.router,
             "--id",
             "5",
             "--credentials",
@@ -611,19 +754,10 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         .collect::<Vec<_>>(),
     );
     wait_until(Duration::from_secs(30), &[&impostor], || {
-        denied("query", "admit") > admits
+        s.denied("query", "admit") > admits
     });
     drop(impostor);
-
-    // Training went on throughout; of what attackers sent, only actor-0's deliveries on its
-    // own key reached the replay server's code.
-    wait_until(Duration::from_secs(120), &all, || {
-        get(1, "lalb_learner_updates_total") > updates0 + 30.0
-            && get(0, "lalb_replay_episodes_stored_total") > stored0
-            && get(2, "lalb_actor_policy_version") > version0
-    });
-    assert_eq!(get(0, "lalb_replay_rejected_messages_total"), 25.0);
-    let by_actor = scrape(ports[0]).unwrap();
+    let by_actor = scrape(s.ports[0]).unwrap();
     assert_eq!(
         labelled(
             &by_actor,
@@ -632,10 +766,5 @@ fn outsiders_and_wrong_roles_are_refused_while_the_run_trains() {
         ),
         0.0
     );
-    let log = replay.log();
-    assert!(log.contains("access control refused"), "{log}");
-    // One warning per sender, message and key, however many were refused.
-    let warnings = log.matches("refused put on lalb/").count();
-    assert_eq!(warnings, 1, "{log}");
-    let _ = std::fs::remove_dir_all(&dir);
+    s.trains_on();
 }
