@@ -3,14 +3,15 @@
 //! ensemble whose critics choose each action (or, as a reference, a hand-written controller
 //! drives); with `--cluster`, the set goes over Zenoh to the actors of a running cluster.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
 use lalb_actor::controller::ControllerKind;
 use lalb_actor::sim::{EnvLayout, SimConfig};
 use lalb_eval::cluster::Cluster;
+use lalb_eval::report::OutDir;
 use lalb_eval::{Evaluation, Offline};
 use lalb_proto::Goal;
 use lalb_proto::keys;
@@ -159,50 +160,23 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let layout = EnvLayout::load(&env)?;
     let targets = crate::targets::read_usable(&args.targets, &layout, "; nothing was run")?;
-    // Where the results go is settled before anything runs, so no evaluation is lost to a
-    // bad --out after it; the directories made for a refused one (--out and its missing
-    // parents, innermost first) go again.
-    let made: Vec<PathBuf> = args
-        .out
-        .iter()
-        .flat_map(|dir| dir.ancestors())
-        .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
-        .map(Path::to_path_buf)
-        .collect();
-    let result = evaluate_into_out(&args, run_config.as_ref(), &layout, &targets);
-    if result.is_err() {
-        // Only while empty: whatever the evaluation wrote before failing stays.
-        for dir in &made {
-            if std::fs::remove_dir(dir).is_err() {
-                break;
-            }
-        }
+    // Where the results go is settled before anything runs; a refused evaluation leaves no
+    // directory it made.
+    let out = args.out.as_deref().map(OutDir::prepare).transpose()?;
+    evaluate_into(&args, run_config.as_ref(), &layout, &targets, out.as_ref())?;
+    if let Some(out) = out {
+        out.keep();
     }
-    result
+    Ok(())
 }
 
-/// `run` once the set is read: makes and checks `--out`, evaluates, reports. `run_config` is
-/// `--config`'s.
-fn evaluate_into_out(
+fn evaluate_into(
     args: &EvalArgs,
     run_config: Option<&RunConfig>,
     layout: &EnvLayout,
     targets: &[Goal],
+    out: Option<&OutDir>,
 ) -> Result<()> {
-    if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("--out {}: creating it", dir.display()))?;
-        for file in lalb_eval::report::REPORT_FILES {
-            let path = dir.join(file);
-            if path.is_dir() {
-                bail!(
-                    "--out {}: {} is a directory, where the evaluation writes its {file}; nothing was run",
-                    dir.display(),
-                    path.display()
-                );
-            }
-        }
-    }
     let offline = Offline {
         layout,
         targets,
@@ -248,9 +222,8 @@ fn evaluate_into_out(
     } else {
         println!("{}", lalb_eval::report::table(&report));
     }
-    // `run` made the directory before any target ran.
-    if let Some(dir) = &args.out {
-        lalb_eval::report::write_files(dir, layout, &report, targets, &results)?;
+    if let Some(out) = out {
+        lalb_eval::report::write_files(&out.dir, layout, &report, targets, &results)?;
     }
     if !report.complete {
         bail!(

@@ -10,6 +10,21 @@ use lalb_proto::{ACTION_DIM, EvalSettings, OBS_DIM};
 pub enum EvalError {
     #[error(transparent)]
     File(#[from] lalb_run::FileError),
+    /// The output directory holds a directory where a report file goes.
+    #[error(
+        "--out {}: {} is a directory, where the evaluation writes its {file}; nothing was run",
+        dir.display(), path.display()
+    )]
+    OutBlocked {
+        dir: PathBuf,
+        path: PathBuf,
+        file: &'static str,
+    },
+    #[error("--out {}: creating it: {source}", dir.display())]
+    OutCreate {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: not an evaluation report: {source}", path.display())]
     NotAReport {
         path: PathBuf,

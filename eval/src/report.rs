@@ -180,6 +180,64 @@ pub fn summarise(
 /// What `--out DIR` holds after an evaluation.
 pub const REPORT_FILES: [&str; 3] = ["eval.csv", "eval.json", "targets.png"];
 
+/// The directory an evaluation writes its files into, made and checked before any target runs,
+/// so that no evaluation is lost to a directory that cannot take it. Dropped before
+/// [`OutDir::keep`], it removes the directories it made (the directory and its missing
+/// parents, innermost first) while they are still empty: a refused evaluation leaves none.
+pub struct OutDir {
+    pub dir: PathBuf,
+    made: Vec<PathBuf>,
+    kept: bool,
+}
+
+impl OutDir {
+    pub fn prepare(dir: &Path) -> Result<OutDir, EvalError> {
+        let made = dir
+            .ancestors()
+            .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+            .map(Path::to_path_buf)
+            .collect();
+        let out = OutDir {
+            dir: dir.to_owned(),
+            made,
+            kept: false,
+        };
+        std::fs::create_dir_all(dir).map_err(|source| EvalError::OutCreate {
+            dir: dir.to_owned(),
+            source,
+        })?;
+        for file in REPORT_FILES {
+            let path = dir.join(file);
+            if path.is_dir() {
+                return Err(EvalError::OutBlocked {
+                    dir: dir.to_owned(),
+                    path,
+                    file,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Keeps the directories made, whatever they hold.
+    pub fn keep(mut self) {
+        self.kept = true;
+    }
+}
+
+impl Drop for OutDir {
+    fn drop(&mut self) {
+        if self.kept {
+            return;
+        }
+        for dir in &self.made {
+            if std::fs::remove_dir(dir).is_err() {
+                break;
+            }
+        }
+    }
+}
+
 /// The row as the paper's Table 4 prints it, in Markdown: targets, success rate, average and
 /// maximum env steps of the successes.
 pub fn table(report: &EvalReport) -> String {
