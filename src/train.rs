@@ -5,12 +5,10 @@
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use clap::Args;
 use indicatif::ProgressBar;
-use lalb_actor::sim::EnvLayout;
-use lalb_run::{RunConfig, RunDir};
-use lalb_train::{Embedded, Listen, Observer, Started, Tick};
+use lalb_train::{Embedded, Listen, Observer, Resolved, Started, Tick};
 
 use crate::net;
 
@@ -66,74 +64,22 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let (mut cfg, out, resume) = match &args.resume {
-        Some(dir) => (
-            RunDir::load_config(dir).context("--resume")?,
-            Some(dir.clone()),
-            true,
-        ),
-        None => {
-            if let Some(dir) = &args.out {
-                RunDir::refuse_existing_run(dir)?;
-            }
-            (
-                RunConfig::load(args.config.as_deref())?,
-                args.out.clone(),
-                false,
-            )
-        }
+    let request = lalb_train::Request {
+        config: args.config.clone(),
+        out: args.out.clone(),
+        resume: args.resume.clone(),
+        env: args.env.clone(),
+        episodes: args.episodes,
+        env_steps: args.env_steps,
+        seed: args.seed,
+        actors: args.actors,
     };
-    // A run directory written before `[train] env` does not know where it trained: --env
-    // says it, as it did then.
-    let recorded = match &args.resume {
-        Some(dir) => RunDir::records_env(dir)?,
-        None => true,
-    };
-    match (&args.env, &args.resume) {
-        (Some(env), Some(dir)) if recorded && *env != cfg.train.env => bail!(
-            "--env {env}: the run in {} trains in `{}` (its config.toml's [train] env); a \
-             resumed run keeps its environment",
-            dir.display(),
-            cfg.train.env
-        ),
-        (Some(env), _) => cfg.train.env = env.clone(),
-        (None, Some(dir)) if !recorded => eprintln!(
-            "lalb train: {} records no [train] env (written before the key): resuming in \
-             `train`; give --env NAME if the run trained elsewhere",
-            RunDir::config_path(dir).display()
-        ),
-        (None, _) => {}
-    }
-    if let Some(n) = args.episodes {
-        cfg.train.episodes = n;
-    }
-    if let Some(n) = args.env_steps {
-        cfg.train.env_steps = n;
-    }
-    if let Some(seed) = args.seed {
-        cfg.set_seed(seed);
-    }
-    if let Some(n) = args.actors {
-        cfg.service.actors = n;
-        cfg.service.validate()?;
-    }
-    if let Some(dir) = &args.resume {
-        crate::roles::check_resumed_learner(dir, &cfg.learner, "config.toml", "lalb train")?;
-    }
-    let warmup = cfg.replay.warmup_episodes;
-    if warmup >= cfg.train.episodes {
-        eprintln!(
-            "lalb train: replay.warmup_episodes = {warmup} is not below the run's {} episodes: the run ends in the warm-up, with random actions and no optimiser step",
-            cfg.train.episodes
-        );
-    }
-    let layout = EnvLayout::load(&cfg.train.env).with_context(|| match &args.env {
-        Some(env) => format!("--env {env}"),
-        None => format!("train.env = {:?}", cfg.train.env),
-    })?;
-    if let Some(dir) = &args.resume {
-        RunDir::check_env_digest(dir, &layout, &cfg.train.env)?;
-    }
+    let Resolved {
+        cfg,
+        layout,
+        out,
+        resume,
+    } = request.resolve(&mut |text| eprintln!("lalb train: {text}"))?;
     if args.sync {
         return Ok(lalb_train::sync::run(
             &cfg,

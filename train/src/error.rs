@@ -7,6 +7,28 @@ use lalb_proto::PolicyError;
 pub enum TrainError {
     #[error(transparent)]
     Run(#[from] lalb_run::RunError),
+    #[error("--resume: {0}")]
+    Resume(#[source] lalb_run::RunError),
+    #[error(transparent)]
+    Config(#[from] lalb_run::ConfigError),
+    /// A resumed run keeps its environment.
+    #[error(
+        "--env {env}: the run in {} trains in `{trained}` (its config.toml's [train] env); a \
+         resumed run keeps its environment",
+        dir.display()
+    )]
+    OtherEnv {
+        env: String,
+        dir: std::path::PathBuf,
+        trained: String,
+    },
+    /// The environment could not be loaded; `what` says where it was named.
+    #[error("{what}: {source}")]
+    Env {
+        what: String,
+        #[source]
+        source: Box<lalb_actor::sim::LayoutError>,
+    },
     #[error(transparent)]
     Net(#[from] lalb_net::NetError),
     #[error("registering the metrics: {0}")]

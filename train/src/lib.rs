@@ -6,8 +6,10 @@
 
 pub mod embedded;
 pub mod error;
+pub mod request;
 pub mod sync;
 
 pub use embedded::{Embedded, Listen, Observer, Started, Tick};
 pub use error::TrainError;
+pub use request::{Request, Resolved};
 pub use sync::SyncEpisode;
