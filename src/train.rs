@@ -179,20 +179,11 @@ impl Observer for Shown {
         } else {
             (ProgressBar::hidden(), false, 0)
         };
-        let last = Tick {
-            elapsed_s: 0.0,
-            episodes: 0,
-            env_steps: 0,
-            updates: 0,
-            success_rate: 0.0,
-            learner_busy: 0.0,
-            transitions: 0,
-        };
         *self.state.lock().unwrap() = Some(ShownAt {
             bar,
             steps,
             base,
-            last,
+            last: Tick::default(),
         });
     }
 

@@ -55,7 +55,7 @@ pub struct Embedded {
 }
 
 /// What the run has done so far, once every [`TICK`].
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct Tick {
     pub elapsed_s: f64,
     /// Counted in this process, from its start.
