@@ -757,18 +757,53 @@ fn stack_an_actor_cut_off_for_30_s_rejoins_and_loses_nothing() {
     });
     let network = format!("{}_default", stack.project);
     let before = started(&actor);
+    let disconnect = || ok(&mut docker(&["network", "disconnect", &network, &actor]));
+    // Back with the service's name, so the compose network's DNS (and Prometheus) finds it.
+    let reconnect = || {
+        ok(&mut docker(&[
+            "network", "connect", "--alias", "actor", &network, &actor,
+        ]))
+    };
     // Cut in the middle of an episode (its env steps rising), so the actor finishes one while
-    // it cannot deliver it: between episodes it mostly waits for the rate limiter.
+    // it cannot deliver it. Between episodes it mostly waits for the rate limiter, and an
+    // episode can end between the last scrape and the cut: then no episode finishes while cut
+    // off, and the cut is made again, at most `CUTS` times.
+    const CUTS: usize = 5;
     let steps = |m: &str| metric(m, "lalb_actor_env_steps_total", &[]);
-    let m = wait_for("the actor in the middle of an episode", STARTUP, || {
-        let a = steps(&stack.metrics(&actor)?);
-        let m = stack.metrics(&actor)?;
-        (steps(&m) > a).then_some(m)
-    });
-    ok(&mut docker(&["network", "disconnect", &network, &actor]));
-    let cut = Instant::now();
-    let version_at_cut = metric(&m, "lalb_actor_policy_version", &[]);
-    let finished_at_cut = metric(&m, "lalb_actor_episodes_total", &[]);
+    let finished = |m: &str| metric(m, "lalb_actor_episodes_total", &[]);
+    let mut cuts = 0;
+    let (cut, version_at_cut, finished_at_cut) = loop {
+        cuts += 1;
+        let m = wait_for("the actor in the middle of an episode", STARTUP, || {
+            let a = steps(&stack.metrics(&actor)?);
+            let m = stack.metrics(&actor)?;
+            (steps(&m) > a).then_some(m)
+        });
+        disconnect();
+        let cut = Instant::now();
+        let finished_at_cut = finished(&m);
+        let one_finished = || {
+            stack
+                .metrics(&actor)
+                .is_some_and(|m| finished(&m) > finished_at_cut)
+        };
+        while !one_finished() && cut.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        if one_finished() || cuts == CUTS {
+            break (
+                cut,
+                metric(&m, "lalb_actor_policy_version", &[]),
+                finished_at_cut,
+            );
+        }
+        reconnect();
+        wait_for("the actor delivering again after a cut", STARTUP, || {
+            let m = stack.metrics(&actor)?;
+            (metric(&m, "lalb_actor_outbox_episodes", &[]) == 0.0 && finished(&m) > finished_at_cut)
+                .then_some(())
+        });
+    };
     let mut waiting = 0.0f64;
     while cut.elapsed() < Duration::from_secs(30) {
         if let Some(m) = stack.metrics(&actor) {
@@ -778,15 +813,12 @@ fn stack_an_actor_cut_off_for_30_s_rejoins_and_loses_nothing() {
     }
     let during = stack.metrics(&actor).unwrap();
     let delivered_cut = metric(&during, "lalb_actor_episodes_delivered_total", &[]);
-    let finished_cut = metric(&during, "lalb_actor_episodes_total", &[]) - finished_at_cut;
+    let finished_cut = finished(&during) - finished_at_cut;
     assert!(
         finished_cut >= 1.0 && waiting >= 1.0,
-        "cut off, the actor finished {finished_cut} episodes and held at most {waiting}"
+        "cut off ({cuts} cuts), the actor finished {finished_cut} episodes and held at most {waiting}"
     );
-    // Back with the service's name, so the compose network's DNS (and Prometheus) finds it.
-    ok(&mut docker(&[
-        "network", "connect", "--alias", "actor", &network, &actor,
-    ]));
+    reconnect();
     let reconnected = Instant::now();
     let newest = || {
         stack
@@ -826,7 +858,7 @@ fn stack_an_actor_cut_off_for_30_s_rejoins_and_loses_nothing() {
         "actor {id}: {delivered} delivered, {stored} stored, {repeats} repeats"
     );
     eprintln!(
-        "actor cut off 30 s: {finished_cut} episodes finished while cut off, at most {waiting} waited, delivered {delivered} in all, rejoined {:.1} s after reconnecting (newest policy version {}), {repeats} repeats stored once, none dropped",
+        "actor cut off 30 s ({cuts} cuts): {finished_cut} episodes finished while cut off, at most {waiting} waited, delivered {delivered} in all, rejoined {:.1} s after reconnecting (newest policy version {}), {repeats} repeats stored once, none dropped",
         rejoined.as_secs_f64(),
         newest()
     );
