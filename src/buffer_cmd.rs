@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use lalb_replay::ReplayBuffer;
-use lalb_replay::summary::{BufferSummary, GOAL_CELL_M, summarise};
+use lalb_replay::summary::summarise;
 
 use lalb_run::RunDir;
 
@@ -45,35 +45,7 @@ pub fn run(args: BufferArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        print!("{}", table(&summary));
+        print!("{summary}");
     }
     Ok(())
-}
-
-fn table(s: &BufferSummary) -> String {
-    let mut out = format!(
-        "{} transitions from {} episodes; reached: the next body position within {} m of the goal\n\n\
-         | kind | transitions | share | goal distance, mean / median / p90 (m) | reached | episode's own goal | goal cells ({cell} m) | cells no other kind's goals cover |\n\
-         |---|---|---|---|---|---|---|---|\n",
-        s.transitions,
-        s.episodes,
-        s.success_radius_m,
-        cell = GOAL_CELL_M
-    );
-    for k in &s.kinds {
-        out += &format!(
-            "| {} | {} | {:.1} % | {:.2} / {:.2} / {:.2} | {:.1} % | {:.1} % | {} | {} |\n",
-            k.kind,
-            k.transitions,
-            100.0 * k.share,
-            k.goal_distance_mean_m,
-            k.goal_distance_median_m,
-            k.goal_distance_p90_m,
-            100.0 * k.reached,
-            100.0 * k.own_goal,
-            k.goal_cells,
-            k.goal_cells_only
-        );
-    }
-    out
 }

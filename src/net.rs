@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Args, ValueEnum};
-pub use lalb_net::process::{serve_metrics, shutdown_on_signals};
+pub use lalb_net::process::shutdown_on_signals;
 pub use lalb_net::zenoh_error;
 use lalb_net::{Exposure, Mode, NetRole, SessionOptions, security};
 

@@ -13,12 +13,11 @@ use lalb_actor::sim::EnvLayout;
 use lalb_learner::service::{self as learner, LearnerMetrics};
 use lalb_proto::PolicyVerifier;
 use lalb_replay::service::{self as replay, ReplayMetrics};
-use prometheus::Registry;
-use tokio_util::sync::CancellationToken;
 
 use crate::net::{self, ZenohArgs};
 use lalb_net::policy_signature::CaVerifier;
-use lalb_net::security::{self, Exposure, NetRole};
+use lalb_net::process::{RoleProcess, serve_role};
+use lalb_net::security::{self, NetRole};
 use lalb_run::RunConfig;
 use lalb_run::RunDir;
 
@@ -104,36 +103,17 @@ pub struct LearnerArgs {
     max_opt_steps: Option<u64>,
 }
 
-/// Opens the session and the metrics endpoint, runs `role` with the loaded `cfg` until it
-/// returns.
+/// Runs `role` as this process (`lalb_net::process::serve_role`) with the loaded `cfg`.
 fn serve<F, Fut, T>(common: &CommonArgs, net_role: NetRole, cfg: RunConfig, role: F) -> Result<()>
 where
-    F: FnOnce(zenoh::Session, RunConfig, Registry, CancellationToken, Exposure) -> Fut,
+    F: FnOnce(RoleProcess, RunConfig) -> Fut,
     Fut: std::future::Future<Output = Result<T>>,
     T: std::fmt::Debug,
 {
     net::init_logging();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    runtime.block_on(async {
-        let shutdown = net::shutdown_on_signals();
-        // The session first: once /metrics answers, the process is on the network.
-        let (session, exposure) =
-            net::open_session(&common.zenoh, net_role, &cfg.service.run_id).await?;
-        let registry = Registry::new();
-        security::register(&registry)?;
-        if let Some(addr) = &common.metrics {
-            net::serve_metrics(addr, registry.clone(), shutdown.clone()).await?;
-        }
-        let report = role(session.clone(), cfg, registry, shutdown, exposure).await?;
-        tracing::info!("stopped: {report:?}");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {}", crate::net::zenoh_error(e)))?;
-        Ok(())
+    let (options, run) = (common.zenoh.options(), cfg.service.run_id.clone());
+    serve_role(&options, net_role, &run, common.metrics.as_deref(), |p| {
+        role(p, cfg)
     })
 }
 
@@ -162,65 +142,43 @@ pub fn run_actor(args: ActorArgs) -> Result<()> {
             "--id {id}: the credential actor-{bound} may act as actor {bound} only; give --id {bound} or --id auto"
         );
     }
-    serve(
-        &args.common,
-        NetRole::Actor,
-        cfg,
-        |session, cfg, registry, shutdown, exposure| async move {
-            let metrics = ActorMetrics::register(&registry)?;
-            let policy_verifier = match exposure.credential() {
-                Some(c) => Some(Arc::new(CaVerifier::load(c)?) as Arc<dyn PolicyVerifier>),
-                None => None,
-            };
-            let id = match (args.id.unwrap_or(ActorId::Fixed(0)), bound) {
-                (_, Some(bound)) => bound,
-                (ActorId::Fixed(id), None) => id,
-                (ActorId::Auto, None) => {
-                    let patience = args.common.zenoh.connect_timeout_s.unwrap_or(10.0);
-                    let run = &cfg.service.run_id;
-                    let id = actor::claim_actor_id(
-                        &session,
-                        run,
-                        Duration::from_secs_f64(patience),
-                        &shutdown,
-                    )
-                    .await?;
-                    tracing::info!(id, "actor id from the replay server");
-                    id
-                }
-            };
-            // Each start of an actor process draws a fresh stream: it cannot know where an
-            // earlier process of the same id stopped.
-            let seed = cfg.train.seed ^ (u64::from(id) << 32) ^ u64::from(std::process::id());
-            let config = actor::ActorServiceConfig {
-                policy_verifier,
-                ..cfg.actor_service(id, &layout, seed, 0, args.episodes)
-            };
-            Ok(actor::run(session, config, metrics, shutdown).await?)
-        },
-    )
-}
-
-/// Before a role writes into `--run-dir`: the directory must be one (or not exist yet), and
-/// without `--resume` it must not hold the file the role would write over (the run's replay
-/// snapshot or learner checkpoint), so a restart without `--resume` loses nothing.
-fn check_run_dir(dir: &Path, file: &Path, what: &str, resume: bool) -> Result<()> {
-    if dir.exists() && !dir.is_dir() {
-        bail!("--run-dir {}: not a directory", dir.display());
-    }
-    if !resume && file.exists() {
-        bail!(
-            "--run-dir {}: it holds a {what} ({}), which this process would write over; add --resume to continue from it, or give --run-dir a new directory (nothing was written)",
-            dir.display(),
-            file.display()
-        );
-    }
-    Ok(())
+    serve(&args.common, NetRole::Actor, cfg, |p, cfg| async move {
+        let metrics = ActorMetrics::register(&p.registry)?;
+        let policy_verifier = match p.exposure.credential() {
+            Some(c) => Some(Arc::new(CaVerifier::load(c)?) as Arc<dyn PolicyVerifier>),
+            None => None,
+        };
+        let id = match (args.id.unwrap_or(ActorId::Fixed(0)), bound) {
+            (_, Some(bound)) => bound,
+            (ActorId::Fixed(id), None) => id,
+            (ActorId::Auto, None) => {
+                let patience = args.common.zenoh.connect_timeout_s.unwrap_or(10.0);
+                let run = &cfg.service.run_id;
+                let id = actor::claim_actor_id(
+                    &p.session,
+                    run,
+                    Duration::from_secs_f64(patience),
+                    &p.shutdown,
+                )
+                .await?;
+                tracing::info!(id, "actor id from the replay server");
+                id
+            }
+        };
+        // Each start of an actor process draws a fresh stream: it cannot know where an
+        // earlier process of the same id stopped.
+        let seed = cfg.train.seed ^ (u64::from(id) << 32) ^ u64::from(std::process::id());
+        let config = actor::ActorServiceConfig {
+            policy_verifier,
+            ..cfg.actor_service(id, &layout, seed, 0, args.episodes)
+        };
+        Ok(actor::run(p.session, config, metrics, p.shutdown).await?)
+    })
 }
 
 pub fn run_replay(args: ReplayArgs) -> Result<()> {
     if let Some(dir) = &args.run_dir {
-        check_run_dir(
+        RunDir::check_role_dir(
             dir,
             &RunDir::snapshot_path(dir),
             "replay snapshot",
@@ -232,21 +190,16 @@ pub fn run_replay(args: ReplayArgs) -> Result<()> {
         cfg.train.env = env.clone();
     }
     let layout = EnvLayout::load(&cfg.train.env)?;
-    serve(
-        &args.common,
-        NetRole::Replay,
-        cfg,
-        |session, cfg, registry, shutdown, _| async move {
-            let metrics = ReplayMetrics::register(&registry)?;
-            if let Some(dir) = &args.run_dir {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("--run-dir {}: creating it", dir.display()))?;
-            }
-            let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
-            let config = cfg.replay_service(&layout, snapshot, args.resume);
-            Ok(replay::run(session, config, metrics, shutdown).await?)
-        },
-    )
+    serve(&args.common, NetRole::Replay, cfg, |p, cfg| async move {
+        let metrics = ReplayMetrics::register(&p.registry)?;
+        if let Some(dir) = &args.run_dir {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("--run-dir {}: creating it", dir.display()))?;
+        }
+        let snapshot = args.run_dir.as_deref().map(RunDir::snapshot_path);
+        let config = cfg.replay_service(&layout, snapshot, args.resume);
+        Ok(replay::run(p.session, config, metrics, p.shutdown).await?)
+    })
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -255,7 +208,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     }
     let cfg = RunConfig::load(args.common.config.as_deref())?;
     if let Some(dir) = &args.run_dir {
-        check_run_dir(
+        RunDir::check_role_dir(
             dir,
             &RunDir::checkpoint_path(dir),
             "learner checkpoint",
@@ -270,25 +223,20 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
         }
     }
-    serve(
-        &args.common,
-        NetRole::Learner,
-        cfg,
-        |session, cfg, registry, shutdown, exposure| async move {
-            let metrics = LearnerMetrics::register(&registry)?;
-            if let Some(dir) = &args.run_dir {
-                let checkpoints = dir.join("checkpoints");
-                std::fs::create_dir_all(&checkpoints)
-                    .with_context(|| format!("--run-dir {}: creating it", checkpoints.display()))?;
-            }
-            let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
-            let config = learner::LearnerServiceConfig {
-                policy_signer: lalb_net::policy_signature::signer(&exposure)?,
-                ..cfg.learner_service(checkpoint, args.resume, args.max_opt_steps)
-            };
-            Ok(learner::run(session, config, metrics, shutdown).await?)
-        },
-    )
+    serve(&args.common, NetRole::Learner, cfg, |p, cfg| async move {
+        let metrics = LearnerMetrics::register(&p.registry)?;
+        if let Some(dir) = &args.run_dir {
+            let checkpoints = dir.join("checkpoints");
+            std::fs::create_dir_all(&checkpoints)
+                .with_context(|| format!("--run-dir {}: creating it", checkpoints.display()))?;
+        }
+        let checkpoint = args.run_dir.as_deref().map(RunDir::checkpoint_path);
+        let config = learner::LearnerServiceConfig {
+            policy_signer: lalb_net::policy_signature::signer(&p.exposure)?,
+            ..cfg.learner_service(checkpoint, args.resume, args.max_opt_steps)
+        };
+        Ok(learner::run(p.session, config, metrics, p.shutdown).await?)
+    })
 }
 
 /// A resumed learner's checkpoint checked against the run's config

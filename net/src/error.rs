@@ -86,6 +86,9 @@ pub enum NetError {
         #[source]
         source: std::io::Error,
     },
+    /// What a role process needs besides Zenoh: its runtime, or its metrics registry.
+    #[error("{what}: {reason}")]
+    Process { what: &'static str, reason: String },
     #[error(transparent)]
     Write(#[from] lalb_envelope::EnvelopeError),
     #[error("writing a credential file: {0}")]

@@ -1,5 +1,5 @@
-//! The process's edges besides Zenoh: Prometheus metrics over HTTP, and Ctrl-C and SIGTERM
-//! turned into a shutdown signal.
+//! The process's edges besides Zenoh: Prometheus metrics over HTTP, Ctrl-C and SIGTERM
+//! turned into a shutdown signal, and a role's process around both.
 
 use std::net::SocketAddr;
 
@@ -7,7 +7,67 @@ use prometheus::{Encoder, Registry, TextEncoder};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
-use crate::NetError;
+use crate::{Exposure, NetError, NetRole, SessionOptions, security};
+
+/// What a role process is given to run with: its open session, the registry its metrics
+/// go in (served when an address was given), the shutdown signal and what the session
+/// exposes.
+pub struct RoleProcess {
+    pub session: zenoh::Session,
+    pub registry: Registry,
+    pub shutdown: CancellationToken,
+    pub exposure: Exposure,
+}
+
+/// Runs one role as a process: a two-thread runtime, the shutdown signal on Ctrl-C and
+/// SIGTERM, `role`'s session for run `run`, then `/metrics` at `metrics` (the session first:
+/// once `/metrics` answers, the process is on the network). Runs `role` to its end, logs
+/// what it returned and closes the session.
+pub fn serve_role<F, Fut, T, E>(
+    options: &SessionOptions,
+    net_role: NetRole,
+    run: &str,
+    metrics: Option<&str>,
+    role: F,
+) -> Result<(), E>
+where
+    F: FnOnce(RoleProcess) -> Fut,
+    Fut: std::future::Future<Output = Result<T, E>>,
+    T: std::fmt::Debug,
+    E: From<NetError>,
+{
+    let process = |what, e: &dyn std::fmt::Display| NetError::Process {
+        what,
+        reason: e.to_string(),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| process("starting the runtime", &e))?;
+    runtime.block_on(async {
+        let shutdown = shutdown_on_signals();
+        let (session, exposure) = crate::open_session(options, net_role, run).await?;
+        let registry = Registry::new();
+        security::register(&registry).map_err(|e| process("registering metrics", &e))?;
+        if let Some(addr) = metrics {
+            serve_metrics(addr, registry.clone(), shutdown.clone()).await?;
+        }
+        let report = role(RoleProcess {
+            session: session.clone(),
+            registry,
+            shutdown,
+            exposure,
+        })
+        .await?;
+        tracing::info!("stopped: {report:?}");
+        session
+            .close()
+            .await
+            .map_err(|e| process("closing the session", &crate::zenoh_error(e)))?;
+        Ok(())
+    })
+}
 
 /// Serves `registry` as Prometheus text at `http://ADDR/metrics` until `shutdown` is cancelled.
 /// Returns the bound address (port 0 picks a free one).

@@ -50,6 +50,39 @@ pub struct BufferSummary {
     pub kinds: Vec<KindSummary>,
 }
 
+/// A Markdown table, one row per kind, under a line saying what was summarised.
+impl std::fmt::Display for BufferSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} transitions from {} episodes; reached: the next body position within {} m of the goal\n",
+            self.transitions, self.episodes, self.success_radius_m
+        )?;
+        writeln!(
+            f,
+            "| kind | transitions | share | goal distance, mean / median / p90 (m) | reached | episode's own goal | goal cells ({GOAL_CELL_M} m) | cells no other kind's goals cover |"
+        )?;
+        writeln!(f, "|---|---|---|---|---|---|---|---|")?;
+        for k in &self.kinds {
+            writeln!(
+                f,
+                "| {} | {} | {:.1} % | {:.2} / {:.2} / {:.2} | {:.1} % | {:.1} % | {} | {} |",
+                k.kind,
+                k.transitions,
+                100.0 * k.share,
+                k.goal_distance_mean_m,
+                k.goal_distance_median_m,
+                k.goal_distance_p90_m,
+                100.0 * k.reached,
+                100.0 * k.own_goal,
+                k.goal_cells,
+                k.goal_cells_only
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Summarises every stored transition; O(len).
 pub fn summarise(buffer: &ReplayBuffer) -> BufferSummary {
     let params = buffer.reward_params();

@@ -95,6 +95,19 @@ pub enum RunError {
         #[source]
         source: ConfigError,
     },
+    #[error("--run-dir {}: not a directory", dir.display())]
+    NotDirectory { dir: PathBuf },
+    /// A role started without `--resume` on a directory holding the file it would write.
+    #[error(
+        "--run-dir {}: it holds a {what} ({}), which this process would write over; add \
+         --resume to continue from it, or give --run-dir a new directory (nothing was written)",
+        dir.display(), file.display()
+    )]
+    RoleFileExists {
+        dir: PathBuf,
+        file: PathBuf,
+        what: &'static str,
+    },
     #[error("{}: no config.toml there, so it is not a run directory", dir.display())]
     NotRunDirectory { dir: PathBuf },
     /// A new run was asked for in a directory that holds one: nothing is written over it.

@@ -108,6 +108,26 @@ impl RunDir {
         Ok(())
     }
 
+    /// Before a role (`lalb replay`, `lalb learner`) writes `file` into `dir`: the directory
+    /// must be one (or not exist yet), and without `resume` it must not hold `file` already
+    /// (the replay snapshot or the learner checkpoint), so a restart without `--resume`
+    /// loses nothing. `what` names the file in the refusal.
+    pub fn check_role_dir(dir: &Path, file: &Path, what: &'static str, resume: bool) -> Result<()> {
+        if dir.exists() && !dir.is_dir() {
+            return Err(RunError::NotDirectory {
+                dir: dir.to_owned(),
+            });
+        }
+        if !resume && file.exists() {
+            return Err(RunError::RoleFileExists {
+                dir: dir.to_owned(),
+                file: file.to_owned(),
+                what,
+            });
+        }
+        Ok(())
+    }
+
     /// Where a resumed run keeps the CSV rows it set aside (`set_aside_unrestored`).
     pub fn unrestored_path(dir: &Path) -> PathBuf {
         dir.join("metrics-not-restored.csv")
