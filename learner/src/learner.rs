@@ -1,7 +1,7 @@
 //! The learner core, with no I/O: one SAC or TD3 optimiser step per minibatch, policy export.
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 pub use lalb_proto::policy::fill_standard_normals;
 use lalb_proto::{Algorithm, Batch, BatchError, Dense, PolicyWeights};
@@ -146,9 +146,9 @@ pub(crate) fn thread_pool(threads: usize) -> std::sync::Arc<rayon::ThreadPool> {
     std::sync::Arc::new(pool)
 }
 
-/// Adam as the paper uses it (Table 2), with PyTorch's epsilon.
+/// Adam as the paper uses it (Table 2), with PyTorch's epsilon, one pass per parameter.
 pub(crate) fn adam() -> ModuleOptimizer {
-    AdamConfig::new().with_epsilon(1e-8).init()
+    crate::adam::FusedAdam::paper()
 }
 
 impl Learner {

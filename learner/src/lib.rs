@@ -5,6 +5,7 @@
 //! all drive the same code. The actors never link this crate to act: they run the exported
 //! [`lalb_proto::PolicyWeights`] with `lalb_proto::Policy`, a plain forward pass.
 
+pub mod adam;
 pub mod checkpoint;
 pub mod config;
 pub mod critics;

@@ -197,7 +197,9 @@ pub fn initialise<M: Module>(module: M, rng: &mut impl Rng) -> M {
     module.map(&mut Init { rng, fan_in: 1 })
 }
 
-/// θ' ← τθ + (1 − τ)θ' for every parameter of `target`, matched to `online` by id.
+/// θ' ← τθ + (1 − τ)θ' for every parameter of `target`, matched to `online` by id: one pass
+/// over each parameter, with the `f32` operations and order of the tensor expression
+/// `θ' · (1 − τ) + θ · τ`, so the result is bit for bit the same.
 pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
     struct Collect(TensorContainer<ParamId>);
     impl ModuleVisitor for Collect {
@@ -215,8 +217,20 @@ pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
                 .online
                 .remove(&p.id)
                 .expect("target and online networks share parameter ids");
-            let tau = self.tau;
-            p.map(|t| t * (1.0 - tau) + online * tau)
+            let (tau, keep) = (self.tau, 1.0 - self.tau);
+            p.map(|t| {
+                let (shape, device, grad) = (t.shape(), t.device(), t.is_require_grad());
+                let online = online
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .expect("f32 parameters");
+                let mut values = t.into_data().try_into_vec::<f32>().expect("f32 parameters");
+                for (t, o) in values.iter_mut().zip(online) {
+                    *t = *t * keep + o * tau;
+                }
+                let moved = Tensor::<D>::from_data(TensorData::new(values, shape), &device);
+                if grad { moved.require_grad() } else { moved }
+            })
         }
     }
     let mut c = Collect(TensorContainer::new());
@@ -240,4 +254,44 @@ pub fn parameters<M: Module>(module: &M) -> Vec<Vec<f32>> {
     let mut v = Values(Vec::new());
     module.visit(&mut v);
     v.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// The one-pass soft update gives the bits of the tensor expression it replaces.
+    #[test]
+    fn soft_update_is_bit_identical_to_the_tensor_expression() {
+        let device = crate::learner::training_device(crate::Backend::Flex).unwrap();
+        let config = CriticConfig {
+            obs_dim: 5,
+            action_dim: 2,
+            hidden: vec![8, 8],
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let online = initialise(config.init(&device), &mut rng);
+        // Other values under the online network's parameter ids, as a target network has.
+        let target = initialise(online.valid(), &mut rng);
+        let tau = 0.005f32;
+        let expected: Vec<Vec<u32>> = parameters(&target)
+            .iter()
+            .zip(parameters(&online))
+            .map(|(t, o)| {
+                let t = Tensor::<1>::from_floats(t.as_slice(), &device);
+                let o = Tensor::<1>::from_floats(o.as_slice(), &device);
+                let moved = t * (1.0 - tau) + o * tau;
+                let values = moved.into_data().try_into_vec::<f32>().unwrap();
+                values.iter().map(|v| v.to_bits()).collect()
+            })
+            .collect();
+        let moved = soft_update(target, &online.valid(), tau);
+        let found: Vec<Vec<u32>> = parameters(&moved)
+            .iter()
+            .map(|p| p.iter().map(|v| v.to_bits()).collect())
+            .collect();
+        assert_eq!(found, expected);
+        assert_ne!(parameters(&moved), parameters(&online.valid()));
+    }
 }
