@@ -271,10 +271,7 @@ fn cluster(
         ),
         (None, true) => "peers found by this session".to_owned(),
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = lalb_net::process::runtime()?;
     runtime.block_on(async {
         let (session, _) = net::open_session(z, NetRole::Eval, run_id).await?;
         let result = lalb_eval::cluster::evaluate(&Cluster {

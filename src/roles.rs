@@ -2,7 +2,7 @@
 //! Prometheus metrics and stops cleanly on SIGTERM or Ctrl-C with exit code 0: the actor drops
 //! an unfinished episode, the learner checkpoints, the replay server snapshots.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -220,7 +220,12 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
                 Some(path) => path.display().to_string(),
                 None => "the default config".to_owned(),
             };
-            check_resumed_learner(dir, &cfg.learner, &config, "lalb learner")?;
+            let overridden = RunDir::check_resumed_learner(dir, &cfg.learner, &config)?;
+            if !overridden.is_empty() {
+                eprintln!(
+                    "lalb learner: the resumed learner keeps its checkpoint's settings: {overridden}"
+                );
+            }
         }
     }
     serve(&args.common, NetRole::Learner, cfg, |p, cfg| async move {
@@ -237,19 +242,4 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
         };
         Ok(learner::run(p.session, config, metrics, p.shutdown).await?)
     })
-}
-
-/// A resumed learner's checkpoint checked against the run's config
-/// (`RunDir::check_resumed_learner`); the settings it overrides are said on stderr by `who`.
-pub(crate) fn check_resumed_learner(
-    dir: &Path,
-    configured: &lalb_learner::LearnerConfig,
-    config: &str,
-    who: &str,
-) -> Result<()> {
-    let overridden = RunDir::check_resumed_learner(dir, configured, config)?;
-    if !overridden.is_empty() {
-        eprintln!("{who}: the resumed learner keeps its checkpoint's settings: {overridden}");
-    }
-    Ok(())
 }

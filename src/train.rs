@@ -103,10 +103,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         )?);
     }
     net::init_logging();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = lalb_net::process::runtime()?;
     let shown = Arc::new(Shown {
         out: out.clone(),
         every: cfg.service.progress_interval_s,

@@ -11,6 +11,8 @@
 use burn::optim::{AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::prelude::*;
 
+use crate::nets::values;
+
 #[derive(Clone, Debug)]
 pub struct FusedAdam {
     beta_1: f32,
@@ -27,13 +29,6 @@ impl FusedAdam {
             epsilon: 1e-8,
         })
     }
-}
-
-fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
-    tensor
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 parameters")
 }
 
 impl Optimizer for FusedAdam {
@@ -96,7 +91,7 @@ mod tests {
     use burn::optim::{AdamConfig, GradientsParams};
     use rand::SeedableRng;
 
-    use crate::nets::{Critic, CriticConfig, initialise, parameters};
+    use crate::nets::{Critic, CriticConfig, initialise, parameter_bits};
 
     /// Ten steps of a critic's regression, once with burn's Adam and once with this one, from
     /// the same weights and minibatches, then an eleventh with burn's Adam restored from this
@@ -128,12 +123,6 @@ mod tests {
                 let grads = GradientsParams::from_grads(loss.backward(), &critic);
                 opt.step(lr, critic, grads)
             };
-        let bits = |m: &Critic| -> Vec<Vec<u32>> {
-            parameters(m)
-                .iter()
-                .map(|p| p.iter().map(|v| v.to_bits()).collect())
-                .collect()
-        };
         for step in 1..=11 {
             if step == 11 {
                 burn_opt = AdamConfig::new()
@@ -145,7 +134,11 @@ mod tests {
             let lr = 3e-4 * step as f64;
             burns = stepped(burns, &mut burn_opt, batch.clone(), lr);
             fused = stepped(fused, &mut fused_opt, batch, lr);
-            assert_eq!(bits(&burns), bits(&fused), "after step {step}");
+            assert_eq!(
+                parameter_bits(&burns),
+                parameter_bits(&fused),
+                "after step {step}"
+            );
         }
     }
 }

@@ -220,15 +220,11 @@ pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
             let (tau, keep) = (self.tau, 1.0 - self.tau);
             p.map(|t| {
                 let (shape, device, grad) = (t.shape(), t.device(), t.is_require_grad());
-                let online = online
-                    .into_data()
-                    .try_into_vec::<f32>()
-                    .expect("f32 parameters");
-                let mut values = t.into_data().try_into_vec::<f32>().expect("f32 parameters");
-                for (t, o) in values.iter_mut().zip(online) {
+                let mut moved = values(t);
+                for (t, o) in moved.iter_mut().zip(values(online)) {
                     *t = *t * keep + o * tau;
                 }
-                let moved = Tensor::<D>::from_data(TensorData::new(values, shape), &device);
+                let moved = Tensor::<D>::from_data(TensorData::new(moved, shape), &device);
                 if grad { moved.require_grad() } else { moved }
             })
         }
@@ -238,22 +234,34 @@ pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
     target.map(&mut Polyak { online: c.0, tau })
 }
 
+/// A float tensor's values, moved out without a copy where nothing else holds them.
+pub(crate) fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
+    tensor
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 parameters")
+}
+
 /// Every float parameter's values, in visiting order (for tests and comparisons).
 pub fn parameters<M: Module>(module: &M) -> Vec<Vec<f32>> {
     struct Values(Vec<Vec<f32>>);
     impl ModuleVisitor for Values {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            self.0.push(
-                p.val()
-                    .into_data()
-                    .try_into_vec::<f32>()
-                    .expect("float parameters"),
-            );
+            self.0.push(values(p.val()));
         }
     }
     let mut v = Values(Vec::new());
     module.visit(&mut v);
     v.0
+}
+
+/// Every float parameter's values as bits, in visiting order: what bit-identity tests compare.
+#[cfg(test)]
+pub(crate) fn parameter_bits<M: Module>(module: &M) -> Vec<Vec<u32>> {
+    parameters(module)
+        .iter()
+        .map(|p| p.iter().map(|v| v.to_bits()).collect())
+        .collect()
 }
 
 #[cfg(test)]
@@ -282,16 +290,11 @@ mod tests {
                 let t = Tensor::<1>::from_floats(t.as_slice(), &device);
                 let o = Tensor::<1>::from_floats(o.as_slice(), &device);
                 let moved = t * (1.0 - tau) + o * tau;
-                let values = moved.into_data().try_into_vec::<f32>().unwrap();
-                values.iter().map(|v| v.to_bits()).collect()
+                values(moved).iter().map(|v| v.to_bits()).collect()
             })
             .collect();
         let moved = soft_update(target, &online.valid(), tau);
-        let found: Vec<Vec<u32>> = parameters(&moved)
-            .iter()
-            .map(|p| p.iter().map(|v| v.to_bits()).collect())
-            .collect();
-        assert_eq!(found, expected);
+        assert_eq!(parameter_bits(&moved), expected);
         assert_ne!(parameters(&moved), parameters(&online.valid()));
     }
 }

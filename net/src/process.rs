@@ -19,7 +19,19 @@ pub struct RoleProcess {
     pub exposure: Exposure,
 }
 
-/// Runs one role as a process: a two-thread runtime, the shutdown signal on Ctrl-C and
+/// The runtime a lalb process runs its network side on: two worker threads, time and I/O.
+pub fn runtime() -> Result<tokio::runtime::Runtime, NetError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| NetError::Process {
+            what: "starting the runtime",
+            reason: e.to_string(),
+        })
+}
+
+/// Runs one role as a process: the [`runtime`], the shutdown signal on Ctrl-C and
 /// SIGTERM, `role`'s session for run `run`, then `/metrics` at `metrics` (the session first:
 /// once `/metrics` answers, the process is on the network). Runs `role` to its end, logs
 /// what it returned and closes the session.
@@ -40,12 +52,7 @@ where
         what,
         reason: e.to_string(),
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| process("starting the runtime", &e))?;
-    runtime.block_on(async {
+    runtime()?.block_on(async {
         let shutdown = shutdown_on_signals();
         let (session, exposure) = crate::open_session(options, net_role, run).await?;
         let registry = Registry::new();
