@@ -455,3 +455,51 @@ fn the_averaged_policy_is_the_mean_of_the_actors_first_steps_and_survives_a_chec
         learner.export_online_policy("r", 1)
     );
 }
+
+/// A matrix product's output is not zeroed before the kernel writes it (vendor/burn-flex): every
+/// element must still be the product, whatever the allocator's recycled memory held. Shapes
+/// cover the kernel's paths: a row, a column, k = 1, k = 0, the update's own and one large
+/// enough to run on several threads.
+#[test]
+fn matrix_products_overwrite_what_recycled_memory_held() {
+    use burn::prelude::*;
+    let device = lalb_learner::learner::training_device(Backend::Flex)
+        .unwrap()
+        .without_autodiff();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for [m, k, n] in [
+        [1, 82, 256],
+        [256, 256, 1],
+        [7, 1, 5],
+        [4, 0, 3],
+        [256, 102, 256],
+        [300, 300, 300],
+    ] {
+        let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let expected: Vec<f64> = (0..m * n)
+            .map(|ij| {
+                let (i, j) = (ij / n, ij % n);
+                (0..k)
+                    .map(|l| f64::from(a[i * k + l]) * f64::from(b[l * n + j]))
+                    .sum()
+            })
+            .collect();
+        for _ in 0..3 {
+            // Freed NaNs of the output's size, for the allocator to hand out again.
+            drop(std::hint::black_box(vec![f32::NAN; m * n]));
+            let product =
+                Tensor::<2>::from_data(TensorData::new(a.clone(), [m, k]), &device).matmul(
+                    Tensor::<2>::from_data(TensorData::new(b.clone(), [k, n]), &device),
+                );
+            let got = product.into_data().try_into_vec::<f32>().unwrap();
+            assert_eq!(got.len(), m * n);
+            for (g, e) in got.iter().zip(&expected) {
+                assert!(
+                    (f64::from(*g) - e).abs() <= 1e-4 * (1.0 + e.abs()),
+                    "[{m}, {k}] x [{k}, {n}]: {g} where the product is {e}"
+                );
+            }
+        }
+    }
+}
