@@ -8,13 +8,29 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// A loopback TCP port free at the time of the call.
+/// A loopback TCP port free at the time of the call, below the kernel's ephemeral range. A
+/// port the kernel hands out (`bind` to port 0) can be taken, before the role under test binds
+/// it, as the local port of another role's outgoing connection; ports below the range never
+/// are. Ports go out in turn from an offset of the process id, so no two calls of a test binary
+/// return the same one.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let ephemeral_low: u32 = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|r| r.split_whitespace().next()?.parse().ok())
+        .unwrap_or(32768);
+    let low = 10_000.min(ephemeral_low.saturating_sub(1_000)).max(1_024);
+    let span = ephemeral_low.saturating_sub(low).max(1);
+    let offset = std::process::id() * 7;
+    for _ in 0..span {
+        let port = low + (offset + NEXT.fetch_add(1, Ordering::Relaxed)) % span;
+        let port = u16::try_from(port).expect("ports below the ephemeral range fit u16");
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no free loopback port in {low}..{ephemeral_low}");
 }
 
 /// The fingerprint of the default simulator settings, as reports carry it.
