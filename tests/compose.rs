@@ -11,6 +11,8 @@
 //! prints what each fault cost; their names begin with `stack_`, so `-- --skip stack_` leaves
 //! them out.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -85,14 +87,6 @@ fn compose_tool() -> Vec<String> {
     panic!("a Docker daemon answers but neither `docker compose` nor `docker-compose` runs")
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// The binary under test into the build context, and the `lalb` image built from it, once
 /// per test process.
 fn build_image(tool: &[String], env: &[(&str, String)]) {
@@ -152,7 +146,7 @@ impl Stack {
             return None;
         }
         let tool = compose_tool();
-        let prometheus_port = free_port();
+        let prometheus_port = common::free_port();
         let mut env: Vec<(&'static str, String)> = base_images().into();
         env.extend([
             ("LALB_BUILD", "prebuilt".to_owned()),

@@ -475,8 +475,8 @@ fn matrix_products_overwrite_what_recycled_memory_held() {
         [256, 102, 256],
         [300, 300, 300],
     ] {
-        let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a = lalb_learner::standard_normals(&mut rng, m * k);
+        let b = lalb_learner::standard_normals(&mut rng, k * n);
         let expected: Vec<f64> = (0..m * n)
             .map(|ij| {
                 let (i, j) = (ij / n, ij % n);
